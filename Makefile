@@ -1,0 +1,36 @@
+# LADY — common commands. `make help` lists them.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+
+.PHONY: help install demo test test-all lint format benchmark clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  %-12s %s\n", $$1, $$2}'
+
+$(PY):
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip
+
+install: $(PY)  ## install the project with its dev extras into .venv
+	$(PY) -m pip install -e ".[dev]"
+
+demo: install  ## install, then train the default model on the synthetic world (CPU, minutes)
+	$(PY) -m lady.train
+
+test: install  ## install, then run the default test suite (not slow, not gpu)
+	$(PY) -m pytest
+
+test-all: install  ## every CPU test, slow ones included
+	$(PY) -m pytest -m "not gpu"
+
+lint:  ## ruff lint + format check
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+
+format:  ## ruff autofix + format
+	$(VENV)/bin/ruff check --fix . && $(VENV)/bin/ruff format .
+
+benchmark: install  ## efficiency benchmark (latency / memory against history length)
+	$(PY) -m lady.benchmark
+
+clean:  ## remove outputs and caches
+	rm -rf outputs multirun lightning_logs .pytest_cache .ruff_cache

@@ -1,0 +1,3 @@
+"""LADY: linear-attention end-to-end driving planner."""
+
+__version__ = "0.1.0"
