@@ -1,0 +1,308 @@
+"""NAVSIM training-cache I/O: ``<cache>/<log>/<token>/<builder>.gz`` (gzip level 1, pickled tensor dict).
+
+Reading goes through :mod:`lady.data.unpickle` (tensors, arrays and builtins only) and never opens a
+cache file for writing. Writes are atomic (temporary file in the same directory, then ``os.replace``)
+so an interrupted writer never leaves a half-written token behind.
+
+Writers for producers of caches (the synthetic world, converters)::
+
+    write_token(cache_dir, log, token, {"transfuser_feature": {...}, "transfuser_target": {...}})
+    write_index(cache_dir, {log: {"tokens": [...], "timestamps_us": [...], "scenario": [...]}})
+    write_meta(cache_dir, "tiny")
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+import pickle
+import tempfile
+import zlib
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from lady.data.errors import (
+    CorruptFileError,
+    MissingBuilderError,
+    NonFiniteError,
+    SchemaMismatchError,
+    UnsafePickleError,
+)
+from lady.data.schema import (
+    ACCEPTED_DTYPES,
+    FEATURE_BUILDER,
+    FRAME_INTERVAL_S,
+    INDEX_FILE,
+    META_FILE,
+    METRIC_BUILDER,
+    REQUIRED_BUILDERS,
+    SCHEMA_VERSION,
+    TARGET_BUILDER,
+    Profile,
+    get_profile,
+)
+from lady.data.unpickle import restricted_loads
+
+__all__ = [
+    "builder_path",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "dump_builder",
+    "read_builder",
+    "load_token",
+    "check_builder",
+    "expected_shapes",
+    "write_token",
+    "write_index",
+    "write_meta",
+]
+
+
+def builder_path(cache_dir: str | os.PathLike, log: str, token: str, builder: str) -> Path:
+    return Path(cache_dir) / log / token / f"{builder}.gz"
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write ``obj`` as JSON, atomically."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+
+
+def dump_builder(path: str | os.PathLike, data: dict[str, torch.Tensor]) -> None:
+    """Write one builder file exactly as NAVSIM's dataset caching does (gzip level 1 + pickle)."""
+    payload = gzip.compress(pickle.dumps(data), compresslevel=1, mtime=0)
+    atomic_write_bytes(path, payload)
+
+
+def _compact(t: torch.Tensor) -> torch.Tensor:
+    # pickling a view stores its whole base storage; clone so a slice of a big tensor stays small
+    t = t.detach().cpu()
+    if t.untyped_storage().nbytes() != t.numel() * t.element_size() or not t.is_contiguous():
+        t = t.clone(memory_format=torch.contiguous_format)
+    return t
+
+
+def write_token(
+    cache_dir: str | os.PathLike,
+    log: str,
+    token: str,
+    builder_dicts: Mapping[str, Mapping[str, torch.Tensor]],
+) -> None:
+    """Write one token's builder files, ``{builder_name: {key: tensor}}``, each atomically.
+
+    Tensors are written unbatched and as given (NAVSIM dtypes: see ``schema.ACCEPTED_DTYPES``).
+    """
+    for builder, data in builder_dicts.items():
+        bad = [k for k, v in data.items() if not isinstance(v, torch.Tensor)]
+        if bad:
+            raise TypeError(
+                f"write_token({log}/{token}): builder {builder!r} keys {bad} are not torch tensors"
+            )
+        dump_builder(builder_path(cache_dir, log, token, builder), {k: _compact(v) for k, v in data.items()})
+
+
+def write_index(
+    cache_dir: str | os.PathLike,
+    logs: Mapping[str, Mapping[str, Sequence]],
+    frame_interval_s: float = FRAME_INTERVAL_S,
+) -> Path:
+    """Write ``<cache>/index.json`` atomically; returns its path.
+
+    logs: ``{log: {"tokens": [str], "timestamps_us": [int], "scenario": [str] (optional)}}`` with tokens in
+    time order (strictly increasing timestamps, microseconds).
+    """
+    out: dict[str, dict[str, list]] = {}
+    for log, entry in logs.items():
+        tokens = [str(t) for t in entry["tokens"]]
+        stamps = [int(t) for t in entry["timestamps_us"]]
+        if len(tokens) != len(stamps):
+            raise ValueError(
+                f"write_index: log {log!r} has {len(tokens)} tokens but {len(stamps)} timestamps"
+            )
+        if any(b <= a for a, b in zip(stamps, stamps[1:])):
+            raise ValueError(
+                f"write_index: log {log!r} timestamps are not strictly increasing; sort tokens by time"
+            )
+        if len(set(tokens)) != len(tokens):
+            raise ValueError(f"write_index: log {log!r} lists a token twice")
+        rec: dict[str, list] = {"tokens": tokens, "timestamps_us": stamps}
+        if entry.get("scenario") is not None:
+            scenario = [str(s) for s in entry["scenario"]]
+            if len(scenario) != len(tokens):
+                raise ValueError(
+                    f"write_index: log {log!r} has {len(scenario)} scenario tags for {len(tokens)} tokens"
+                )
+            rec["scenario"] = scenario
+        out[str(log)] = rec
+    path = Path(cache_dir) / INDEX_FILE
+    index = {"version": SCHEMA_VERSION, "frame_interval_s": float(frame_interval_s), "logs": out}
+    atomic_write_json(path, index)
+    return path
+
+
+def write_meta(
+    cache_dir: str | os.PathLike,
+    profile: Profile | str,
+    frame_interval_s: float = FRAME_INTERVAL_S,
+    **extra: Any,
+) -> Path:
+    """Write ``<cache>/meta.json`` (profile name, resolutions, pixel sizes, frame interval) atomically."""
+    prof = get_profile(profile) if isinstance(profile, str) else profile
+    meta = {
+        **extra,
+        **prof.to_meta(),
+        "version": SCHEMA_VERSION,
+        "profile": prof.name,
+        "frame_interval_s": float(frame_interval_s),
+    }
+    path = Path(cache_dir) / META_FILE
+    atomic_write_json(path, meta)
+    return path
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def read_builder(path: str | os.PathLike, *, token: str | None = None) -> dict[str, torch.Tensor]:
+    """Read one builder file into a dict of tensors. Raises a :class:`CacheError` naming the file."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise MissingBuilderError(f"builder file {path.name} is missing", path=path, token=token) from None
+    try:
+        payload = gzip.decompress(raw)
+    except (EOFError, OSError, zlib.error) as e:
+        raise CorruptFileError(
+            f"not a complete gzip file ({type(e).__name__}: {e}); expected gzip(pickle(dict of tensors)): "
+            "re-create this token",
+            path=path,
+            token=token,
+        ) from None
+    try:
+        data = restricted_loads(payload, source=str(path))
+    except UnsafePickleError as e:
+        raise UnsafePickleError(e.reason, path=path, token=token) from None
+    except Exception as e:  # a damaged pickle can raise almost anything
+        raise CorruptFileError(
+            f"unreadable pickle ({type(e).__name__}: {e}); expected a pickled dict of tensors",
+            path=path,
+            token=token,
+        ) from None
+    if not isinstance(data, dict) or not all(isinstance(v, torch.Tensor) for v in data.values()):
+        kinds = sorted({type(v).__name__ for v in data.values()}) if isinstance(data, dict) else None
+        raise SchemaMismatchError(
+            f"expected a dict of torch tensors, got {type(data).__name__}"
+            + (f" of {kinds}" if kinds else ""),
+            path=path,
+            token=token,
+        )
+    return data
+
+
+def expected_shapes(profile: Profile, builder: str) -> dict[str, tuple[int, ...]]:
+    """Key -> shape a builder file holds at ``profile``."""
+    if builder == FEATURE_BUILDER:
+        return profile.feature_shapes()
+    if builder == TARGET_BUILDER:
+        return profile.target_shapes()
+    if builder == METRIC_BUILDER:
+        return profile.metric_shapes()
+    raise ValueError(f"unknown builder {builder!r}; expected one of {REQUIRED_BUILDERS + (METRIC_BUILDER,)}")
+
+
+def check_builder(
+    data: Mapping[str, torch.Tensor],
+    builder: str,
+    profile: Profile,
+    *,
+    path: str | os.PathLike | None = None,
+    token: str | None = None,
+    check_finite: bool = True,
+) -> None:
+    """Raise unless ``data`` holds every key of ``builder`` with the profile's shape and an accepted dtype.
+
+    Extra keys are allowed (other agents' builders add their own).
+    """
+    for key, shape in expected_shapes(profile, builder).items():
+        if key not in data:
+            raise SchemaMismatchError(
+                f"{builder} lacks key {key!r}; expected keys {sorted(expected_shapes(profile, builder))}",
+                path=path,
+                token=token,
+            )
+        t = data[key]
+        if tuple(t.shape) != tuple(shape):
+            raise SchemaMismatchError(
+                f"{builder}[{key!r}] has shape {tuple(t.shape)}, expected {tuple(shape)} "
+                f"(profile {profile.name!r}); is the cache at another resolution?",
+                path=path,
+                token=token,
+            )
+        dtype = str(t.dtype).removeprefix("torch.")
+        if dtype not in ACCEPTED_DTYPES[key]:
+            raise SchemaMismatchError(
+                f"{builder}[{key!r}] has dtype {dtype}, expected one of {ACCEPTED_DTYPES[key]}",
+                path=path,
+                token=token,
+            )
+        if check_finite and t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            n_bad = int((~torch.isfinite(t)).sum())
+            raise NonFiniteError(
+                f"{builder}[{key!r}] holds {n_bad} NaN/inf values; expected finite numbers",
+                path=path,
+                token=token,
+            )
+
+
+def load_token(
+    cache_dir: str | os.PathLike,
+    log: str,
+    token: str,
+    builders: Iterable[str] = REQUIRED_BUILDERS,
+    *,
+    profile: Profile | None = None,
+) -> dict[str, torch.Tensor]:
+    """Read a token's builder files and merge them with ``dict.update`` (as NAVSIM's loader does).
+
+    With ``profile`` each builder is checked (:func:`check_builder`). A missing file raises
+    :class:`MissingBuilderError`.
+    """
+    builders = tuple(builders)
+    merged: dict[str, torch.Tensor] = {}
+    for builder in builders:
+        path = builder_path(cache_dir, log, token, builder)
+        if not path.is_file():
+            raise MissingBuilderError(
+                f"token directory lacks {path.name}; every token needs "
+                f"{', '.join(f'{b}.gz' for b in builders)}",
+                path=path,
+                token=token,
+            )
+        data = read_builder(path, token=token)
+        if profile is not None:
+            check_builder(data, builder, profile, path=path, token=token)
+        merged.update(data)
+    return merged

@@ -1,0 +1,198 @@
+"""The on-disk and in-batch data contract (DESIGN.md, Contract 3): one place for names and shapes.
+
+A cache is NAVSIM's training-cache layout plus two files at its root:
+
+    <cache>/index.json                      per log: tokens in time order, timestamps, scenario tags
+    <cache>/meta.json                       the resolution profile and frame interval
+    <cache>/<log>/<token>/transfuser_feature.gz   camera_feature, lidar_feature, status_feature
+    <cache>/<log>/<token>/transfuser_target.gz    trajectory, agent_states, agent_labels, bev_semantic_map
+    <cache>/<log>/<token>/lady_metric.gz          what the PDM scorer needs (optional per token)
+
+Every ``.gz`` is ``gzip(compresslevel=1)`` around a pickled dict of unbatched torch tensors.
+
+``index.json``::
+
+    {"version": 1, "frame_interval_s": 0.5,
+     "logs": {"<log>": {"tokens": [...], "timestamps_us": [...],        # time order, microseconds
+                        "scenario": ["car_following", ...]}}}          # optional, one tag per token
+
+``meta.json``::
+
+    {"version": 1, "profile": "tiny", "frame_interval_s": 0.5, **Profile.to_meta()}
+
+Metric record (``lady_metric.gz``), all in the ego frame of the current token (x forward, y left,
+heading counter-clockwise, rear axle at the origin):
+
+    drivable_area        (Hd, Wd) bool     drivable_area[i, j] covers x = x0 + (i + .5) r, y = y0 + (j + .5) r
+    drivable_origin_res  (3,) float32      [x0, y0, r]
+    centerline           (101, 3) float32  route centerline (x, y, heading) at 1 m arc steps, s = -10 ... +90 m
+                                           from the ego's projection
+    objects              (64, 41, 5) f32   future boxes (x, y, heading, length, width) at t = 0, 0.1, ... 4.0 s
+    objects_valid        (64, 41) bool     slot i exists at step t
+    objects_type         (64,) int64       ObjectType (padding slots hold VEHICLE and are never valid)
+    expert_progress      () float32        progress of the expert along the centerline over 4 s, metres
+    ego_dynamics         (4,) float32      [vx, vy, ax, ay] at t = 0 (as status_feature[4:8])
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from enum import IntEnum
+
+FEATURE_BUILDER = "transfuser_feature"
+TARGET_BUILDER = "transfuser_target"
+METRIC_BUILDER = "lady_metric"
+REQUIRED_BUILDERS = (FEATURE_BUILDER, TARGET_BUILDER)
+INDEX_FILE = "index.json"
+META_FILE = "meta.json"
+SCHEMA_VERSION = 1
+
+FRAME_INTERVAL_S = 0.5  # NAVSIM logs are 2 Hz
+NUM_POSES = 8  # 4 s at 0.5 s
+NUM_AGENTS = 30
+NUM_STATUS = 8  # [cmd_left, cmd_straight, cmd_right, cmd_unknown, vx, vy, ax, ay]
+NUM_BEV_CLASSES = 7
+
+METRIC_HZ = 10
+METRIC_NUM_STATES = 41  # t = 0 ... 4.0 s at 10 Hz
+METRIC_MAX_OBJECTS = 64
+CENTERLINE_POINTS = 101
+CENTERLINE_START_M = -10.0
+CENTERLINE_STEP_M = 1.0
+
+
+class ObjectType(IntEnum):
+    VEHICLE = 0
+    PEDESTRIAN = 1
+    BICYCLE = 2
+    STATIC = 3
+
+
+BEV_CLASSES = ("background", "road", "walkways", "centerline", "static_objects", "vehicles", "pedestrians")
+
+# Driving-command one-hot order of status_feature[0:4].
+COMMANDS = ("left", "straight", "right", "unknown")
+
+SCENARIO_FAMILIES = (
+    "car_following",
+    "merging",
+    "overtaking",
+    "emergency_brake",
+    "give_way",
+    "traffic_light",
+    "lead_braking",
+)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A resolution profile: the sensor, target and metric raster sizes a cache is written at."""
+
+    name: str
+    camera_hw: tuple[int, int]
+    lidar_hw: tuple[int, int]
+    lidar_range_m: float  # the LiDAR histogram covers x, y in [-range, range)
+    bev_hw: tuple[int, int]  # rows = forward x in [0, range), cols = lateral y in [-range, range)
+    bev_pixel_size_m: float
+    drivable_hw: tuple[int, int]
+    drivable_origin_m: tuple[float, float]  # (x0, y0) of drivable_area[0, 0]'s corner
+    drivable_resolution_m: float
+
+    @property
+    def lidar_pixels_per_meter(self) -> float:
+        return self.lidar_hw[0] / (2 * self.lidar_range_m)
+
+    def to_meta(self) -> dict:
+        meta = asdict(self)
+        meta["lidar_pixels_per_meter"] = self.lidar_pixels_per_meter
+        return meta
+
+    def feature_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {
+            "camera_feature": (3, *self.camera_hw),
+            "lidar_feature": (1, *self.lidar_hw),
+            "status_feature": (NUM_STATUS,),
+        }
+
+    def target_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {
+            "trajectory": (NUM_POSES, 3),
+            "agent_states": (NUM_AGENTS, 5),
+            "agent_labels": (NUM_AGENTS,),
+            "bev_semantic_map": self.bev_hw,
+        }
+
+    def metric_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {
+            "drivable_area": self.drivable_hw,
+            "drivable_origin_res": (3,),
+            "centerline": (CENTERLINE_POINTS, 3),
+            "objects": (METRIC_MAX_OBJECTS, METRIC_NUM_STATES, 5),
+            "objects_valid": (METRIC_MAX_OBJECTS, METRIC_NUM_STATES),
+            "objects_type": (METRIC_MAX_OBJECTS,),
+            "expert_progress": (),
+            "ego_dynamics": (4,),
+        }
+
+
+PROFILES: dict[str, Profile] = {
+    # Exact NAVSIM / Transfuser shapes (reference/navsim.md §2-3).
+    "navsim": Profile(
+        name="navsim",
+        camera_hw=(256, 1024),
+        lidar_hw=(256, 256),
+        lidar_range_m=32.0,
+        bev_hw=(128, 256),
+        bev_pixel_size_m=0.25,
+        drivable_hw=(192, 192),
+        drivable_origin_m=(-16.0, -48.0),
+        drivable_resolution_m=0.5,
+    ),
+    # Same fields and geometry at CPU-friendly sizes.
+    "tiny": Profile(
+        name="tiny",
+        camera_hw=(64, 256),
+        lidar_hw=(64, 64),
+        lidar_range_m=32.0,
+        bev_hw=(32, 64),
+        bev_pixel_size_m=1.0,
+        drivable_hw=(192, 192),
+        drivable_origin_m=(-16.0, -48.0),
+        drivable_resolution_m=0.5,
+    ),
+}
+
+# dtypes as NAVSIM writes them (trajectory is float64 there; bev_semantic_map float32 holding ids).
+FEATURE_DTYPES = {"camera_feature": "float32", "lidar_feature": "float32", "status_feature": "float32"}
+TARGET_DTYPES = {
+    "trajectory": "float64",
+    "agent_states": "float32",
+    "agent_labels": "bool",
+    "bev_semantic_map": "float32",
+}
+METRIC_DTYPES = {
+    "drivable_area": "bool",
+    "drivable_origin_res": "float32",
+    "centerline": "float32",
+    "objects": "float32",
+    "objects_valid": "bool",
+    "objects_type": "int64",
+    "expert_progress": "float32",
+    "ego_dynamics": "float32",
+}
+
+
+def get_profile(name: str) -> Profile:
+    """The named resolution profile; raises with the valid names."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown resolution profile {name!r}; expected one of {sorted(PROFILES)}") from None
+
+# dtypes a reader accepts per key: the NAVSIM dtype first, then equivalent encodings other writers use
+# (a float32 trajectory; a BEV map stored as integer ids).
+ACCEPTED_DTYPES: dict[str, tuple[str, ...]] = {
+    **{k: (v,) for k, v in {**FEATURE_DTYPES, **TARGET_DTYPES, **METRIC_DTYPES}.items()},
+    "trajectory": ("float64", "float32"),
+    "bev_semantic_map": ("float32", "int64", "int32", "uint8"),
+}
