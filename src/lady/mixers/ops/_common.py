@@ -1,0 +1,37 @@
+"""Argument checks shared by the op families."""
+
+from __future__ import annotations
+
+import torch
+
+
+def check_qkv(
+    op: str,
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    initial_state: torch.Tensor | None,
+    **same_as_q: torch.Tensor,
+) -> None:
+    """Check FLA layouts: q, k and ``same_as_q`` [B, T, H, K], v [B, T, H, V], state [B, H, K, V]."""
+    if q.dim() != 4:
+        raise ValueError(f"{op}: q must be [B, T, H, K] (4-D); got shape {tuple(q.shape)}.")
+    B, T, H, K = q.shape
+    for name, t in {"k": k, **same_as_q}.items():
+        if tuple(t.shape) != (B, T, H, K):
+            raise ValueError(f"{op}: {name} must have q's shape {(B, T, H, K)}; got {tuple(t.shape)}.")
+    if v.dim() != 4 or tuple(v.shape[:3]) != (B, T, H):
+        raise ValueError(f"{op}: v must be [B, T, H, V] = [{B}, {T}, {H}, V]; got {tuple(v.shape)}.")
+    if initial_state is not None and tuple(initial_state.shape) != (B, H, K, v.shape[-1]):
+        raise ValueError(
+            f"{op}: initial_state must be [B, H, K, V] = {(B, H, K, v.shape[-1])}; "
+            f"got {tuple(initial_state.shape)}."
+        )
+
+
+def zero_state(q: torch.Tensor, v: torch.Tensor, initial_state: torch.Tensor | None) -> torch.Tensor:
+    """The float32 [B, H, K, V] state to start from."""
+    if initial_state is not None:
+        return initial_state.float()
+    B, _, H, K = q.shape
+    return q.new_zeros(B, H, K, v.shape[-1], dtype=torch.float32)

@@ -1,0 +1,110 @@
+"""Delta rule (DeltaNet): S_t = S_{t-1} + β_t k_t (v_t − S_{t-1}ᵀ k_t)ᵀ, o_t = S_tᵀ q_t·scale.
+
+FLA conventions: q, k [B, T, H, K] (L2-normalised by the caller), v [B, T, H, V], beta [B, T, H],
+states [B, H, K, V] float32, scale defaulting to K^-1/2. The chunked form uses the UT/WY transform.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ._chunking import causal_mask, from_chunks, pad_time, to_chunks
+from ._common import check_qkv, zero_state
+from ._dispatch import fla_op
+
+CHUNK = 64
+
+
+def _check_beta(op: str, q: torch.Tensor, beta: torch.Tensor) -> None:
+    if tuple(beta.shape) != tuple(q.shape[:3]):
+        raise ValueError(f"{op}: beta must be [B, T, H] = {tuple(q.shape[:3])}; got {tuple(beta.shape)}.")
+
+
+def delta_rule_step(
+    state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, beta: torch.Tensor, scale: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One token. q, k (B, H, K), v (B, H, V), beta (B, H), state (B, H, K, V) fp32 -> (o, state)."""
+    k = k.float()
+    pred = (k.unsqueeze(-2) @ state).squeeze(-2)  # Sᵀk, (B, H, V)
+    u = beta.float().unsqueeze(-1) * (v.float() - pred)  # (B, H, V)
+    state = state + k.unsqueeze(-1) * u.unsqueeze(-2)
+    o = (q.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    return o.squeeze(-2), state
+
+
+def fused_recurrent_delta_rule(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    beta: torch.Tensor,
+    scale: float | None = None,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Token-by-token loop of :func:`delta_rule_step`. Same layouts as :func:`chunk_delta_rule`."""
+    check_qkv("fused_recurrent_delta_rule", q, k, v, initial_state)
+    _check_beta("fused_recurrent_delta_rule", q, beta)
+    scale = q.shape[-1] ** -0.5 if scale is None else scale
+    S = zero_state(q, v, initial_state)
+    outs = []
+    for t in range(q.shape[1]):
+        o, S = delta_rule_step(S, q[:, t], k[:, t], v[:, t], beta[:, t], scale)
+        outs.append(o)
+    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
+    return o.to(q.dtype), (S if output_final_state else None)
+
+
+def chunk_delta_rule(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    beta: torch.Tensor,
+    scale: float | None = None,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Chunked delta rule (UT/WY form).
+
+    Args:
+        q, k: [B, T, H, K]; v: [B, T, H, V]; beta: [B, T, H]. initial_state: [B, H, K, V].
+    Returns:
+        o [B, T, H, V] (q's dtype) and the final state [B, H, K, V] float32 (or None).
+    """
+    check_qkv("chunk_delta_rule", q, k, v, initial_state)
+    _check_beta("chunk_delta_rule", q, beta)
+    scale = q.shape[-1] ** -0.5 if scale is None else scale
+    fla = fla_op("fla.ops.delta_rule", "chunk_delta_rule", q, k, v, beta)
+    if fla is not None:
+        # FLA asserts bfloat16/float16 inputs for this kernel.
+        lo = (t.to(torch.bfloat16) for t in (q, k, v, beta))
+        h0 = None if initial_state is None else initial_state.float()
+        o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
+        return o.to(q.dtype), ht
+    o, S = _chunk_delta_rule_torch(q, k, v, beta, scale, zero_state(q, v, initial_state))
+    return o.to(q.dtype), (S if output_final_state else None)
+
+
+def _chunk_delta_rule_torch(q, k, v, beta, scale, S, chunk=CHUNK):
+    T = q.shape[1]
+    q, k, v = (to_chunks(pad_time(t, chunk), chunk) for t in (q, k, v))  # (B, H, N, C, ·)
+    beta = to_chunks(pad_time(beta, chunk), chunk).unsqueeze(-1)  # (B, H, N, C, 1)
+    q = q * scale
+    C, K = q.shape[-2], q.shape[-1]
+    kb = k * beta  # (B, H, N, C, K)
+    # (I + strict_tril(diag(β) K Kᵀ)) [W | U] = [βK | βV]: unit lower-triangular, solved in fp32.
+    lower = (kb @ k.transpose(-1, -2)).masked_fill(~causal_mask(C, True, q.device), 0.0)
+    eye = torch.eye(C, dtype=q.dtype, device=q.device)
+    WU = torch.linalg.solve_triangular(
+        lower + eye, torch.cat([kb, v * beta], dim=-1), upper=False, unitriangular=True
+    )
+    W, U = WU[..., :K], WU[..., K:]  # (B, H, N, C, K), (B, H, N, C, V)
+    S_in, V_new = [], []
+    for n in range(q.shape[2]):
+        S_in.append(S)
+        vn = U[:, :, n] - W[:, :, n] @ S  # row t = β_t (v_t − S_{t−1}ᵀ k_t), (B, H, C, V)
+        V_new.append(vn)
+        S = S + k[:, :, n].transpose(-1, -2) @ vn
+    S_in, V_new = torch.stack(S_in, dim=2), torch.stack(V_new, dim=2)
+    A = (q @ k.transpose(-1, -2)).masked_fill(~causal_mask(C, False, q.device), 0.0)  # (B, H, N, C, C)
+    o = q @ S_in + A @ V_new  # (B, H, N, C, V)
+    return from_chunks(o, T), S

@@ -1,0 +1,91 @@
+"""Gated linear attention (per-channel decay): S_t = diag(e^{g_t}) S_{t-1} + k_t v_tᵀ, o_t = S_tᵀ q_t·scale.
+
+FLA conventions: q, k, g [B, T, H, K], v [B, T, H, V], g a natural-log decay (<= 0), states
+[B, H, K, V] float32, scale defaulting to K^-1/2.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
+from ._common import check_qkv, zero_state
+from ._dispatch import fla_op
+
+CHUNK = 64
+
+
+def gla_step(
+    state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One token. q, k, g (B, H, K), v (B, H, V), state (B, H, K, V) fp32 -> (o (B, H, V) fp32, state)."""
+    state = state * g.float().exp().unsqueeze(-1) + k.float().unsqueeze(-1) * v.float().unsqueeze(-2)
+    o = (q.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    return o.squeeze(-2), state
+
+
+def fused_recurrent_gla(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    gk: torch.Tensor,
+    scale: float | None = None,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Token-by-token loop of :func:`gla_step` (the definition). Same layouts as :func:`chunk_gla`."""
+    check_qkv("fused_recurrent_gla", q, k, v, initial_state, g=gk)
+    scale = q.shape[-1] ** -0.5 if scale is None else scale
+    S = zero_state(q, v, initial_state)
+    outs = []
+    for t in range(q.shape[1]):
+        o, S = gla_step(S, q[:, t], k[:, t], v[:, t], gk[:, t], scale)
+        outs.append(o)
+    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
+    return o.to(q.dtype), (S if output_final_state else None)
+
+
+def chunk_gla(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    g: torch.Tensor,
+    scale: float | None = None,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Chunked GLA.
+
+    Args:
+        q, k: [B, T, H, K]; v: [B, T, H, V]; g: log decay [B, T, H, K].
+        scale: query scale, default K^-1/2. initial_state: [B, H, K, V].
+    Returns:
+        o [B, T, H, V] (q's dtype) and the final state [B, H, K, V] float32 (or None).
+    """
+    check_qkv("chunk_gla", q, k, v, initial_state, g=g)
+    scale = q.shape[-1] ** -0.5 if scale is None else scale
+    fla = fla_op("fla.ops.gla", "chunk_gla", q, k, v, g)
+    if fla is not None:
+        h0 = None if initial_state is None else initial_state.float()
+        o, ht = fla(q, k, v, g, scale=scale, initial_state=h0, output_final_state=output_final_state)
+        return o.to(q.dtype), ht
+    o, S = _chunk_gla_torch(q, k, v, g, scale, zero_state(q, v, initial_state))
+    return o.to(q.dtype), (S if output_final_state else None)
+
+
+def _chunk_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
+    T = q.shape[1]
+    q, k, v, g = (to_chunks(pad_time(t, chunk), chunk) for t in (q, k, v, g))  # (B, H, N, C, ·)
+    q = q * scale
+    G = g.cumsum(-2)  # chunk-local inclusive cumsum, (B, H, N, C, K)
+    A = gated_scores(q, G, k, G, strict=False)  # (B, H, N, C, C)
+    G_end = G[..., -1:, :]  # (B, H, N, 1, K)
+    kv = (k * torch.exp(G_end - G)).transpose(-1, -2) @ v  # (B, H, N, K, V)
+    decay = torch.exp(G_end).transpose(-1, -2)  # (B, H, N, K, 1)
+    S_in = []  # state entering each chunk
+    for n in range(q.shape[2]):
+        S_in.append(S)
+        S = decay[:, :, n] * S + kv[:, :, n]
+    S_in = torch.stack(S_in, dim=2)  # (B, H, N, K, V)
+    o = (q * torch.exp(G)) @ S_in + A @ v  # (B, H, N, C, V)
+    return from_chunks(o, T), S

@@ -1,0 +1,128 @@
+"""RWKV-7 WKV as a generalized (diagonal-plus-low-rank) delta rule, FLA orientation.
+
+S_t = (diag(e^{w_t}) + b_t a_tᵀ) S_{t-1} + k_t v_tᵀ,  o_t = S_tᵀ r_t·scale.
+For RWKV-7: w = log decay (in (−0.6065, 0)), k = k̃ (the replacement key), a = −κ̂, b = κ̂⊙a_icl, scale 1.
+Layouts: r, w, k, a, b [B, T, H, K], v [B, T, H, V], states [B, H, K, V] float32 (the transpose of
+the official V×K state).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
+from ._common import check_qkv, zero_state
+from ._dispatch import fla_op
+
+CHUNK = 32  # the factorized intra-chunk form stays exact to ~1e-6 here for any RWKV-7 decay
+
+
+def rwkv7_step(
+    state: torch.Tensor,
+    r: torch.Tensor,
+    w: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    a: torch.Tensor,
+    b: torch.Tensor,
+    scale: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One token. r, w, k, a, b (B, H, K), v (B, H, V), state (B, H, K, V) fp32 -> (o (B, H, V), state).
+
+    The rank-1 term reads the pre-decay state, as the official kernel does.
+    """
+    sa = (a.float().unsqueeze(-2) @ state).squeeze(-2)  # aᵀS, (B, H, V)
+    state = (
+        state * w.float().exp().unsqueeze(-1)
+        + b.float().unsqueeze(-1) * sa.unsqueeze(-2)
+        + k.float().unsqueeze(-1) * v.float().unsqueeze(-2)
+    )
+    o = (r.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    return o.squeeze(-2), state
+
+
+def fused_recurrent_rwkv7(
+    r: torch.Tensor,
+    w: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    a: torch.Tensor,
+    b: torch.Tensor,
+    scale: float = 1.0,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Token-by-token loop of :func:`rwkv7_step` (the definition). Same layouts as :func:`chunk_rwkv7`."""
+    check_qkv("fused_recurrent_rwkv7", r, k, v, initial_state, w=w, a=a, b=b)
+    S = zero_state(r, v, initial_state)
+    outs = []
+    for t in range(r.shape[1]):
+        o, S = rwkv7_step(S, r[:, t], w[:, t], k[:, t], v[:, t], a[:, t], b[:, t], scale)
+        outs.append(o)
+    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
+    return o.to(r.dtype), (S if output_final_state else None)
+
+
+def chunk_rwkv7(
+    r: torch.Tensor,
+    w: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    a: torch.Tensor,
+    b: torch.Tensor,
+    scale: float = 1.0,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Chunked RWKV-7 / DPLR delta rule.
+
+    Args:
+        r: receptance [B, T, H, K]; w: log decay [B, T, H, K]; k: key [B, T, H, K]; v: [B, T, H, V];
+        a: read vector [B, T, H, K]; b: write vector [B, T, H, K]; scale: 1 for RWKV-7.
+        initial_state: [B, H, K, V].
+    Returns:
+        o [B, T, H, V] (r's dtype) and the final state [B, H, K, V] float32 (or None).
+    """
+    check_qkv("chunk_rwkv7", r, k, v, initial_state, w=w, a=a, b=b)
+    fla = fla_op("fla.ops.rwkv7", "chunk_rwkv7", r, w, k, v, a, b)
+    if fla is not None:
+        # FLA warns that float32 is unsupported on some GPUs; its kernels are tuned for bf16.
+        lo = (t.to(torch.bfloat16) for t in (r, w, k, v, a, b))
+        h0 = None if initial_state is None else initial_state.float()
+        o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
+        return o.to(r.dtype), ht
+    o, S = _chunk_rwkv7_torch(r, w, k, v, a, b, scale, zero_state(r, v, initial_state))
+    return o.to(r.dtype), (S if output_final_state else None)
+
+
+def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
+    T = q.shape[1]
+    q, w, k, v, a, b = (to_chunks(pad_time(t, chunk), chunk) for t in (q, w, k, v, a, b))  # (B,H,N,C,·)
+    q = q * scale
+    C, K = q.shape[-2], q.shape[-1]
+    G = w.cumsum(-2)  # inclusive chunk-local log decay, (B, H, N, C, K)
+    G_ex = G - w  # exclusive: what the rank-1 read at step i sees
+    A_qk = gated_scores(q, G, k, G, strict=False)  # (B, H, N, C, C)
+    A_qb = gated_scores(q, G, b, G, strict=False)
+    A_ak = gated_scores(a, G_ex, k, G, strict=True)
+    A_ab = gated_scores(a, G_ex, b, G, strict=True)
+    # Readouts u_i = a_iᵀ S_{i-1} solve (I − A_ab) u = (a⊙e^{Γ⁻}) S0 + A_ak V: u = W S0 + U.
+    eye = torch.eye(C, dtype=q.dtype, device=q.device)
+    WU = torch.linalg.solve_triangular(
+        eye - A_ab, torch.cat([a * torch.exp(G_ex), A_ak @ v], dim=-1), upper=False, unitriangular=True
+    )
+    W, U = WU[..., :K], WU[..., K:]  # (B, H, N, C, K), (B, H, N, C, V)
+    G_end = G[..., -1:, :]  # (B, H, N, 1, K)
+    to_end = torch.exp(G_end - G)  # (B, H, N, C, K), <= 1
+    kv = (k * to_end).transpose(-1, -2) @ v  # (B, H, N, K, V)
+    b_end = (b * to_end).transpose(-1, -2)  # (B, H, N, K, C)
+    decay = torch.exp(G_end).transpose(-1, -2)  # (B, H, N, K, 1)
+    S_in, reads = [], []
+    for n in range(q.shape[2]):
+        S_in.append(S)
+        u = U[:, :, n] + W[:, :, n] @ S  # (B, H, C, V)
+        reads.append(u)
+        S = decay[:, :, n] * S + kv[:, :, n] + b_end[:, :, n] @ u
+    S_in, reads = torch.stack(S_in, dim=2), torch.stack(reads, dim=2)
+    o = (q * torch.exp(G)) @ S_in + A_qk @ v + A_qb @ reads  # (B, H, N, C, V)
+    return from_chunks(o, T), S

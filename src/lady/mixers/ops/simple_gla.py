@@ -1,0 +1,111 @@
+"""Scalar-decay linear attention (Mamba-2 SSD): S_t = e^{g_t} S_{t-1} + k_t v_tᵀ, o_t = S_tᵀ q_t·scale.
+
+FLA conventions: q, k [B, T, H, K], v [B, T, H, V], g a natural-log decay [B, T, H] (<= 0), states
+[B, H, K, V] float32, scale defaulting to K^-1/2 (Mamba-2 uses scale=1).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ._chunking import causal_mask, from_chunks, pad_time, to_chunks
+from ._common import check_qkv, zero_state
+from ._dispatch import fla_op
+
+CHUNK = 64
+
+
+def _check_g(op: str, q: torch.Tensor, g: torch.Tensor) -> None:
+    if tuple(g.shape) != tuple(q.shape[:3]):
+        raise ValueError(f"{op}: g must be [B, T, H] = {tuple(q.shape[:3])}; got {tuple(g.shape)}.")
+
+
+def simple_gla_step(
+    state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One token. q, k (B, H, K), v (B, H, V), g (B, H), state (B, H, K, V) fp32 -> (o (B, H, V), state)."""
+    state = state * g.float().exp()[..., None, None] + k.float().unsqueeze(-1) * v.float().unsqueeze(-2)
+    o = (q.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    return o.squeeze(-2), state
+
+
+def fused_recurrent_simple_gla(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    g: torch.Tensor,
+    scale: float | None = None,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Token-by-token loop of :func:`simple_gla_step`. Same layouts as :func:`chunk_simple_gla`."""
+    check_qkv("fused_recurrent_simple_gla", q, k, v, initial_state)
+    _check_g("fused_recurrent_simple_gla", q, g)
+    scale = q.shape[-1] ** -0.5 if scale is None else scale
+    S = zero_state(q, v, initial_state)
+    outs = []
+    for t in range(q.shape[1]):
+        o, S = simple_gla_step(S, q[:, t], k[:, t], v[:, t], g[:, t], scale)
+        outs.append(o)
+    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
+    return o.to(q.dtype), (S if output_final_state else None)
+
+
+def chunk_simple_gla(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    g: torch.Tensor,
+    scale: float | None = None,
+    initial_state: torch.Tensor | None = None,
+    output_final_state: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Chunked scalar-decay linear attention.
+
+    Args:
+        q, k: [B, T, H, K]; v: [B, T, H, V]; g: log decay [B, T, H].
+        scale: query scale, default K^-1/2. initial_state: [B, H, K, V].
+    Returns:
+        o [B, T, H, V] (q's dtype) and the final state [B, H, K, V] float32 (or None).
+    """
+    check_qkv("chunk_simple_gla", q, k, v, initial_state)
+    _check_g("chunk_simple_gla", q, g)
+    scale = q.shape[-1] ** -0.5 if scale is None else scale
+    fla = fla_op("fla.ops.simple_gla", "chunk_simple_gla", q, k, v, g)
+    if fla is not None:
+        h0 = None if initial_state is None else initial_state.float()
+        o, ht = fla(q, k, v, g=g, scale=scale, initial_state=h0, output_final_state=output_final_state)
+        return o.to(q.dtype), ht
+    o, S = _chunk_simple_gla_torch(q, k, v, g, scale, zero_state(q, v, initial_state))
+    return o.to(q.dtype), (S if output_final_state else None)
+
+
+def segsum(g: torch.Tensor) -> torch.Tensor:
+    """(..., C) log decays -> (..., C, C) with [i, j] = Σ_{j<s<=i} g_s on j <= i and -inf above.
+
+    Summed directly over (j, i] rather than as Γ_i − Γ_j, which cancels badly when Γ is large.
+    """
+    C = g.shape[-1]
+    x = g.unsqueeze(-1).expand(*g.shape, C)  # (..., s, j) = g_s
+    x = x.masked_fill(~causal_mask(C, True, g.device), 0.0)  # keep s > j
+    x = x.cumsum(dim=-2)  # (..., i, j) = Σ_{j<s<=i} g_s
+    return x.masked_fill(~causal_mask(C, False, g.device), float("-inf"))
+
+
+def _chunk_simple_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
+    T = q.shape[1]
+    q, k, v = (to_chunks(pad_time(t, chunk), chunk) for t in (q, k, v))  # (B, H, N, C, ·)
+    g = to_chunks(pad_time(g, chunk), chunk)  # (B, H, N, C)
+    q = q * scale
+    G = g.cumsum(-1)  # chunk-local, (B, H, N, C)
+    L = torch.exp(segsum(g))  # (B, H, N, C, C)
+    G_end = G[..., -1:]  # (B, H, N, 1)
+    kv = (k * torch.exp(G_end - G).unsqueeze(-1)).transpose(-1, -2) @ v  # (B, H, N, K, V)
+    decay = torch.exp(G_end).unsqueeze(-1)  # (B, H, N, 1, 1)
+    S_in = []
+    for n in range(q.shape[2]):
+        S_in.append(S)
+        S = decay[:, :, n] * S + kv[:, :, n]
+    S_in = torch.stack(S_in, dim=2)  # (B, H, N, K, V)
+    o = (q * torch.exp(G).unsqueeze(-1)) @ S_in + ((q @ k.transpose(-1, -2)) * L) @ v  # (B, H, N, C, V)
+    return from_chunks(o, T), S
