@@ -1,0 +1,148 @@
+"""Benchmark cases: one planner, one inference mode, one history length -> one CSV row.
+
+A planner here is anything with the model contract (DESIGN Contract 1/4):
+``outputs, state = model(batch, state=None)`` where ``batch`` holds ``camera`` (B,T,3,H,W), ``lidar``
+(B,T,1,H,W), ``status`` (B,T,8) and ``valid`` (B,T). Three modes time what a deployed planner does
+for *one new frame* when it has seen ``N`` frames:
+
+* ``streaming`` / ``kv_cache`` -- one single-frame call with a carried state that has already absorbed
+  ``N - 1`` frames (for a linear-attention backbone the state has a fixed size; for the transformer
+  it is a key/value cache that grows with ``N``). The two names differ only in what they document.
+* ``recompute`` -- one parallel call over the whole ``N``-frame window from the empty state, as a
+  multi-frame planner without a cache does every frame.
+
+``state_mb`` is what the planner must keep between two frames: the carried state in the first two
+modes, the buffer of the last ``N - 1`` input frames in ``recompute``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from lady.bench.timing import MB, measure_latency, peak_memory_bytes, tensor_bytes
+
+MODES = ("streaming", "kv_cache", "recompute")
+CSV_COLUMNS = ("model", "mode", "frames", "latency_ms_median", "latency_ms_p90", "peak_mem_mb", "state_mb")
+
+BatchFactory = Callable[[int], dict[str, torch.Tensor]]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One benchmarked configuration: a named planner in one mode."""
+
+    model: str
+    mode: str
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(
+                f"benchmark mode {self.mode!r} of model {self.model!r} is unknown; expected one of {MODES}"
+            )
+
+
+def _to(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def slice_frames(batch: Mapping[str, torch.Tensor], start: int, stop: int) -> dict[str, torch.Tensor]:
+    """Frames ``start:stop`` of every (B, T, ...) entry."""
+    return {k: v[:, start:stop] for k, v in batch.items()}
+
+
+@torch.inference_mode()
+def absorb(model: torch.nn.Module, batch: Mapping[str, torch.Tensor], chunk: int, state: Any = None) -> Any:
+    """The state after feeding all frames of ``batch`` in chunks of ``chunk`` frames (Contract 1)."""
+    n = next(iter(batch.values())).shape[1]
+    for s in range(0, n, max(chunk, 1)):
+        _, state = model(slice_frames(batch, s, min(n, s + chunk)), state=state)
+    return state
+
+
+@torch.inference_mode()
+def measure_case(
+    model: torch.nn.Module,
+    case: Case,
+    frames: int,
+    make_batch: BatchFactory,
+    *,
+    device: torch.device,
+    warmup: int,
+    repeats: int,
+    absorb_chunk: int = 10,
+) -> dict[str, Any]:
+    """Time and measure one new frame of ``case`` with ``frames`` frames of history (current included)."""
+    if frames < 1:
+        raise ValueError(f"history length {frames} must be >= 1")
+    if case.mode == "recompute":
+        inputs = _to(make_batch(frames), device)  # (1, N, ...) each
+        state_in = None
+        # The frame buffer a recomputing planner keeps between frames: the last N - 1 inputs.
+        kept_bytes = sum(v[:, 1:].numel() * v.element_size() for v in inputs.values())
+
+        def call() -> Any:
+            return model(inputs, state=None)
+    else:
+        # History and the new frame are separate tensors so that only the state keeps the history alive.
+        # A deployed planner starts every log from its warm initial state (Contract 1), if it has one.
+        state_in = model.init_state(1) if hasattr(model, "init_state") else None
+        if frames > 1:
+            state_in = absorb(model, _to(make_batch(frames - 1), device), absorb_chunk, state=state_in)
+        inputs = _to(make_batch(1), device)  # (1, 1, ...) each
+
+        def call() -> Any:
+            return model(inputs, state=state_in)
+
+        # With no history yet, what is kept after this frame is the state it produces.
+        kept_bytes = tensor_bytes(state_in if state_in is not None else call()[1])
+    latency = measure_latency(call, device=device, warmup=warmup, repeats=repeats)
+    peak = peak_memory_bytes(call, alive=(model, inputs, state_in), device=device)
+    return {
+        "model": case.model,
+        "mode": case.mode,
+        "frames": frames,
+        "latency_ms_median": latency.median_ms,
+        "latency_ms_p90": latency.p90_ms,
+        "peak_mem_mb": peak / MB,
+        "state_mb": kept_bytes / MB,
+    }
+
+
+def run_cases(
+    models: Mapping[str, torch.nn.Module],
+    cases: list[Case],
+    frames: list[int],
+    batch_factories: Mapping[str, BatchFactory],
+    *,
+    device: torch.device,
+    warmup: int,
+    repeats: int,
+    absorb_chunk: int = 10,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Every case at every history length, in one process; rows ordered by case, then frames."""
+    for case in cases:
+        if case.model not in models:
+            raise KeyError(f"benchmark case {case} names model {case.model!r}, not among {sorted(models)}")
+    jobs = [(c, n) for c in cases for n in frames]
+    rows = []
+    for case, n in tqdm(jobs, desc="benchmark", disable=not progress):
+        model = models[case.model]
+        rows.append(
+            measure_case(
+                model,
+                case,
+                n,
+                batch_factories[case.model],
+                device=device,
+                warmup=warmup,
+                repeats=repeats,
+                absorb_chunk=absorb_chunk,
+            )
+        )
+    return rows
