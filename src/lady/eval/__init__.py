@@ -1,1 +1,1 @@
-"""Open-loop evaluation (``python -m lady.evaluate``): history-length ablation, Best-of-N, per-scenario scores."""
+"""Open-loop evaluation (``python -m lady.evaluate``): history lengths, Best-of-N, per-scenario scores."""
