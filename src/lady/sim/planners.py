@@ -1,0 +1,52 @@
+"""Closed-loop planners that need no checkpoint: the privileged expert and the simple baselines.
+
+LADY itself is adapted in :mod:`lady.sim.lady_planner`. Every planner implements
+:class:`~lady.sim.interface.Planner`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from lady.data.schema import FRAME_INTERVAL_S, NUM_POSES
+from lady.sim.interface import SimWorld
+
+
+class ExpertPlanner:
+    """The world's privileged expert: the upper bound of the closed-loop table."""
+
+    name = "expert"
+
+    def reset(self) -> None:
+        pass
+
+    def plan(self, frame: dict[str, torch.Tensor], world: SimWorld) -> np.ndarray:
+        return np.asarray(world.expert_plan(), dtype=np.float64)
+
+
+class ConstantVelocityPlanner:
+    """Keep the current velocity vector for 4 s (the status feature's vx, vy), heading unchanged."""
+
+    name = "constant_velocity"
+
+    def reset(self) -> None:
+        pass
+
+    def plan(self, frame: dict[str, torch.Tensor], world: SimWorld) -> np.ndarray:
+        status = frame["status_feature"].detach().double().cpu()
+        vx, vy = float(status[4]), float(status[5])
+        t = FRAME_INTERVAL_S * np.arange(1, NUM_POSES + 1)  # (8,)
+        return np.stack([vx * t, vy * t, np.zeros_like(t)], axis=-1)
+
+
+class StandStillPlanner:
+    """Never moves: the lower bound of route completion."""
+
+    name = "stand_still"
+
+    def reset(self) -> None:
+        pass
+
+    def plan(self, frame: dict[str, torch.Tensor], world: SimWorld) -> np.ndarray:
+        return np.zeros((NUM_POSES, 3))
