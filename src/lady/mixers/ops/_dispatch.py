@@ -23,7 +23,7 @@ def kernel_mode() -> str:
     return mode
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fla_op(module: str, name: str):
     try:
         return getattr(importlib.import_module(module), name)

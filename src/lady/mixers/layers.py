@@ -1,0 +1,88 @@
+"""Small building blocks shared by the mixers: token shift, causal short conv, norms, SwiGLU."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """x (B, L, D), prev (B, D) or None (zeros) -> (x_{t-1} (B, L, D), new cache x_{L-1} (B, D))."""
+    if prev is None:
+        prev = x.new_zeros(x.shape[0], x.shape[2])
+    shifted = torch.cat([prev.unsqueeze(1).to(x.dtype), x[:, :-1]], dim=1)
+    return shifted, x[:, -1]
+
+
+class ShortConv(nn.Module):
+    """Depthwise causal conv over time (kernel W) with a cache of the last W − 1 pre-conv inputs.
+
+    forward(x (B, L, D), cache (B, W-1, D) or None) -> (y (B, L, D), new cache (B, W-1, D)).
+    """
+
+    def __init__(self, dim: int, kernel: int = 4, bias: bool = False, activation: bool = True):
+        super().__init__()
+        self.dim, self.kernel, self.activation = dim, kernel, activation
+        self.conv = nn.Conv1d(dim, dim, kernel, groups=dim, bias=bias)
+
+    def forward(self, x: torch.Tensor, cache: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        B, L, D = x.shape
+        if cache is None:
+            cache = x.new_zeros(B, self.kernel - 1, D)
+        xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
+        y = self.conv(xin.transpose(1, 2)).transpose(1, 2)  # (B, L, D)
+        return (F.silu(y) if self.activation else y), xin[:, xin.shape[1] - (self.kernel - 1) :]
+
+
+class GatedRMSNorm(nn.Module):
+    """RMS-normalise x over groups of ``group`` channels, scale by a weight, gate by SiLU(z).
+
+    ``norm_before_gate=True`` (FLA FusedRMSNormGated, GLA/DeltaNet): norm(x)·w·silu(z).
+    ``norm_before_gate=False`` (Mamba-2): norm(x·silu(z))·w.
+    """
+
+    def __init__(self, dim: int, group: int | None = None, eps: float = 1e-5, norm_before_gate: bool = True):
+        super().__init__()
+        self.group = group or dim
+        self.eps, self.norm_before_gate = eps, norm_before_gate
+        self.weight = nn.Parameter(torch.ones(dim))
+
+    def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        if not self.norm_before_gate:
+            x = x * F.silu(z)
+        shape = x.shape
+        xg = x.reshape(*shape[:-1], shape[-1] // self.group, self.group)
+        xg = xg * torch.rsqrt(xg.pow(2).mean(-1, keepdim=True) + self.eps)
+        y = xg.reshape(shape) * self.weight
+        return y * F.silu(z) if self.norm_before_gate else y
+
+
+class SwiGLU(nn.Module):
+    """FLA/Llama gated MLP: down(silu(gate(x)) * up(x)), hidden = 256·ceil(8·D/3/256)."""
+
+    def __init__(self, d_model: int, hidden: int | None = None):
+        super().__init__()
+        hidden = hidden or 256 * math.ceil(d_model * 8 / 3 / 256)
+        self.gate = nn.Linear(d_model, hidden, bias=False)
+        self.up = nn.Linear(d_model, hidden, bias=False)
+        self.down = nn.Linear(hidden, d_model, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.down(F.silu(self.gate(x)) * self.up(x))
+
+
+def init_normal_(module: nn.Module, std: float = 0.02) -> None:
+    """FLA's default init: every Linear N(0, std) with zero bias."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.normal_(m.weight, std=std)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
+def split_heads(x: torch.Tensor, n_heads: int) -> torch.Tensor:
+    """(B, L, H·K) -> (B, L, H, K)."""
+    return x.unflatten(-1, (n_heads, -1))

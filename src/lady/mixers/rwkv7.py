@@ -1,0 +1,164 @@
+"""RWKV-7 "Goose" block (x070): time mix + squared-ReLU channel mix, official initialisation.
+
+Follows RWKV-LM ``RWKV_Tmix_x070`` / ``RWKV_CMix_x070`` and FLA ``RWKV7Attention``; the WKV core is
+:func:`lady.mixers.ops.chunk_rwkv7` (one token: :func:`~lady.mixers.ops.rwkv7_step`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .base import MixerBlock
+from .layers import split_heads, token_shift
+from .ops import chunk_rwkv7, rwkv7_step
+from .state import MixerState
+
+_LOG_DECAY_SCALE = math.exp(-0.5)  # log w = −e^{−1/2}·σ(d), so w ∈ (0.545, 1)
+
+
+@dataclasses.dataclass
+class RWKV7State(MixerState):
+    """shift_att (B, D): last LN1 output; wkv (B, H, K, V) fp32; shift_ffn (B, D): last LN2 output."""
+
+    shift_att: torch.Tensor
+    wkv: torch.Tensor
+    shift_ffn: torch.Tensor
+
+
+def _lora_rank(d_model: int, factor: float, head_dim: int) -> int:
+    # Official rank rule, times head_dim/64 as FLA does.
+    return max(32, int(round(factor * math.sqrt(d_model) / 32)) * 32) * head_dim // 64 or 32
+
+
+class _LoRA(nn.Module):
+    """x -> (act(x A)) B (+ bias); A zero-initialised, B orthogonal with gain 0.1, as in RWKV-7."""
+
+    def __init__(self, d_in: int, rank: int, d_out: int, act: str | None, bias: torch.Tensor | None):
+        super().__init__()
+        self.A = nn.Parameter(torch.zeros(d_in, rank))
+        self.B = nn.Parameter(torch.empty(rank, d_out))
+        nn.init.orthogonal_(self.B, gain=0.1 * (math.sqrt(rank / d_out) if rank > d_out else 1.0))
+        self.act = act
+        self.bias = None if bias is None else nn.Parameter(bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = x @ self.A
+        if self.act == "tanh":
+            h = torch.tanh(h)
+        elif self.act == "sigmoid":
+            h = torch.sigmoid(h)
+        h = h @ self.B
+        return h if self.bias is None else h + self.bias
+
+
+class RWKV7Block(MixerBlock):
+    """RWKV-7 block; kwargs: ``ffn_mult`` (4), ``norm_eps`` (1e-5)."""
+
+    name = "rwkv7"
+    state_cls = RWKV7State
+
+    def __init__(self, d_model, n_heads, *, layer_id=0, n_layers=1, ffn_mult: int = 4, norm_eps=1e-5):
+        super().__init__(d_model, n_heads, layer_id, n_layers)
+        C, H = d_model, n_heads
+        N = self.head_dim = C // H
+        ratio_0_to_1 = layer_id / max(n_layers - 1, 1)
+        ratio_1_to_almost0 = 1.0 - layer_id / n_layers
+        n = torch.arange(C, dtype=torch.float32)
+        ddd = (n / C).view(1, 1, C)
+        linear = n / (C - 1) - 0.5
+        z = ((n % N) - (N - 1) / 2) / ((N - 1) / 2)
+        zigzag = z * z.abs()
+        www = -6 + 6 * (n / (C - 1)) ** (1 + ratio_0_to_1**0.3)
+
+        self.ln0 = nn.LayerNorm(C, eps=norm_eps) if layer_id == 0 else None  # embedding norm, layer 0
+        self.ln1 = nn.LayerNorm(C, eps=norm_eps)
+        self.ln2 = nn.LayerNorm(C, eps=norm_eps)
+        # Token-shift lerps μ = 1 − ddd^{p·ρ₁}.
+        for key, p in {"r": 0.2, "w": 0.9, "k": 0.7, "v": 0.7, "a": 0.9, "g": 0.2}.items():
+            self.register_parameter(f"x_{key}", nn.Parameter(1.0 - ddd ** (p * ratio_1_to_almost0)))
+        r_dec, r_v, r_g = (_lora_rank(C, f, N) for f in (2.5, 1.7, 5.0))
+        self.w_lora = _LoRA(C, r_dec, C, "tanh", www + 0.5 + 2.5 * zigzag)
+        self.a_lora = _LoRA(C, r_dec, C, None, -0.19 + 0.3 * zigzag + 0.4 * linear)
+        # Layer 0 defines v_first; later layers mix towards it.
+        self.v_lora = _LoRA(C, r_v, C, None, 0.73 - 0.4 * linear) if layer_id > 0 else None
+        self.g_lora = _LoRA(C, r_g, C, "sigmoid", None)
+        self.k_k = nn.Parameter((0.71 - 0.1 * linear).view(1, 1, C))
+        self.k_a = nn.Parameter(torch.full((1, 1, C), 1.02))
+        self.r_k = nn.Parameter(torch.full((H, N), -0.04))
+        self.receptance = nn.Linear(C, C, bias=False)
+        self.key = nn.Linear(C, C, bias=False)
+        self.value = nn.Linear(C, C, bias=False)
+        self.output = nn.Linear(C, C, bias=False)
+        # Official: receptance/value U(±0.5/√C), key U(±0.05/√C) (keeps k small), output zero.
+        nn.init.uniform_(self.receptance.weight, -0.5 / math.sqrt(C), 0.5 / math.sqrt(C))
+        nn.init.uniform_(self.key.weight, -0.05 / math.sqrt(C), 0.05 / math.sqrt(C))
+        nn.init.uniform_(self.value.weight, -0.5 / math.sqrt(C), 0.5 / math.sqrt(C))
+        nn.init.zeros_(self.output.weight)
+        # GroupNorm eps = head_dim·1e-5 (64e-5 for head size 64, what the official code hard-codes).
+        self.ln_x = nn.GroupNorm(H, C, eps=N * 1e-5)
+        with torch.no_grad():
+            self.ln_x.weight.copy_(torch.full((C,), ((layer_id + 1) / n_layers) ** 0.7))
+        # Channel mix: μ_k = 1 − ddd^{ρ₁⁴}; key orthogonal, value zero.
+        self.ffn_x_k = nn.Parameter(1.0 - ddd ** (ratio_1_to_almost0**4))
+        self.ffn_key = nn.Linear(C, ffn_mult * C, bias=False)
+        self.ffn_value = nn.Linear(ffn_mult * C, C, bias=False)
+        nn.init.orthogonal_(self.ffn_key.weight)
+        nn.init.zeros_(self.ffn_value.weight)
+
+    def state_shapes(self, batch_size):
+        B, C, H, N = batch_size, self.d_model, self.n_heads, self.head_dim
+        return {"shift_att": (B, C), "wkv": (B, H, N, N), "shift_ffn": (B, C)}
+
+    def _forward(self, x, state, ctx):
+        if self.ln0 is not None:
+            x = self.ln0(x)
+        st = state or RWKV7State(None, None, None)  # type: ignore[arg-type]
+        h, shift_att, wkv = self._time_mix(self.ln1(x), st.shift_att, st.wkv, ctx)
+        x = x + h
+        h, shift_ffn = self._channel_mix(self.ln2(x), st.shift_ffn)
+        return x + h, RWKV7State(shift_att, wkv, shift_ffn)
+
+    def _time_mix(self, x, shift, wkv, ctx):
+        B, L, C = x.shape
+        H = self.n_heads
+        prev, shift = token_shift(x, shift)
+        xx = prev - x  # (B, L, C)
+        xr, xw, xk, xv, xa, xg = (
+            x + xx * m for m in (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
+        )
+        r = self.receptance(xr)
+        log_w = -_LOG_DECAY_SCALE * torch.sigmoid(self.w_lora(xw))  # (B, L, C), in (−0.61, 0)
+        k = self.key(xk)
+        v = self.value(xv)
+        if self.v_lora is None or "v_first" not in ctx:
+            # Layer 0 (or a block used outside a stack) provides v_first for the layers above.
+            ctx["v_first"] = v
+        else:
+            v = torch.lerp(v, ctx["v_first"], torch.sigmoid(self.v_lora(xv)))
+        a = torch.sigmoid(self.a_lora(xa))  # in-context learning rate, (B, L, C)
+        g = self.g_lora(xg)  # output gate
+        kk = F.normalize(split_heads(k * self.k_k, H), dim=-1, eps=1e-12)  # removal key κ̂, (B, L, H, N)
+        k = k * (1 + (a - 1) * self.k_a)  # replacement key k̃
+        r_, k_, v_, a_ = (split_heads(t, H) for t in (r, k, v, a))  # (B, L, H, N)
+        w_ = split_heads(log_w, H)
+        if L == 1:
+            if wkv is None:
+                wkv = x.new_zeros(B, H, self.head_dim, self.head_dim, dtype=torch.float32)
+            o, wkv = rwkv7_step(wkv, r_[:, 0], w_[:, 0], k_[:, 0], v_[:, 0], -kk[:, 0], (kk * a_)[:, 0], 1.0)
+            o = o.unsqueeze(1).to(x.dtype)
+        else:
+            o, wkv = chunk_rwkv7(r_, w_, k_, v_, -kk, kk * a_, 1.0, wkv, output_final_state=True)
+        o = self.ln_x(o.reshape(B * L, C)).view(B, L, C)
+        bonus = (r_ * k_ * self.r_k).sum(-1, keepdim=True) * v_  # (B, L, H, N)
+        o = o + bonus.reshape(B, L, C)
+        return self.output(o * g), shift, wkv
+
+    def _channel_mix(self, x, shift):
+        prev, shift = token_shift(x, shift)
+        k = x + (prev - x) * self.ffn_x_k
+        return self.ffn_value(torch.relu(self.ffn_key(k)) ** 2), shift
