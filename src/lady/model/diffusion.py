@@ -1,0 +1,255 @@
+"""Truncated-diffusion trajectory decoder (DiffusionDrive, `reference/navsim.md` §6.2).
+
+Anchors (K, 8, 2) are normalised to [-1, 1], noised to a small timestep (t < 50 of 1000 in
+training, t = 8 at inference) and denoised by a cascade of decoder layers; inference takes two DDIM
+steps at timesteps [10, 0]. Each layer cross-attends from the candidates to [BEV context; agent
+queries; ego query] and predicts, per candidate, a refined trajectory, a confidence logit, the five
+PDM sub-score logits (NC, DAC, TTC, EP, C) and on-road / on-route logits.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from lady.data.schema import NUM_POSES
+from lady.model.cross_attention import build_cross_attention
+
+SCORE_NAMES = ("nc", "dac", "ttc", "ep", "c")
+MAP_NAMES = ("on_road", "on_route")
+
+# DiffusionDrive's normalisation: x in [-1.2, 55.7] m and y in [-20, 26] m map to [-1, 1].
+X_OFFSET, X_RANGE, Y_OFFSET, Y_RANGE = 1.2, 56.9, 20.0, 46.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def normalize_xy(xy: torch.Tensor) -> torch.Tensor:
+    """Metric (..., 2) -> normalised (..., 2)."""
+    x = 2 * (xy[..., 0] + X_OFFSET) / X_RANGE - 1
+    y = 2 * (xy[..., 1] + Y_OFFSET) / Y_RANGE - 1
+    return torch.stack([x, y], dim=-1)
+
+
+def denormalize_xy(xy: torch.Tensor) -> torch.Tensor:
+    """Normalised (..., 2) -> metric (..., 2)."""
+    x = (xy[..., 0] + 1) / 2 * X_RANGE - X_OFFSET
+    y = (xy[..., 1] + 1) / 2 * Y_RANGE - Y_OFFSET
+    return torch.stack([x, y], dim=-1)
+
+
+def sine_embed_xy(xy: torch.Tensor, num_feats: int, temperature: float = 10000.0) -> torch.Tensor:
+    """DAB-DETR sine embedding of metric points: (..., 2) -> (..., 2 * num_feats), [y-part, x-part]."""
+    dim_t = torch.arange(num_feats, dtype=xy.dtype, device=xy.device)
+    dim_t = temperature ** (2 * (dim_t // 2) / num_feats)  # (F,)
+
+    def embed(v: torch.Tensor) -> torch.Tensor:
+        p = v[..., None] * (2 * math.pi) / dim_t  # (..., F)
+        return torch.stack([p[..., 0::2].sin(), p[..., 1::2].cos()], dim=-1).flatten(-2)
+
+    return torch.cat([embed(xy[..., 1]), embed(xy[..., 0])], dim=-1)
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """Sinusoidal embedding of integer timesteps: (N,) -> (N, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    args = t.float()[:, None] * freqs[None]  # (N, dim/2)
+    return torch.cat([args.cos(), args.sin()], dim=-1)
+
+
+def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale) + shift
+
+
+def default_anchors(k: int = 20) -> torch.Tensor:
+    """A deterministic fan of K constant-speed, constant-curvature trajectories (K, 8, 2), for use when
+    no K-means anchor file is given (tests, quick runs)."""
+    n_speed = max(1, int(round(math.sqrt(k / 2))))
+    n_curv = math.ceil(k / n_speed)
+    speeds = torch.linspace(2.0, 12.0, n_speed)
+    curvs = torch.linspace(-0.08, 0.08, n_curv)
+    t = torch.arange(1, NUM_POSES + 1, dtype=torch.float32) * 0.5  # (8,)
+    out = []
+    for v in speeds:
+        for c in curvs:
+            s = v * t  # arc length
+            if abs(float(c)) < 1e-6:
+                xy = torch.stack([s, torch.zeros_like(s)], -1)
+            else:
+                xy = torch.stack([torch.sin(c * s) / c, (1 - torch.cos(c * s)) / c], -1)
+            out.append(xy)
+    return torch.stack(out[:k])  # (K, 8, 2)
+
+
+def load_anchors(anchors: torch.Tensor | np.ndarray | str | Path | int | None) -> torch.Tensor:
+    """Anchors as a (K, 8, 2) float tensor from a tensor, an array, a ``.npy`` path, or a count K for
+    the default fan."""
+    if anchors is None:
+        anchors = 20
+    if isinstance(anchors, int):
+        return default_anchors(anchors)
+    if isinstance(anchors, (str, Path)):
+        path = Path(anchors)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"anchor file {str(path)!r} does not exist; write one with the data package's anchor tool "
+                "or pass a (K, 8, 2) tensor"
+            )
+        anchors = np.load(path)
+    a = torch.as_tensor(np.asarray(anchors) if not torch.is_tensor(anchors) else anchors, dtype=torch.float32)
+    if a.ndim != 3 or a.shape[1:] != (NUM_POSES, 2):
+        raise ValueError(f"anchors must have shape (K, {NUM_POSES}, 2), got {tuple(a.shape)}")
+    return a
+
+
+def _mlp(d: int, hidden: int, out: int, depth: int = 2, norm: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(depth):
+        layers += [nn.Linear(d if i == 0 else hidden, hidden), nn.ReLU()]
+        if norm:
+            layers.append(nn.LayerNorm(hidden))
+    layers.append(nn.Linear(hidden, out))
+    return nn.Sequential(*layers)
+
+
+# ---------------------------------------------------------------------------------------------
+# Decoder
+# ---------------------------------------------------------------------------------------------
+
+
+class CascadeLayer(nn.Module):
+    """Cross-attention to the context, FFN, time FiLM, then the per-candidate heads."""
+
+    def __init__(self, d_model: int, n_heads: int, cross: str, mixer: str, mixer_kwargs=None):
+        super().__init__()
+        self.cross = build_cross_attention(cross, d_model, n_heads, mixer, mixer_kwargs)
+        self.ffn = nn.Sequential(nn.Linear(d_model, 4 * d_model), nn.ReLU(), nn.Linear(4 * d_model, d_model))
+        self.norm = nn.LayerNorm(d_model)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(d_model, 2 * d_model))
+        # Zero-init of the modulation (DiT): every layer starts as if there were no time conditioning.
+        nn.init.zeros_(self.film[1].weight)
+        nn.init.zeros_(self.film[1].bias)
+        self.confidence = _mlp(d_model, d_model, 1, norm=True)
+        # Prior 0.01 on the focal-loss classifier, as DiffusionDrive (bias -log(99)).
+        nn.init.constant_(self.confidence[-1].bias, -math.log(99.0))
+        self.regression = _mlp(d_model, d_model, NUM_POSES * 3)
+        self.scores = _mlp(d_model, d_model, len(SCORE_NAMES), norm=True)
+        self.map = _mlp(d_model, d_model, len(MAP_NAMES), norm=True)
+
+    def forward(
+        self, query: torch.Tensor, points: torch.Tensor, context: torch.Tensor, time_emb: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """query (N, M, D), points (N, M, 8, 2) metric, context (N, C, D), time_emb (N, D)."""
+        n, m = query.shape[:2]
+        x = self.cross(query, context)  # (N, M, D)
+        x = self.norm(x + self.ffn(x))
+        shift, scale = self.film(time_emb)[:, None].chunk(2, dim=-1)  # (N, 1, D) each
+        x = modulate(x, shift, scale)
+        reg = self.regression(x).view(n, m, NUM_POSES, 3)
+        xy = points + reg[..., :2]  # residual refinement of the input points
+        heading = torch.tanh(reg[..., 2:]) * math.pi
+        maps = self.map(x)  # (N, M, 2)
+        return {
+            "candidates": torch.cat([xy, heading], dim=-1),  # (N, M, 8, 3)
+            "confidence": self.confidence(x).squeeze(-1),  # (N, M)
+            "scores": self.scores(x),  # (N, M, 5)
+            "on_road": maps[..., 0],
+            "on_route": maps[..., 1],
+        }
+
+
+class TruncatedDiffusionDecoder(nn.Module):
+    def __init__(
+        self,
+        anchors: torch.Tensor,
+        d_model: int,
+        n_heads: int,
+        n_layers: int = 2,
+        cross: str = "lica",
+        mixer: str = "rwkv7",
+        train_t_max: int = 50,
+        infer_t: int = 8,
+        infer_steps: tuple[int, ...] = (10, 0),
+        mixer_kwargs: dict | None = None,
+    ):
+        super().__init__()
+        from diffusers import DDIMScheduler
+
+        # A frozen buffer: saved with the checkpoint, never trained.
+        self.register_buffer("anchors", anchors.float().clone())  # (K, 8, 2)
+        self.train_t_max, self.infer_t, self.infer_steps = train_t_max, infer_t, tuple(infer_steps)
+        self.scheduler = DDIMScheduler(
+            num_train_timesteps=1000, beta_schedule="scaled_linear", prediction_type="sample"
+        )
+        self.scheduler.set_timesteps(1000)  # unit steps: each DDIM step goes t -> t - 1 as the reference
+        self.num_feats = d_model // 8
+        self.point_encoder = nn.Sequential(
+            nn.Linear(NUM_POSES * 2 * self.num_feats, d_model),
+            nn.ReLU(),
+            nn.LayerNorm(d_model),
+            nn.Linear(d_model, d_model),
+        )
+        self.time_mlp = nn.Sequential(
+            nn.Linear(d_model, 4 * d_model), nn.Mish(), nn.Linear(4 * d_model, d_model)
+        )
+        self.layers = nn.ModuleList(
+            CascadeLayer(d_model, n_heads, cross, mixer, mixer_kwargs) for _ in range(n_layers)
+        )
+        self.d_model = d_model
+
+    @property
+    def num_modes(self) -> int:
+        return self.anchors.shape[0]
+
+    def decode(
+        self, points: torch.Tensor, t: torch.Tensor, context: torch.Tensor
+    ) -> list[dict[str, torch.Tensor]]:
+        """One pass of the cascade. points (N, M, 8, 2) metric, t (N,) -> one output dict per layer."""
+        time_emb = self.time_mlp(timestep_embedding(t, self.d_model))  # (N, D)
+        outputs = []
+        for layer in self.layers:
+            # Each layer re-encodes the points it refines (DiffusionDrive reads them through its BEV
+            # grid sampling; here the cross-attention reads the context, so the points enter the query).
+            query = self.point_encoder(sine_embed_xy(points, self.num_feats).flatten(-2))  # (N, M, D)
+            out = layer(query, points, context, time_emb)
+            outputs.append(out)
+            points = out["candidates"][..., :2].detach()
+        return outputs
+
+    def forward(
+        self, context: torch.Tensor, generator: torch.Generator | None = None
+    ) -> list[dict[str, torch.Tensor]]:
+        """context (N, C, D) -> per-layer outputs of the final denoising pass.
+
+        Training: one pass from anchors noised to t ~ U{0..train_t_max-1}. Eval: noise to ``infer_t``,
+        then one DDIM step per timestep of ``infer_steps``. ``generator`` fixes the noise (and t).
+        """
+        n, device = context.shape[0], context.device
+        gen_device = generator.device if generator is not None else device
+        shape = (n, *self.anchors.shape)
+        noise = torch.randn(shape, generator=generator, device=gen_device).to(device)  # (N, K, 8, 2)
+        x0 = normalize_xy(self.anchors).expand(shape)
+        if self.training:
+            t = torch.randint(0, self.train_t_max, (n,), generator=generator, device=gen_device).to(device)
+            x = self.scheduler.add_noise(x0, noise, t).clamp(-1, 1)
+            return self.decode(denormalize_xy(x), t, context)
+        x = self.scheduler.add_noise(
+            x0, noise, torch.full((n,), self.infer_t, device=device, dtype=torch.long)
+        )
+        outputs: list[dict[str, torch.Tensor]] = []
+        for k in self.infer_steps:
+            x = x.clamp(-1, 1)
+            outputs = self.decode(
+                denormalize_xy(x), torch.full((n,), k, device=device, dtype=torch.long), context
+            )
+            x0_pred = normalize_xy(outputs[-1]["candidates"][..., :2])
+            x = self.scheduler.step(model_output=x0_pred, timestep=int(k), sample=x).prev_sample
+        return outputs

@@ -1,0 +1,86 @@
+"""TemporalFusion: one encoder stage's camera + LiDAR fusion over all frames with a causal mixer stack.
+
+Per frame the camera map is pooled to ``camera_tokens`` (8x32 in the paper) and the LiDAR map to
+``lidar_tokens`` (8x8), both are projected to ``d_model`` and get learnable spatial and modality
+embeddings; the frame's [camera; LiDAR] tokens are concatenated, and the frames are laid end to end so
+that the mixer sees T * n_tokens tokens in one parallel call. With a state the same call absorbs only
+the new frames: the state is the whole history.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lady.model.cross_attention import mixer_stack
+
+
+class TemporalFusion(nn.Module):
+    def __init__(
+        self,
+        camera_channels: int,
+        lidar_channels: int,
+        d_model: int,
+        n_heads: int,
+        n_layers: int,
+        mixer: str = "rwkv7",
+        camera_tokens: tuple[int, int] = (8, 32),
+        lidar_tokens: tuple[int, int] = (8, 8),
+        mixer_kwargs: dict[str, Any] | None = None,
+        update_camera: bool = True,
+    ):
+        super().__init__()
+        self.camera_tokens = tuple(camera_tokens)
+        self.lidar_tokens = tuple(lidar_tokens)
+        self.n_camera = camera_tokens[0] * camera_tokens[1]
+        self.n_lidar = lidar_tokens[0] * lidar_tokens[1]
+        self.camera_in = nn.Linear(camera_channels, d_model)
+        self.lidar_in = nn.Linear(lidar_channels, d_model)
+        # Spatial embedding per token position plus one modality embedding per branch.
+        self.camera_pos = nn.Parameter(torch.randn(1, self.n_camera, d_model) * 0.02)
+        self.lidar_pos = nn.Parameter(torch.randn(1, self.n_lidar, d_model) * 0.02)
+        self.modality = nn.Parameter(torch.randn(2, d_model) * 0.02)
+        self.mixer = mixer_stack(mixer, d_model, n_heads, n_layers, **dict(mixer_kwargs or {}))
+        self.norm = nn.LayerNorm(d_model)
+        # The last stage's camera map is read by nothing downstream (the BEV comes from LiDAR), so
+        # that stage adds back to LiDAR only and has no dead parameters.
+        self.camera_out = nn.Linear(d_model, camera_channels) if update_camera else None
+        self.lidar_out = nn.Linear(d_model, lidar_channels)
+
+    @property
+    def tokens_per_frame(self) -> int:
+        return self.n_camera + self.n_lidar
+
+    def _tokens(self, fmap: torch.Tensor, hw: tuple[int, int], proj: nn.Linear) -> torch.Tensor:
+        pooled = F.adaptive_avg_pool2d(fmap, hw)  # (BT, C, h, w)
+        return proj(pooled.flatten(2).transpose(1, 2))  # (BT, h*w, D)
+
+    def _back(self, tokens: torch.Tensor, hw: tuple[int, int], proj: nn.Linear, size) -> torch.Tensor:
+        bt = tokens.shape[0]
+        grid = proj(tokens).transpose(1, 2).reshape(bt, -1, *hw)  # (BT, C, h, w)
+        return F.interpolate(grid, size=size, mode="bilinear", align_corners=False)  # (BT, C, H, W)
+
+    def forward(
+        self, camera: torch.Tensor, lidar: torch.Tensor, n_frames: int, state: Any = None
+    ) -> tuple[torch.Tensor, torch.Tensor, Any]:
+        """camera (B*T, Cc, Hc, Wc), lidar (B*T, Cl, Hl, Wl), frames in time order per row.
+
+        Returns both maps with the fused features added back to every frame (the next stage of every
+        frame reads them), and the mixer state after the last frame.
+        """
+        bt = camera.shape[0]
+        b, t = bt // n_frames, n_frames
+        cam = self._tokens(camera, self.camera_tokens, self.camera_in) + self.camera_pos + self.modality[0]
+        lid = self._tokens(lidar, self.lidar_tokens, self.lidar_in) + self.lidar_pos + self.modality[1]
+        x = torch.cat([cam, lid], dim=1).reshape(b, t * self.tokens_per_frame, -1)  # (B, T*n, D)
+        y, state = self.mixer(x, state=state)  # (B, T*n, D)
+        y = self.norm(y).reshape(bt, self.tokens_per_frame, -1)  # (BT, n, D)
+        if self.camera_out is not None:
+            camera = camera + self._back(
+                y[:, : self.n_camera], self.camera_tokens, self.camera_out, camera.shape[-2:]
+            )
+        lidar = lidar + self._back(y[:, self.n_camera :], self.lidar_tokens, self.lidar_out, lidar.shape[-2:])
+        return camera, lidar, state

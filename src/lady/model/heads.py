@@ -1,0 +1,100 @@
+"""Perception side of the planner: the context tokens, the ego/agent query decoder and the
+agent and BEV-semantic heads (Transfuser's, `reference/navsim.md` §6.1)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_STATUS
+from lady.model.cross_attention import build_cross_attention
+
+
+class ContextEncoder(nn.Module):
+    """BEV tokens of the LiDAR branch's last map + one ego-status token + a learned positional
+    embedding, with feature state dropout in training.
+
+    Feature state dropout (DRAMA): dropout after the positional embedding, with a low rate on the
+    fused BEV tokens and a high one on the ego-status token, so the planner cannot lean on the ego
+    status alone. (N, C4, h, w), (N, 8) -> (N, h*w + 1, D).
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        d_model: int,
+        bev_tokens: tuple[int, int],
+        fused_dropout: float = 0.1,
+        status_dropout: float = 0.5,
+    ):
+        super().__init__()
+        self.bev_tokens = tuple(bev_tokens)
+        self.n_tokens = bev_tokens[0] * bev_tokens[1] + 1
+        self.bev_proj = nn.Conv2d(in_channels, d_model, 1)
+        self.status_proj = nn.Linear(NUM_STATUS, d_model)
+        self.pos = nn.Parameter(torch.randn(1, self.n_tokens, d_model) * 0.02)
+        self.fused_dropout = nn.Dropout(fused_dropout)
+        self.status_dropout = nn.Dropout(status_dropout)
+
+    def forward(self, lidar_map: torch.Tensor, status: torch.Tensor) -> torch.Tensor:
+        bev = F.adaptive_avg_pool2d(self.bev_proj(lidar_map), self.bev_tokens)  # (N, D, h, w)
+        bev = bev.flatten(2).transpose(1, 2) + self.pos[:, :-1]  # (N, h*w, D)
+        ego = self.status_proj(status)[:, None] + self.pos[:, -1:]  # (N, 1, D)
+        return torch.cat([self.fused_dropout(bev), self.status_dropout(ego)], dim=1)
+
+
+class QueryDecoder(nn.Module):
+    """1 ego + 30 agent learned queries refined by ``n_layers`` cross-attention blocks to the context.
+
+    (N, n_ctx, D) -> ego (N, 1, D), agents (N, 30, D).
+    """
+
+    def __init__(self, d_model: int, n_heads: int, n_layers: int, cross: str, mixer: str, mixer_kwargs=None):
+        super().__init__()
+        self.queries = nn.Parameter(torch.randn(1, 1 + NUM_AGENTS, d_model) * 0.02)
+        self.layers = nn.ModuleList(
+            build_cross_attention(cross, d_model, n_heads, mixer, mixer_kwargs) for _ in range(n_layers)
+        )
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q = self.queries.expand(context.shape[0], -1, -1)  # (N, 31, D)
+        for layer in self.layers:
+            q = layer(q, context)
+        q = self.norm(q)
+        return q[:, :1], q[:, 1:]
+
+
+class AgentHead(nn.Module):
+    """Boxes (x, y, heading, length, width) with x, y = 32 tanh and heading = pi tanh, plus a
+    presence logit. (N, 30, D) -> (N, 30, 5), (N, 30)."""
+
+    def __init__(self, d_model: int, hidden: int, xy_range_m: float = 32.0):
+        super().__init__()
+        self.xy_range_m = xy_range_m
+        self.box = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU(), nn.Linear(hidden, 5))
+        self.logit = nn.Linear(d_model, 1)
+
+    def forward(self, agents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raw = self.box(agents)  # (N, 30, 5)
+        xy = torch.tanh(raw[..., :2]) * self.xy_range_m
+        heading = torch.tanh(raw[..., 2:3]) * math.pi
+        return torch.cat([xy, heading, raw[..., 3:]], dim=-1), self.logit(agents).squeeze(-1)
+
+
+class BEVSemanticHead(nn.Module):
+    """3x3 conv, ReLU, 1x1 conv to the 7 classes, bilinear resize of the whole map to ``out_hw``
+    (as Transfuser: the spatial correspondence is learned). (N, C, h, w) -> (N, 7, *out_hw)."""
+
+    def __init__(self, channels: int, out_hw: tuple[int, int]):
+        super().__init__()
+        self.out_hw = tuple(out_hw)
+        self.net = nn.Sequential(
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(), nn.Conv2d(channels, NUM_BEV_CLASSES, 1)
+        )
+
+    def forward(self, bev_feature: torch.Tensor) -> torch.Tensor:
+        return F.interpolate(self.net(bev_feature), size=self.out_hw, mode="bilinear", align_corners=False)

@@ -1,0 +1,293 @@
+"""LADY: multi-frame camera + LiDAR planner built from linear attention (DESIGN Contract 4).
+
+    model = build_lady("tiny", backbone="rwkv7", cross="lica")
+    outputs, state = model(batch)                  # parallel over the batch's T frames
+    losses = model.loss(outputs, batch, scorer)    # dict of every term, "loss" the total
+    state = model.init_state(batch_size=1)         # warm state: history_frames - 1 zero frames
+    trajectory, outputs, state = model.plan(frame, state)   # one frame at a time, constant cost
+
+Pipeline: MultiFrameEncoder (two four-stage branches, TemporalFusion after each stage, LiDAR FPN)
+-> ContextEncoder (BEV tokens + ego-status token, feature state dropout) -> QueryDecoder (1 ego +
+30 agent queries) -> AgentHead, BEVSemanticHead and TruncatedDiffusionDecoder (scored candidates).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lady.model.diffusion import SCORE_NAMES, TruncatedDiffusionDecoder, load_anchors
+from lady.model.encoder import MultiFrameEncoder
+from lady.model.heads import AgentHead, BEVSemanticHead, ContextEncoder, QueryDecoder
+from lady.model.losses import DEFAULT_LOSS_WEIGHTS, agent_loss, distillation_loss, trajectory_loss
+from lady.model.state import LADYState, map_state, state_tensors, zip_state
+
+SELECTIONS = ("score", "confidence")
+TARGET_KEYS = ("trajectory", "agent_states", "agent_labels", "bev_semantic_map")
+
+
+def predicted_pdms(score_logits: torch.Tensor) -> torch.Tensor:
+    """iPad-style PDMS from sub-score logits (..., 5) ordered NC, DAC, TTC, EP, C -> (...)."""
+    nc, dac, ttc, ep, c = score_logits.sigmoid().unbind(-1)
+    return nc * dac * (5 * ttc + 5 * ep + 2 * c) / 12
+
+
+class LADY(nn.Module):
+    def __init__(
+        self,
+        backbone: str = "rwkv7",
+        cross: str = "lica",
+        image_backbone: str = "resnet34",
+        d_model: int = 256,
+        n_heads: int = 4,
+        fusion_layers: int = 2,
+        query_layers: int = 3,
+        decoder_layers: int = 2,
+        camera_hw: tuple[int, int] = (256, 1024),
+        lidar_hw: tuple[int, int] = (256, 256),
+        bev_hw: tuple[int, int] = (128, 256),
+        camera_tokens: tuple[int, int] = (8, 32),
+        lidar_tokens: tuple[int, int] = (8, 8),
+        bev_tokens: tuple[int, int] = (8, 8),
+        cnn_widths: tuple[int, int, int, int] | None = None,
+        camera_weights: str | None = None,
+        lidar_weights: str | None = None,
+        bev_channels: int = 64,
+        bev_feature_hw: tuple[int, int] = (64, 64),
+        agent_hidden: int = 1024,
+        anchors: torch.Tensor | np.ndarray | str | Path | int | None = 20,
+        history_frames: int = 10,
+        fused_dropout: float = 0.1,
+        status_dropout: float = 0.5,
+        train_t_max: int = 50,
+        infer_t: int = 8,
+        infer_steps: tuple[int, ...] = (10, 0),
+        select: str = "score",
+        loss_weights: Mapping[str, float] | None = None,
+        mixer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__()
+        if select not in SELECTIONS:
+            raise ValueError(f"select must be one of {SELECTIONS}, got {select!r}")
+        unknown = set(loss_weights or {}) - set(DEFAULT_LOSS_WEIGHTS)
+        if unknown:
+            raise ValueError(
+                f"unknown loss weights {sorted(unknown)}; expected keys of {sorted(DEFAULT_LOSS_WEIGHTS)}"
+            )
+        self.backbone, self.cross, self.select = backbone, cross, select
+        self.camera_hw, self.lidar_hw, self.bev_hw = tuple(camera_hw), tuple(lidar_hw), tuple(bev_hw)
+        self.history_frames = history_frames
+        self.loss_weights = {**DEFAULT_LOSS_WEIGHTS, **dict(loss_weights or {})}
+        self.encoder = MultiFrameEncoder(
+            backbone, image_backbone, d_model, n_heads, fusion_layers, camera_tokens, lidar_tokens,
+            cnn_widths, camera_weights, lidar_weights, bev_channels, bev_feature_hw, mixer_kwargs,
+        )  # fmt: skip
+        self.context = ContextEncoder(
+            self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout
+        )
+        self.queries = QueryDecoder(d_model, n_heads, query_layers, cross, backbone, mixer_kwargs)
+        self.agent_head = AgentHead(d_model, agent_hidden)
+        self.bev_head = BEVSemanticHead(bev_channels, bev_hw)
+        self.decoder = TruncatedDiffusionDecoder(
+            load_anchors(anchors), d_model, n_heads, decoder_layers, cross, backbone,
+            train_t_max, infer_t, infer_steps, mixer_kwargs,
+        )  # fmt: skip
+        self._warm_cache: dict[Any, tuple[Any, LADYState]] = {}
+
+    # -----------------------------------------------------------------------------------------
+    # Forward
+    # -----------------------------------------------------------------------------------------
+
+    def _check_frames(self, batch: Mapping[str, torch.Tensor]) -> None:
+        for key, chans, hw in (("camera", 3, self.camera_hw), ("lidar", 1, self.lidar_hw)):
+            x = batch.get(key)
+            if x is None or x.ndim != 5 or x.shape[2] != chans or tuple(x.shape[-2:]) != hw:
+                got = None if x is None else tuple(x.shape)
+                raise ValueError(
+                    f"batch[{key!r}] must have shape (B, T, {chans}, {hw[0]}, {hw[1]}) for this model, "
+                    f"got {got}; check that the data profile matches the model size"
+                )
+
+    def forward(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        state: LADYState | None = None,
+        *,
+        all_frames: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> tuple[dict[str, Any], LADYState]:
+        """Plan for the batch's frames.
+
+        batch: camera (B, T, 3, Hc, Wc), lidar (B, T, 1, Hl, Wl), status (B, T, 8), frames in time
+        order. ``state=None`` starts from an empty history (training windows carry their zero-filled
+        history inside T); with a state the frames are appended to it. ``all_frames`` returns outputs
+        for every frame, flattened to N = B*T rows (route training); otherwise N = B (current frame).
+        ``generator`` fixes the diffusion noise.
+
+        Returns outputs with N rows and M = number of anchors: trajectory (N, 8, 3), candidates
+        (N, M, 8, 3), confidence (N, M) logits, scores (N, M, 5) logits of NC, DAC, TTC, EP, C,
+        predicted_pdms (N, M), on_road / on_route (N, M) logits, agent_states (N, 30, 5), agent_logits
+        (N, 30), bev_semantic_map (N, 7, Hb, Wb) logits, layers (per-layer dicts of the candidate
+        outputs), and the new state.
+        """
+        self._check_frames(batch)
+        t = batch["camera"].shape[1]
+        prev = state if state is not None else LADYState()
+        lidar_map, bev_feature, fusion = self.encoder(
+            batch["camera"], batch["lidar"], prev.fusion, keep="all" if all_frames else "last"
+        )
+        status = batch["status"].flatten(0, 1) if all_frames else batch["status"][:, -1]  # (N, 8)
+        context = self.context(lidar_map, status)  # (N, n_ctx, D)
+        ego, agents = self.queries(context)  # (N, 1, D), (N, 30, D)
+        agent_states, agent_logits = self.agent_head(agents)
+        layers = self.decoder(torch.cat([context, agents, ego], dim=1), generator)
+        last = layers[-1]
+        pdms = predicted_pdms(last["scores"])  # (N, M)
+        ranking = pdms if self.select == "score" else last["confidence"]
+        best = ranking.argmax(dim=1)  # (N,)
+        rows = torch.arange(best.shape[0], device=best.device)
+        outputs = {
+            **last,
+            "trajectory": last["candidates"][rows, best],  # (N, 8, 3)
+            "selected": best,
+            "predicted_pdms": pdms,
+            "agent_states": agent_states,
+            "agent_logits": agent_logits,
+            "bev_semantic_map": self.bev_head(bev_feature),
+            "layers": layers,
+        }
+        return outputs, LADYState(fusion=fusion, frames=prev.frames + t)
+
+    # -----------------------------------------------------------------------------------------
+    # Streaming
+    # -----------------------------------------------------------------------------------------
+
+    def _param_version(self) -> tuple:
+        # In-place optimiser updates bump each tensor's version, which invalidates the cache.
+        return tuple(p._version for p in self.parameters())
+
+    def init_state(self, batch_size: int = 1, device: torch.device | str | None = None) -> LADYState:
+        """The warm state: an empty history after absorbing ``history_frames - 1`` zero frames, as the
+        zero-filled training windows start. Computed once in eval mode and cached until the weights
+        change; rows are copies of one batch row."""
+        device = torch.device(device) if device is not None else next(self.parameters()).device
+        key = (device, self.history_frames)
+        cached = self._warm_cache.get(key)
+        if cached is None or cached[0] != self._param_version():
+            warm = LADYState()
+            if self.history_frames > 1:
+                t = self.history_frames - 1
+                zeros = {
+                    "camera": torch.zeros(1, t, 3, *self.camera_hw, device=device),
+                    "lidar": torch.zeros(1, t, 1, *self.lidar_hw, device=device),
+                }
+                was_training = self.training
+                self.eval()
+                with torch.no_grad():
+                    _, _, fusion = self.encoder(zeros["camera"], zeros["lidar"], None, keep="last")
+                self.train(was_training)
+                warm = LADYState(fusion=fusion, frames=t)
+            cached = (self._param_version(), warm)
+            self._warm_cache[key] = cached
+        return map_state(lambda x: x.expand(batch_size, *x.shape[1:]).clone(), cached[1])
+
+    def reset_state_rows(self, state: LADYState, mask: torch.Tensor) -> LADYState:
+        """Rows where ``mask`` (B,) is true restart from the warm state (a new route or log begins)."""
+        warm = self.init_state(mask.shape[0], mask.device)
+        if any(
+            a.shape != b.shape
+            for a, b in zip(state_tensors(state.fusion), state_tensors(warm.fusion), strict=True)
+        ):
+            raise ValueError(
+                f"cannot reset rows of a {self.backbone!r} state whose size grows with history; "
+                "start a new state with init_state instead"
+            )
+
+        def pick(cur: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+            m = mask.view(-1, *([1] * (cur.ndim - 1))).to(cur.device)
+            return torch.where(m, w.to(cur.dtype), cur)
+
+        return LADYState(fusion=zip_state(pick, state.fusion, warm.fusion), frames=state.frames)
+
+    @torch.no_grad()
+    def plan(
+        self,
+        frame: Mapping[str, torch.Tensor],
+        state: LADYState | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, Any], LADYState]:
+        """One-frame inference. frame: camera (B, 3, Hc, Wc) or (B, 1, 3, Hc, Wc), same for lidar,
+        status (B, 8) or (B, 1, 8). ``state=None`` starts from ``init_state``.
+        Returns trajectory (B, 8, 3), the outputs and the new state."""
+        batch = {k: frame[k] for k in ("camera", "lidar", "status")}
+        if batch["camera"].ndim == 4:
+            batch = {k: v[:, None] for k, v in batch.items()}
+        if state is None:
+            state = self.init_state(batch["camera"].shape[0], batch["camera"].device)
+        outputs, state = self(batch, state, generator=generator)
+        return outputs["trajectory"], outputs, state
+
+    # -----------------------------------------------------------------------------------------
+    # Loss
+    # -----------------------------------------------------------------------------------------
+
+    def loss(
+        self, outputs: Mapping[str, Any], batch: Mapping[str, Any], scorer: Callable | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Every loss term separately and ``loss``, their weighted total.
+
+        Targets are (B, ...) for the current frame, or (B, L, ...) for route chunks run with
+        ``all_frames=True``. ``scorer(candidates (N, M, 8, 3), metric) -> dict of (N, M)`` (the PDM
+        scorer) adds the score and map distillation terms when ``metric`` is in the batch.
+        """
+        n = outputs["trajectory"].shape[0]
+        targets = _flatten_targets(batch, n)
+        w = self.loss_weights
+        cls, l1, traj = trajectory_loss(
+            outputs["layers"], targets["trajectory"].float(), self.decoder.anchors, w
+        )
+        box, agent_cls = agent_loss(
+            outputs["agent_states"], outputs["agent_logits"], targets["agent_states"].float(),
+            targets["agent_labels"].bool(), w,
+        )  # fmt: skip
+        bev = F.cross_entropy(outputs["bev_semantic_map"], targets["bev_semantic_map"].long())
+        terms = {"trajectory_cls": cls, "trajectory_l1": l1, "agent_box": box, "agent_class": agent_cls}
+        terms["bev_semantic"] = bev
+        total = w["trajectory"] * traj + w["agent_class"] * agent_cls + w["agent_box"] * box
+        total = total + w["bev_semantic"] * bev
+        if scorer is not None and batch.get("metric") is not None:
+            score, map_ = distillation_loss(outputs["layers"], targets["metric"], scorer)
+            terms["score"], terms["map"] = score, map_
+            total = total + w["score"] * score + w["map"] * map_
+        with torch.no_grad():
+            terms["trajectory_l2"] = (
+                (outputs["trajectory"][..., :2] - targets["trajectory"][..., :2].float()).norm(dim=-1).mean()
+            )
+        return {"loss": total, **terms}
+
+
+def _flatten_targets(batch: Mapping[str, Any], n: int) -> dict[str, Any]:
+    """Targets with N rows: (B, ...) as they are, route targets (B, L, ...) flattened to (B*L, ...)."""
+    traj = batch["trajectory"]
+    route = traj.ndim == 4
+    rows = traj.shape[0] * traj.shape[1] if route else traj.shape[0]
+    if rows != n:
+        raise ValueError(
+            f"outputs have {n} rows but the targets give {rows} (trajectory {tuple(traj.shape)}); run "
+            "all_frames=True only with route targets (B, L, ...) and the default mode with (B, ...)"
+        )
+    out = {k: batch[k].flatten(0, 1) if route else batch[k] for k in TARGET_KEYS}
+    metric = batch.get("metric")
+    if metric is not None and route:
+        metric = {k: v.flatten(0, 1) if torch.is_tensor(v) else v for k, v in metric.items()}
+    out["metric"] = metric
+    return out
+
+
+__all__ = ["LADY", "LADYState", "SCORE_NAMES", "predicted_pdms"]

@@ -1,0 +1,114 @@
+"""Training losses: DiffusionDrive's (`reference/navsim.md` §6.3) plus score and map distillation
+from the rule-based PDM scorer (iPad-style)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import torch
+import torch.nn.functional as F
+from scipy.optimize import linear_sum_assignment
+
+from lady.model.diffusion import MAP_NAMES, SCORE_NAMES
+
+DEFAULT_LOSS_WEIGHTS = {
+    "trajectory": 12.0,  # on the per-layer sum of the two terms below
+    "trajectory_cls": 10.0,
+    "trajectory_l1": 8.0,
+    "agent_class": 10.0,
+    "agent_box": 1.0,
+    "bev_semantic": 14.0,
+    "score": 1.0,
+    "map": 1.0,
+}
+
+
+def sigmoid_focal_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0):
+    """Mean sigmoid focal loss (RetinaNet) over all elements."""
+    p = logits.sigmoid()
+    ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    p_t = p * targets + (1 - p) * (1 - targets)
+    loss = ce * (1 - p_t) ** gamma
+    alpha_t = alpha * targets + (1 - alpha) * (1 - targets)
+    return (alpha_t * loss).mean()
+
+
+def nearest_anchor(anchors: torch.Tensor, trajectory: torch.Tensor) -> torch.Tensor:
+    """The positive mode: the anchor (K, 8, 2) with the smallest mean L2 to the GT (N, 8, >=2) -> (N,)."""
+    dist = (anchors[None] - trajectory[:, None, :, :2]).norm(dim=-1).mean(-1)  # (N, K)
+    return dist.argmin(dim=1)
+
+
+def trajectory_loss(
+    layers: list[dict], trajectory: torch.Tensor, anchors: torch.Tensor, w: Mapping[str, float]
+):
+    """Focal on the positive mode + L1 on its (8, 3) prediction, summed over layers."""
+    pos = nearest_anchor(anchors, trajectory)  # (N,)
+    rows = torch.arange(trajectory.shape[0], device=trajectory.device)
+    cls = l1 = trajectory.new_zeros(())
+    for out in layers:
+        onehot = F.one_hot(pos, out["confidence"].shape[1]).to(out["confidence"].dtype)
+        cls = cls + sigmoid_focal_loss(out["confidence"], onehot)
+        l1 = l1 + F.l1_loss(out["candidates"][rows, pos], trajectory)
+    return cls, l1, w["trajectory_cls"] * cls + w["trajectory_l1"] * l1
+
+
+@torch.no_grad()
+def hungarian_match(
+    pred_states: torch.Tensor,
+    pred_logits: torch.Tensor,
+    gt_states: torch.Tensor,
+    gt_valid: torch.Tensor,
+    class_weight: float,
+    box_weight: float,
+) -> torch.Tensor:
+    """Transfuser's DETR matching. Returns (N, A) indices: prediction perm[i] pairs with GT slot i."""
+    target = gt_valid.float()
+    # ce[n, p, g]: BCE of prediction p's logit against GT slot g's label.
+    logit = pred_logits[:, :, None].expand(-1, -1, target.shape[1])
+    ce = F.binary_cross_entropy_with_logits(logit, target[:, None].expand_as(logit), reduction="none")
+    l1 = (pred_states[:, :, None, :2] - gt_states[:, None, :, :2]).abs().sum(-1) * target[
+        :, None
+    ]  # (N, P, G)
+    cost = (class_weight * ce + box_weight * l1).cpu().numpy()
+    pred_idx = torch.empty(target.shape, dtype=torch.long)
+    for n, c in enumerate(cost):
+        rows, cols = linear_sum_assignment(c)
+        pred_idx[n, torch.as_tensor(cols)] = torch.as_tensor(rows)
+    return pred_idx.to(pred_states.device)
+
+
+def agent_loss(
+    pred_states: torch.Tensor,
+    pred_logits: torch.Tensor,
+    gt_states: torch.Tensor,
+    gt_valid: torch.Tensor,
+    w: Mapping[str, float],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Box L1 (sum over 5 dims, valid GT, / number of GT boxes) and class BCE (mean), after matching."""
+    perm = hungarian_match(pred_states, pred_logits, gt_states, gt_valid, w["agent_class"], w["agent_box"])
+    states = torch.gather(pred_states, 1, perm[..., None].expand(-1, -1, pred_states.shape[-1]))  # (N, A, 5)
+    logits = torch.gather(pred_logits, 1, perm)  # (N, A)
+    valid = gt_valid.float()
+    box = (F.l1_loss(states, gt_states, reduction="none").sum(-1) * valid).sum() / valid.sum().clamp(min=1)
+    cls = F.binary_cross_entropy_with_logits(logits, valid)
+    return box, cls
+
+
+def distillation_loss(
+    layers: list[dict], metric: Mapping, scorer: Callable
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """BCE of each layer's predicted sub-scores and on-road / on-route logits against the scorer's
+    values for that layer's (detached) candidates."""
+    m = layers[0]["candidates"].shape[1]
+    candidates = torch.cat([out["candidates"].detach() for out in layers], dim=1)  # (N, layers*M, 8, 3)
+    with torch.no_grad():
+        target = scorer(candidates, metric)
+    score = map_ = candidates.new_zeros(())
+    for i, out in enumerate(layers):
+        sl = slice(i * m, (i + 1) * m)
+        teacher = torch.stack([target[k][:, sl].float() for k in SCORE_NAMES], dim=-1)  # (N, M, 5)
+        score = score + F.binary_cross_entropy_with_logits(out["scores"], teacher.clamp(0, 1))
+        for k in MAP_NAMES:
+            map_ = map_ + F.binary_cross_entropy_with_logits(out[k], target[k][:, sl].float().clamp(0, 1))
+    return score, map_

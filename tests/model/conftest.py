@@ -1,0 +1,65 @@
+"""Fixtures for the model tests: random batches of the data contract's shapes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_POSES, NUM_STATUS, get_profile
+
+LINEAR_BACKBONES = ("rwkv7", "gla", "mamba2", "deltanet")
+BACKBONES = (*LINEAR_BACKBONES, "transformer")
+
+
+def make_batch(profile: str = "tiny", b: int = 2, t: int = 4, seed: int = 0, route_len: int | None = None):
+    """A random batch with the collated shapes of Contract 3 (route targets get an L axis)."""
+    g = torch.Generator().manual_seed(seed)
+    p = get_profile(profile)
+    lead = (b,) if route_len is None else (b, route_len)
+    labels = torch.rand(*lead, NUM_AGENTS, generator=g) < 0.3
+    states = torch.cat(
+        [
+            (torch.rand(*lead, NUM_AGENTS, 2, generator=g) - 0.5) * 40,
+            (torch.rand(*lead, NUM_AGENTS, 1, generator=g) - 0.5) * 2,
+            torch.rand(*lead, NUM_AGENTS, 2, generator=g) * 3 + 1,
+        ],
+        dim=-1,
+    )
+    xs = torch.linspace(1, 16, NUM_POSES)
+    traj = torch.stack(
+        [xs.expand(*lead, -1), torch.zeros(*lead, NUM_POSES), torch.zeros(*lead, NUM_POSES)], -1
+    )
+    traj = traj + torch.randn(*lead, NUM_POSES, 3, generator=g) * 0.3
+    return {
+        "camera": torch.rand(b, t, 3, *p.camera_hw, generator=g),
+        "lidar": torch.rand(b, t, 1, *p.lidar_hw, generator=g),
+        "status": torch.randn(b, t, NUM_STATUS, generator=g),
+        "valid": torch.ones(b, t, dtype=torch.bool),
+        "trajectory": traj,
+        "agent_states": states * labels[..., None],
+        "agent_labels": labels,
+        "bev_semantic_map": torch.randint(0, NUM_BEV_CLASSES, (*lead, *p.bev_hw), generator=g),
+    }
+
+
+class FakeScorer:
+    """Duck-typed PDM scorer: deterministic sub-scores in [0, 1] from the candidates' endpoints."""
+
+    def __call__(self, trajectories, metric):
+        end = trajectories[:, :, -1, :2]  # (B, M, 2)
+        lateral = torch.sigmoid(2 - end[..., 1].abs())
+        forward = torch.sigmoid(end[..., 0] / 10)
+        out = {"nc": lateral, "dac": lateral, "ttc": forward, "ep": forward, "c": torch.ones_like(forward)}
+        out["pdms"] = out["nc"] * out["dac"] * (5 * out["ttc"] + 5 * out["ep"] + 2 * out["c"]) / 12
+        out["on_road"], out["on_route"] = lateral, forward
+        return out
+
+
+@pytest.fixture
+def batch():
+    return make_batch()
+
+
+@pytest.fixture
+def scorer():
+    return FakeScorer()
