@@ -1,0 +1,111 @@
+"""NAVSIM v1.1 comfort (``pdm_comfort_metrics.ego_is_comfortable``) with Savitzky-Golay filters in torch.
+
+A Savitzky-Golay filter with scipy's default ``mode="interp"`` is linear in its input, so over a fixed
+number of states it is one (T, T) matrix: a band of convolution coefficients in the interior and, for
+the first and last ``window // 2`` outputs, the polynomial fitted to the first / last window evaluated at
+each position. ``savgol_matrix`` builds that matrix once (cached); the filter is then ``y @ A.T``.
+``tests/metrics/test_comfort.py`` checks it against ``scipy.signal.savgol_filter``.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import torch
+from torch import Tensor
+
+# NAVSIM v1.1 bounds (reference/navsim.md §5); every check is strict, at every state.
+MAX_ABS_MAG_JERK = 8.37
+MAX_ABS_LAT_ACCEL = 4.89
+MAX_LON_ACCEL = 2.40
+MIN_LON_ACCEL = -4.05
+MAX_ABS_YAW_ACCEL = 1.93
+MAX_ABS_LON_JERK = 4.13
+MAX_ABS_YAW_RATE = 0.95
+
+COMFORT_CHECKS = ("lon_accel", "lat_accel", "jerk", "lon_jerk", "yaw_accel", "yaw_rate")
+
+
+def _fit_weights(window: int, polyorder: int, deriv: int, delta: float, pos: float) -> np.ndarray:
+    """Weights over a window of samples giving the deriv-th derivative of their least-squares polynomial
+    of order polyorder, evaluated at position pos (0 = first sample of the window)."""
+    z = np.arange(window, dtype=np.float64) - pos
+    vander = z[:, None] ** np.arange(polyorder + 1)[None, :]  # (window, polyorder + 1)
+    coeffs = np.linalg.pinv(vander)  # (polyorder + 1, window): monomial coefficients at z = 0
+    if deriv > polyorder:
+        return np.zeros(window)
+    return math.factorial(deriv) * coeffs[deriv] / delta**deriv
+
+
+@lru_cache(maxsize=64)
+def savgol_matrix(n: int, window: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    """(n, n) matrix A with ``A @ y == scipy.signal.savgol_filter(y, window, polyorder, deriv, delta)``.
+
+    The window is clipped to n, as NAVSIM does with ``min(window_length, n_time)``.
+    """
+    window = min(window, n)
+    if polyorder >= window:
+        raise ValueError(f"savgol: polyorder {polyorder} must be smaller than the window {window}")
+    half = window // 2
+    # scipy convolves with the kernel centred at (window - 1) / 2 (between two samples for even windows).
+    centre = (window - 1) / 2
+    start_offset = (window - 1) // 2
+    interior = _fit_weights(window, polyorder, deriv, delta, centre)
+    a = np.zeros((n, n))
+    for i in range(n):
+        if i < half:
+            a[i, :window] = _fit_weights(window, polyorder, deriv, delta, float(i))
+        elif i >= n - half:
+            a[i, n - window :] = _fit_weights(window, polyorder, deriv, delta, float(i - (n - window)))
+        else:
+            s = i - start_offset
+            a[i, s : s + window] = interior
+    return a
+
+
+def savgol(y: Tensor, window: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> Tensor:
+    """Savitzky-Golay filter along the last axis (scipy ``mode="interp"``). y (..., T) -> (..., T)."""
+    a = torch.as_tensor(savgol_matrix(y.shape[-1], window, polyorder, deriv, float(delta)), dtype=y.dtype)
+    return y @ a.to(y.device).T
+
+
+def _unwrap(heading: Tensor) -> Tensor:
+    """np.unwrap along the last axis."""
+    step = torch.diff(heading, dim=-1)
+    step = torch.remainder(step + torch.pi, 2 * torch.pi) - torch.pi
+    return torch.cat([heading[..., :1], heading[..., :1] + torch.cumsum(step, dim=-1)], dim=-1)
+
+
+def comfort_checks(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> Tensor:
+    """The six NAVSIM comfort checks, each over all states.
+
+    a_lon, a_lat (..., T) body-frame accelerations in m/s^2, heading (..., T) rad, dt the state interval
+    -> bool (..., 6) in the order of ``COMFORT_CHECKS``.
+    """
+    n = a_lon.shape[-1]
+    lon = savgol(a_lon, n, 2)  # NAVSIM smooths accelerations with window = n_time
+    lat = savgol(a_lat, n, 2)
+    # Jerk: SG derivative (window n_time) of the acceleration pre-smoothed with NAVSIM's default window 8.
+    mag = torch.hypot(a_lon, a_lat)
+    jerk = savgol(savgol(mag, 8, 2), n, 2, deriv=1, delta=dt)
+    lon_jerk = savgol(savgol(a_lon, 8, 2), n, 2, deriv=1, delta=dt)
+    # Yaw: NAVSIM does not forward the window here, so its default 5 applies; poly order 3 for the 2nd derivative.
+    unwrapped = _unwrap(heading)
+    yaw_rate = savgol(unwrapped, 5, 2, deriv=1, delta=dt)
+    yaw_accel = savgol(unwrapped, 5, 3, deriv=2, delta=dt)
+    checks = [
+        ((lon > MIN_LON_ACCEL) & (lon < MAX_LON_ACCEL)),
+        lat.abs() < MAX_ABS_LAT_ACCEL,
+        jerk.abs() < MAX_ABS_MAG_JERK,
+        lon_jerk.abs() < MAX_ABS_LON_JERK,
+        yaw_accel.abs() < MAX_ABS_YAW_ACCEL,
+        yaw_rate.abs() < MAX_ABS_YAW_RATE,
+    ]
+    return torch.stack([c.all(dim=-1) for c in checks], dim=-1)
+
+
+def comfort_score(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> Tensor:
+    """1.0 where all six checks hold at every state, else 0.0. Shapes as ``comfort_checks`` -> (...)."""
+    return comfort_checks(a_lon, a_lat, heading, dt).all(dim=-1).to(a_lon.dtype)

@@ -1,0 +1,323 @@
+"""PDM score (NAVSIM v1.1) of batched candidate trajectories, in torch (DESIGN.md, Contract 5).
+
+    scorer = PDMScorer(tracker="none")
+    scores = scorer(candidates, batch["metric"])   # candidates (B, M, 8, 3) -> {key: (B, M)}
+    scores["pdms"]                                  # NC * DAC * (5 TTC + 5 EP + 2 C) / 12
+
+Definitions follow reference/navsim.md §5 on 41 ego states at 10 Hz. Deviations from NAVSIM, forced by
+what a metric record carries (a drivable raster and one route centerline instead of nuPlan's map API):
+- no lane polygons: "ego in multiple lanes" is approximated by the ego centre leaving the route lane's
+  interior, |lateral offset| > lane_width / 2 - ego width / 2. It is conservative: driving wholly in an
+  adjacent lane also counts, so lateral contacts there are at fault;
+- no intersection layer: TTC's "ego in an intersection" condition is dropped;
+- no traffic lights (NAVSIM v1 has none either) and no PDM-Closed proposal: EP is normalised by the
+  logged expert's progress (``expert_progress``) instead of PDM-Closed's;
+- DAC reads the 4 footprint corners from the raster (a corner off the raster is off-road);
+- agent velocities (for "track stopped") are finite differences of the 10 Hz boxes; static objects are
+  always stopped, as nuPlan's ``is_track_stopped`` says for non-agents;
+- tracker="none" scores the interpolated poses; "bicycle" tracks them with pure pursuit (tracker.py)
+  instead of NAVSIM's LQR.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from lady.data.schema import CENTERLINE_START_M, CENTERLINE_STEP_M, ObjectType
+from lady.metrics.comfort import comfort_score
+from lady.metrics.geometry import (
+    PACIFICA,
+    VehicleParameters,
+    box_corners,
+    ego_center,
+    oriented_boxes_intersect,
+    project_to_centerline,
+    raster_lookup,
+    relative_angle,
+)
+from lady.metrics.tracker import STATE_DT, BicycleConfig, EgoStates, bicycle_rollout, interpolate_states
+
+SCORE_KEYS = ("nc", "dac", "ttc", "ep", "c", "pdms", "progress", "on_route", "on_road")
+METRIC_KEYS = ("drivable_area", "drivable_origin_res", "centerline", "objects", "objects_valid",
+               "objects_type", "expert_progress", "ego_dynamics")  # fmt: skip
+TRACKERS = ("none", "bicycle")
+
+STOPPED_SPEED = 5e-2  # m/s, nuPlan's collision-classification threshold (ego and track)
+TTC_STOPPED_SPEED = 5e-3  # m/s, NAVSIM's TTC skips states slower than this
+TTC_OFFSETS = (0, 3, 6, 9)  # steps at 0.1 s: projections at 0, 0.3, 0.6, 0.9 s
+AHEAD_ANGLE = math.radians(30.0)  # nuPlan is_agent_ahead
+BEHIND_ANGLE = math.radians(150.0)  # nuPlan is_agent_behind
+
+_NONE, _NOT_AT_FAULT, _AT_FAULT = 0, 1, 2
+
+
+def _check_metric(trajectories: Tensor, metric: dict[str, Tensor]) -> None:
+    if trajectories.ndim != 4 or trajectories.shape[-1] != 3:
+        raise ValueError(
+            f"PDMScorer: trajectories must be (B, M, poses, 3) in the ego frame, got {tuple(trajectories.shape)}; "
+            "add a candidate axis with trajectories[:, None] for a single plan"
+        )
+    missing = [k for k in METRIC_KEYS if k not in metric]
+    if missing:
+        raise KeyError(
+            f"PDMScorer: metric record lacks {missing}; expected the keys of schema.Profile.metric_shapes() "
+            "with a leading batch axis (write lady_metric.gz into the cache)"
+        )
+    b = trajectories.shape[0]
+    if metric["objects"].shape[0] != b:
+        raise ValueError(f"PDMScorer: metric batch {metric['objects'].shape[0]} != trajectory batch {b}")
+
+
+def _compact_objects(metric: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+    """Move object slots that are ever valid to the front and drop the rest of the padding.
+
+    -> objects (B, N, T, 5), valid (B, N, T), type (B, N) with N = the batch's most objects.
+    """
+    valid = metric["objects_valid"].bool()
+    present = valid.any(dim=-1)  # (B, S)
+    n = max(int(present.sum(dim=-1).max()), 1)
+    order = torch.argsort((~present).to(torch.int8), dim=-1, stable=True)[:, :n]  # (B, N)
+    objects = torch.gather(
+        metric["objects"], 1, order[:, :, None, None].expand(-1, -1, *metric["objects"].shape[2:])
+    )
+    valid = torch.gather(valid, 1, order[:, :, None].expand(-1, -1, valid.shape[-1]))
+    types = torch.gather(metric["objects_type"], 1, order)
+    return objects, valid, types
+
+
+def _object_speed(objects: Tensor, valid: Tensor, dt: float) -> Tensor:
+    """Speed of each box from finite differences over valid neighbours. (B, N, T, 5) -> (B, N, T)."""
+    p = objects[..., :2]
+    zero = p.new_zeros(p.shape[:2] + (1, 2))
+    fwd = torch.cat([torch.diff(p, dim=2), zero], dim=2) / dt  # (B, N, T, 2) over (t, t+1)
+    bwd = torch.cat([zero, torch.diff(p, dim=2)], dim=2) / dt  # over (t-1, t)
+    vfalse = valid.new_zeros(valid.shape[:2] + (1,))
+    fwd_ok = valid & torch.cat([valid[..., 1:], vfalse], dim=2)
+    bwd_ok = valid & torch.cat([vfalse, valid[..., :-1]], dim=2)
+    both = (fwd_ok & bwd_ok).unsqueeze(-1)
+    vel = torch.where(both, (fwd + bwd) / 2, torch.where(fwd_ok.unsqueeze(-1), fwd, bwd))
+    vel = torch.where((fwd_ok | bwd_ok).unsqueeze(-1), vel, torch.zeros_like(vel))
+    return torch.linalg.vector_norm(vel, dim=-1)
+
+
+class PDMScorer:
+    """NAVSIM v1.1 PDM sub-scores and PDMS for candidates (B, M, P, 3) against a batched metric record.
+
+    ``__call__(trajectories, metric) -> {key: (B, M)}`` for ``SCORE_KEYS``: nc, dac, ttc, ep, c, pdms,
+    progress (raw centerline progress in metres, before the NC * DAC factor), on_route (every state's
+    centre within ``route_tolerance_m`` of the route centerline), on_road (= dac). Runs under no_grad on
+    the device of the inputs; candidates are scored in chunks of M so that the (B, m, N, 41) pair
+    tensors stay below ``max_pairs`` elements.
+    """
+
+    def __init__(
+        self,
+        tracker: str = "none",
+        vehicle: VehicleParameters = PACIFICA,
+        lane_width_m: float = 3.5,
+        route_tolerance_m: float = 2.0,
+        progress_threshold_m: float = 5.0,
+        bicycle: BicycleConfig | None = None,
+        max_pairs: int = 1 << 22,
+    ) -> None:
+        if tracker not in TRACKERS:
+            raise ValueError(f"PDMScorer: unknown tracker {tracker!r}; expected one of {TRACKERS}")
+        self.tracker = tracker
+        self.vehicle = vehicle
+        self.lane_width_m = lane_width_m
+        self.route_tolerance_m = route_tolerance_m
+        self.progress_threshold_m = progress_threshold_m
+        self.bicycle = bicycle or BicycleConfig()
+        self.max_pairs = max_pairs
+
+    # ------------------------------------------------------------------ entry point
+    @torch.no_grad()
+    def __call__(self, trajectories: Tensor, metric: dict[str, Tensor]) -> dict[str, Tensor]:
+        """trajectories (B, M, P, 3) at 2 Hz in the rear-axle frame; metric: batched record -> {key: (B, M)}."""
+        _check_metric(trajectories, metric)
+        trajectories = trajectories.float()
+        metric = {k: metric[k].to(trajectories.device) for k in METRIC_KEYS}
+        objects, valid, types = _compact_objects(metric)
+        b, m = trajectories.shape[:2]
+        pairs_per_candidate = b * objects.shape[1] * objects.shape[2]
+        chunk = max(1, self.max_pairs // max(pairs_per_candidate, 1))
+        parts = [
+            self._score_chunk(trajectories[:, i : i + chunk], metric, objects, valid, types)
+            for i in range(0, m, chunk)
+        ]
+        return {k: torch.cat([p[k] for p in parts], dim=1) for k in SCORE_KEYS}
+
+    # ------------------------------------------------------------------ one chunk of candidates
+    def _states(self, trajectories: Tensor, ego_dynamics: Tensor) -> EgoStates:
+        if self.tracker == "bicycle":
+            return bicycle_rollout(trajectories, ego_dynamics, self.vehicle, self.bicycle)
+        return interpolate_states(trajectories, ego_dynamics)
+
+    def _score_chunk(
+        self, trajectories: Tensor, metric: dict[str, Tensor], objects: Tensor, valid: Tensor, types: Tensor
+    ) -> dict[str, Tensor]:
+        veh = self.vehicle
+        states = self._states(trajectories, metric["ego_dynamics"].float())
+        rear = states.position  # (B, M, T, 2)
+        center = ego_center(rear, states.heading, veh)  # (B, M, T, 2)
+
+        # Drivable area: all 4 footprint corners at every state (NAVSIM's non_drivable area).
+        corners = _corners(center, states.heading, veh)  # (B, M, T, 4, 2)
+        corner_ok = raster_lookup(
+            metric["drivable_area"].bool(), metric["drivable_origin_res"].float(), corners
+        )
+        drivable = corner_ok.all(dim=-1)  # (B, M, T)
+        dac = drivable.all(dim=-1).float()
+
+        # Route: arc position and lateral offset of the box centre at every state.
+        s, lateral = project_to_centerline(
+            center, metric["centerline"].float(), CENTERLINE_START_M, CENTERLINE_STEP_M
+        )
+        on_route = (lateral.abs() <= self.route_tolerance_m).all(dim=-1).float()
+        multiple_lanes = lateral.abs() > (self.lane_width_m - veh.width) / 2
+        off_lane_or_road = multiple_lanes | ~drivable  # (B, M, T): widens at-fault for lateral contacts
+
+        obj_speed = _object_speed(objects, valid, STATE_DT)  # (B, N, T)
+        obj_stopped = (obj_speed <= STOPPED_SPEED) | (types == ObjectType.STATIC).unsqueeze(-1)
+        nc = self._no_collision(states, center, off_lane_or_road, objects, valid, types, obj_stopped)
+        ttc = self._time_to_collision(states, center, off_lane_or_road, objects, valid)
+        c = comfort_score(states.a_lon, states.a_lat, states.heading, STATE_DT)
+
+        progress = (s[..., -1] - s[..., 0]).clamp_min(0.0)  # (B, M)
+        ep = self._ego_progress(progress, nc * dac, metric["expert_progress"].float())
+        pdms = nc * dac * (5 * ttc + 5 * ep + 2 * c) / 12
+        return {"nc": nc, "dac": dac, "ttc": ttc, "ep": ep, "c": c, "pdms": pdms, "progress": progress,
+                "on_route": on_route, "on_road": dac}  # fmt: skip
+
+    # ------------------------------------------------------------------ sub-scores
+    def _ego_progress(self, progress: Tensor, multiplier: Tensor, expert: Tensor) -> Tensor:
+        """NAVSIM's EP with the expert in PDM-Closed's place. (B, M), (B, M), (B,) -> (B, M)."""
+        raw = progress * multiplier
+        best = torch.maximum(raw, expert.clamp_min(0.0).unsqueeze(1))
+        normalised = raw / best.clamp_min(1e-6)
+        # Below the 5 m rule every proposal counts as full progress, unless NC * DAC zeroed it.
+        small = torch.where(multiplier > 0, torch.ones_like(raw), torch.zeros_like(raw))
+        return torch.where(best > self.progress_threshold_m, normalised, small)
+
+    def _no_collision(
+        self,
+        states: EgoStates,
+        center: Tensor,
+        off_lane_or_road: Tensor,
+        objects: Tensor,
+        valid: Tensor,
+        types: Tensor,
+        obj_stopped: Tensor,
+    ) -> Tensor:
+        """NC per candidate (B, M): the first contact with each track decides whether it is at fault."""
+        veh = self.vehicle
+        hits = _contacts(center, states.heading, veh, objects, valid, offset=0, shift=None)  # (P, 4) b m n t
+        b, m, t = states.x.shape
+        n = objects.shape[1]
+        code = torch.zeros(b, m, n, t, dtype=torch.int8, device=center.device)
+        if hits.numel():
+            bi, mi, ni, ti = hits.unbind(-1)
+            ego_stopped = states.speed[bi, mi, ti] <= STOPPED_SPEED
+            track_stopped = obj_stopped[bi, ni, ti]
+            box = objects[bi, ni, ti]  # (P, 5)
+            rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
+            heading = states.heading[bi, mi, ti]
+            behind = relative_angle(rear, heading, box[:, :2]) > BEHIND_ANGLE
+            # The front edge (front-left to front-right corner) as a zero-length box at the bumper.
+            bumper = rear + veh.front_length * torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)
+            edge_half = torch.tensor([0.0, veh.width / 2], device=center.device).expand(len(bi), 2)
+            front = oriented_boxes_intersect(
+                bumper, heading, edge_half, box[:, :2], box[:, 2], box[:, 3:5] / 2
+            )
+            lateral_at_fault = off_lane_or_road[bi, mi, ti]
+            at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault)))
+            code[bi, mi, ni, ti] = torch.where(at_fault, _AT_FAULT, _NOT_AT_FAULT).to(torch.int8)
+        outcome = _first_event(code)  # (B, M, N)
+        agent = (types != ObjectType.STATIC).unsqueeze(1)  # (B, 1, N)
+        per_track = torch.where(
+            outcome == _AT_FAULT,
+            torch.where(agent, 0.0, 0.5),
+            torch.ones((), device=center.device),
+        )
+        return per_track.amin(dim=-1) if n else torch.ones(b, m, device=center.device)
+
+    def _time_to_collision(
+        self, states: EgoStates, center: Tensor, off_lane_or_road: Tensor, objects: Tensor, valid: Tensor
+    ) -> Tensor:
+        """TTC per candidate (B, M): 0 if a constant-speed projection hits a track ahead first."""
+        b, m, t = states.x.shape
+        n = objects.shape[1]
+        code = torch.zeros(b, m, n, t, len(TTC_OFFSETS), dtype=torch.int8, device=center.device)
+        moving = states.speed >= TTC_STOPPED_SPEED  # (B, M, T)
+        direction = torch.stack([torch.cos(states.heading), torch.sin(states.heading)], dim=-1)
+        for k, offset in enumerate(TTC_OFFSETS):
+            shift = direction * (states.speed * offset * STATE_DT).unsqueeze(-1)  # (B, M, T, 2)
+            hits = _contacts(center, states.heading, self.vehicle, objects, valid, offset=offset, shift=shift)
+            if not hits.numel():
+                continue
+            bi, mi, ni, ti = hits.unbind(-1)
+            keep = moving[bi, mi, ti]
+            bi, mi, ni, ti = bi[keep], mi[keep], ni[keep], ti[keep]
+            rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
+            heading = states.heading[bi, mi, ti]
+            track = objects[bi, ni, ti + offset, :2]
+            angle = relative_angle(rear, heading, track)
+            at_fault = (angle < AHEAD_ANGLE) | (off_lane_or_road[bi, mi, ti] & (angle <= BEHIND_ANGLE))
+            code[bi, mi, ni, ti, k] = torch.where(at_fault, _AT_FAULT, _NOT_AT_FAULT).to(torch.int8)
+        outcome = _first_event(code.reshape(b, m, n, t * len(TTC_OFFSETS)))  # (t, offset) order, as NAVSIM
+        return (outcome != _AT_FAULT).all(dim=-1).float() if n else torch.ones(b, m, device=center.device)
+
+
+# ---------------------------------------------------------------------- helpers
+def _corners(center: Tensor, heading: Tensor, veh: VehicleParameters) -> Tensor:
+    """Ego footprint corners (..., 4, 2) from box centres (..., 2) and headings (...)."""
+    return box_corners(center, heading, veh.length, veh.width)
+
+
+def _first_event(code: Tensor) -> Tensor:
+    """Code of the first non-zero event along the last axis (0 where none). (..., E) int8 -> (..., E)[..., 0]."""
+    first = (code > 0).to(torch.int8).argmax(dim=-1, keepdim=True)
+    return code.gather(-1, first.long()).squeeze(-1)
+
+
+def _contacts(
+    center: Tensor,
+    heading: Tensor,
+    veh: VehicleParameters,
+    objects: Tensor,
+    valid: Tensor,
+    offset: int,
+    shift: Tensor | None,
+) -> Tensor:
+    """Indices (P, 4) = (b, m, n, t) where the ego box at state t (moved by ``shift``) meets track n's box
+    at state t + offset. A bounding-circle test selects the few near pairs; only those get the exact
+    separating-axis test, so the cost is dominated by one distance per (b, m, n, t).
+
+    center, heading: (B, M, T, 2), (B, M, T); objects (B, N, T, 5); valid (B, N, T).
+    """
+    t = center.shape[2]
+    if offset:
+        center, heading = center[:, :, : t - offset], heading[:, :, : t - offset]
+        shift = shift[:, :, : t - offset] if shift is not None else None
+        objects, valid = objects[:, :, offset:], valid[:, :, offset:]
+    if shift is not None:
+        center = center + shift
+    obj_xy = objects[..., :2]  # (B, N, T', 2)
+    obj_radius = torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2  # (B, N, T')
+    reach = (obj_radius + veh.bounding_radius) ** 2  # (B, N, T')
+    dx = center[:, :, None, :, 0] - obj_xy[:, None, :, :, 0]  # (B, M, N, T')
+    dy = center[:, :, None, :, 1] - obj_xy[:, None, :, :, 1]
+    near = (dx * dx + dy * dy <= reach[:, None]) & valid[:, None]
+    idx = near.nonzero()  # (P, 4)
+    if not idx.numel():
+        return idx
+    bi, mi, ni, ti = idx.unbind(-1)
+    box = objects[bi, ni, ti]  # (P, 5)
+    ego_half = torch.tensor([veh.length / 2, veh.width / 2], device=center.device, dtype=center.dtype)
+    hit = oriented_boxes_intersect(
+        center[bi, mi, ti], heading[bi, mi, ti], ego_half, box[:, :2], box[:, 2], box[:, 3:5] / 2
+    )
+    return idx[hit]

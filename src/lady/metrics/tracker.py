@@ -1,0 +1,198 @@
+"""From 2 Hz candidate poses to 41 ego states at 10 Hz: linear interpolation, optionally tracked by a
+kinematic bicycle model.
+
+NAVSIM (reference/navsim.md §5, pipeline steps 2-4) prepends the current ego state, interpolates the
+poses linearly, and simulates them with an LQR tracker on a kinematic bicycle model. ``interpolate_states``
+is the ``tracker="none"`` path (score the interpolated poses themselves); ``bicycle_rollout`` replaces the
+LQR controller with pure pursuit + proportional speed control on the same bicycle model (deviations are
+listed at the function).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import torch
+from torch import Tensor
+
+from lady.metrics.geometry import PACIFICA, VehicleParameters, wrap_angle
+
+STATE_DT = 0.1  # 10 Hz, NAVSIM's simulation interval
+NUM_STATES = 41  # t = 0.0 ... 4.0 s
+POSE_DT = 0.5  # candidates are 2 Hz
+
+
+@dataclass
+class EgoStates:
+    """Ego rear-axle states over time; every field is (B, M, T).
+
+    speed is the magnitude of the rear-axle velocity; a_lon / a_lat are body-frame accelerations.
+    """
+
+    x: Tensor
+    y: Tensor
+    heading: Tensor
+    speed: Tensor
+    a_lon: Tensor
+    a_lat: Tensor
+
+    @property
+    def position(self) -> Tensor:
+        return torch.stack([self.x, self.y], dim=-1)  # (B, M, T, 2)
+
+
+@lru_cache(maxsize=8)
+def _interp_matrix(num_poses: int, steps_per_pose: int) -> Tensor:
+    """(T, num_poses + 1) linear-interpolation weights from knots at t = 0, 0.5, ... to 10 Hz states."""
+    t = num_poses * steps_per_pose + 1
+    w = torch.zeros(t, num_poses + 1, dtype=torch.float64)
+    for k in range(t):
+        j, r = divmod(k, steps_per_pose)
+        if j >= num_poses:
+            w[k, num_poses] = 1.0
+        else:
+            w[k, j] = 1.0 - r / steps_per_pose
+            w[k, j + 1] = r / steps_per_pose
+    return w
+
+
+def interpolate_poses(trajectories: Tensor) -> Tensor:
+    """Prepend the origin pose and interpolate linearly (heading unwrapped) to 10 Hz.
+
+    trajectories (B, M, P, 3) at t = 0.5 ... P / 2 s in the rear-axle frame -> (B, M, 5 P + 1, 3).
+    """
+    b, m, p, _ = trajectories.shape
+    knots = torch.cat([trajectories.new_zeros(b, m, 1, 3), trajectories], dim=2)  # (B, M, P + 1, 3)
+    step = wrap_angle(torch.diff(knots[..., 2], dim=-1))
+    heading = torch.cat([knots[..., :1, 2], torch.cumsum(step, dim=-1)], dim=-1)  # unwrapped
+    knots = torch.cat([knots[..., :2], heading.unsqueeze(-1)], dim=-1)
+    w = _interp_matrix(p, round(POSE_DT / STATE_DT)).to(trajectories)  # (T, P + 1)
+    return torch.einsum("tp,bmpc->bmtc", w, knots)  # (B, M, T, 3)
+
+
+def interpolate_states(trajectories: Tensor, ego_dynamics: Tensor) -> EgoStates:
+    """``tracker="none"``: the interpolated poses with finite-difference dynamics.
+
+    trajectories (B, M, 8, 3); ego_dynamics (B, 4) = [vx, vy, ax, ay] at t = 0 -> EgoStates (B, M, 41).
+    State 0 carries the measured velocity and acceleration; state k >= 1 the backward difference over
+    (k - 1, k). Lateral acceleration is v_lon * yaw rate (the centripetal term), so a tight turn at speed
+    fails comfort as it would after tracking.
+    """
+    poses = interpolate_poses(trajectories)  # (B, M, T, 3)
+    b, m, t, _ = poses.shape
+    dyn = ego_dynamics[:, None, None, :].expand(b, m, 1, 4)  # (B, M, 1, 4)
+    x, y, h = poses[..., 0], poses[..., 1], poses[..., 2]
+    vel = torch.diff(poses[..., :2], dim=2) / STATE_DT  # (B, M, T-1, 2) world frame
+    vel = torch.cat([dyn[..., :2], vel], dim=2)  # (B, M, T, 2); t = 0 frame is the ego frame
+    cos, sin = torch.cos(h), torch.sin(h)
+    v_lon = vel[..., 0] * cos + vel[..., 1] * sin
+    speed = torch.linalg.vector_norm(vel, dim=-1)
+    a_lon = torch.cat([dyn[..., 0, 2:3], torch.diff(v_lon, dim=2) / STATE_DT], dim=2)
+    yaw_rate = torch.cat([h.new_zeros(b, m, 1), torch.diff(h, dim=2) / STATE_DT], dim=2)
+    a_lat = v_lon * yaw_rate
+    a_lat = torch.cat([dyn[..., 0, 3:4], a_lat[..., 1:]], dim=2)
+    return EgoStates(x=x, y=y, heading=h, speed=speed, a_lon=a_lon, a_lat=a_lat)
+
+
+@dataclass(frozen=True)
+class BicycleConfig:
+    """Pure-pursuit + P speed tracker on NAVSIM's kinematic bicycle (Pacifica, 10 Hz)."""
+
+    max_steer: float = torch.pi / 3  # NAVSIM's max steering angle
+    accel_time_constant: float = 0.2  # NAVSIM's first-order lag on acceleration
+    steer_time_constant: float = 0.05  # and on steering angle
+    lookahead_time: float = 1.0  # pure-pursuit look-ahead distance = max(min, v * time)
+    min_lookahead: float = 3.0
+    speed_gain: float = 2.0  # 1/s: acceleration per m/s of speed error
+    position_gain: float = 1.0  # 1/s^2: acceleration per metre of along-track position error
+    max_accel: float = 4.0  # physical limits (wider than the comfort bounds, so discomfort still shows)
+    max_decel: float = 8.0
+
+
+def _point_at_arc(points: Tensor, arc: Tensor, query: Tensor) -> Tensor:
+    """Point at arc length `query` on polylines, extrapolated along the last segment's direction.
+
+    points (N, T, 2), arc (N, T) non-decreasing, query (N,) -> (N, 2).
+    """
+    n, t, _ = points.shape
+    idx = torch.searchsorted(arc, query.unsqueeze(-1)).squeeze(-1).clamp(1, t - 1)  # (N,)
+    i0 = idx - 1
+    a0 = arc.gather(1, i0[:, None]).squeeze(1)
+    a1 = arc.gather(1, idx[:, None]).squeeze(1)
+    p0 = points[torch.arange(n, device=points.device), i0]
+    p1 = points[torch.arange(n, device=points.device), idx]
+    seg = (a1 - a0).clamp_min(1e-6)
+    r = (query - a0) / seg  # > 1 past the end: extrapolate
+    return p0 + r.unsqueeze(-1) * (p1 - p0)
+
+
+def bicycle_rollout(
+    trajectories: Tensor,
+    ego_dynamics: Tensor,
+    vehicle: VehicleParameters = PACIFICA,
+    config: BicycleConfig | None = None,
+) -> EgoStates:
+    """``tracker="bicycle"``: track the interpolated reference with a kinematic bicycle model.
+
+    trajectories (B, M, 8, 3); ego_dynamics (B, 4) -> EgoStates (B, M, 41). Vectorised over B * M,
+    a Python loop over the 40 time steps only.
+
+    Deviations from NAVSIM's ``PDMSimulator`` (BatchLQRTracker + BatchKinematicBicycleModel):
+    - pure pursuit (look-ahead on the reference path's arc length) instead of the lateral LQR, and
+      a P controller on speed and along-track position instead of the longitudinal LQR; no stopping
+      controller below 0.2 m/s (the P law already brings the ego to rest);
+    - the ego starts with zero steering angle and never reverses (speed clipped at 0);
+    - the reference speed is the interpolated path's own (NAVSIM's tracker also ignores the reference
+      velocities and re-derives them from the poses).
+    The lags (0.2 s on acceleration, 0.05 s on steering) and the steering limit follow NAVSIM.
+    """
+    cfg = config or BicycleConfig()
+    ref = interpolate_poses(trajectories)  # (B, M, T, 3)
+    b, m, t, _ = ref.shape
+    n = b * m
+    ref = ref.reshape(n, t, 3)
+    ref_xy = ref[..., :2]
+    seg = torch.linalg.vector_norm(torch.diff(ref_xy, dim=1), dim=-1)  # (N, T-1)
+    arc = torch.cat([ref.new_zeros(n, 1), torch.cumsum(seg, dim=1)], dim=1)  # (N, T)
+    # Make the arc strictly increasing so searchsorted is well defined on stationary stretches.
+    arc = arc + torch.arange(t, device=ref.device, dtype=ref.dtype) * 1e-6
+    ref_speed = torch.cat([seg, seg[:, -1:]], dim=1) / STATE_DT  # (N, T): speed over (k, k+1)
+    dyn = ego_dynamics.repeat_interleave(m, dim=0)  # (N, 4)
+
+    dt, wb = STATE_DT, vehicle.wheel_base
+    x, y, h = ref.new_zeros(n), ref.new_zeros(n), ref.new_zeros(n)
+    v = torch.linalg.vector_norm(dyn[:, :2], dim=-1)
+    accel = dyn[:, 2].clone()
+    steer = ref.new_zeros(n)
+    progress = ref.new_zeros(n)  # arc position of the ego along the reference
+    out = {k: [] for k in ("x", "y", "heading", "speed", "a_lon", "a_lat")}
+    for k in range(t):
+        yaw_rate = v * torch.tan(steer) / wb
+        for key, val in zip(out, (x, y, h, v, accel, v * yaw_rate)):
+            out[key].append(val)
+        if k == t - 1:
+            break
+        # Longitudinal: reach the reference speed of the next interval, correcting the along-track lag.
+        pos_err = arc[:, k + 1] - (progress + v * dt)
+        ideal_accel = cfg.speed_gain * (ref_speed[:, k + 1] - v) + cfg.position_gain * pos_err
+        ideal_accel = ideal_accel.clamp(-cfg.max_decel, cfg.max_accel)
+        # Lateral: pure pursuit towards the reference point one look-ahead distance ahead.
+        lookahead = torch.clamp(v * cfg.lookahead_time, min=cfg.min_lookahead)
+        target = _point_at_arc(ref_xy, arc, progress + lookahead)  # (N, 2)
+        dx, dy = target[:, 0] - x, target[:, 1] - y
+        local_y = -dx * torch.sin(h) + dy * torch.cos(h)
+        dist2 = (dx**2 + dy**2).clamp_min(1e-6)
+        ideal_steer = torch.atan(2.0 * wb * local_y / dist2).clamp(-cfg.max_steer, cfg.max_steer)
+        # NAVSIM's first-order actuator lags, then forward-Euler propagation of the bicycle model.
+        accel = accel + dt / (dt + cfg.accel_time_constant) * (ideal_accel - accel)
+        steer = steer + dt / (dt + cfg.steer_time_constant) * (ideal_steer - steer)
+        x = x + v * torch.cos(h) * dt
+        y = y + v * torch.sin(h) * dt
+        h = h + v * torch.tan(steer) / wb * dt
+        progress = progress + v * dt
+        v_next = (v + accel * dt).clamp_min(0.0)
+        accel = torch.where(v_next <= 0.0, (v_next - v) / dt, accel)
+        v = v_next
+    states = {key: torch.stack(vals, dim=1).reshape(b, m, t) for key, vals in out.items()}
+    return EgoStates(**states)
