@@ -1,0 +1,40 @@
+"""NAVSIM-format caches, frame index, history windows, route streaming, DataModules, anchors (Contract 3).
+
+Names are imported lazily so that ``import lady.data.cache`` (the synthetic world's writer) does not
+pay for importing Lightning.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "check_builder": "lady.data.cache",
+    "load_token": "lady.data.cache",
+    "read_builder": "lady.data.cache",
+    "write_index": "lady.data.cache",
+    "write_meta": "lady.data.cache",
+    "write_random_cache": "lady.data.cache",
+    "write_token": "lady.data.cache",
+    "collate_route_chunks": "lady.data.collate",
+    "collate_windows": "lady.data.collate",
+    "DrivingDataModule": "lady.data.datamodule",
+    "split_logs": "lady.data.datamodule",
+    "CacheError": "lady.data.errors",
+    "CacheIndex": "lady.data.index",
+    "build_index": "lady.data.index",
+    "read_index": "lady.data.index",
+    "read_meta": "lady.data.index",
+    "RouteChunkDataset": "lady.data.routes",
+    "HistoryWindowDataset": "lady.data.windows",
+    "compute_anchors": "lady.data.anchors",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'lady.data' has no attribute {name!r}")

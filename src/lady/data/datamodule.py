@@ -1,0 +1,307 @@
+"""``DrivingDataModule``: a NAVSIM-format cache served as history windows or route chunks.
+
+Logs are split into train / val / test (never tokens, so no log leaks across splits), either by
+fractions with a seeded permutation of the sorted log names or by explicit lists. ``prepare_cache``
+is called in ``prepare_data`` when the cache has no ``index.json`` (the synthetic world plugs in
+here). Shuffling is seeded: the same ``seed`` gives the same batches.
+
+Read throughput (samples/s, in one run)::
+
+    python -m lady.data.datamodule --profile tiny --history-frames 10 --workers 0 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from lady.data.collate import collate_windows
+from lady.data.datasets import SkipCounter, TokenReader
+from lady.data.errors import CacheError
+from lady.data.index import CacheIndex, profile_from_meta, read_index, read_meta
+from lady.data.routes import RouteChunkDataset
+from lady.data.schema import INDEX_FILE, META_FILE, METRIC_BUILDER, Profile
+from lady.data.windows import HistoryWindowDataset
+
+__all__ = ["DrivingDataModule", "split_logs", "measure_read_throughput"]
+
+SPLITS = ("train", "val", "test")
+
+
+def split_logs(logs: Sequence[str], fractions: Sequence[float], seed: int) -> dict[str, list[str]]:
+    """Assign whole logs to train / val / test by ``fractions`` (summing to 1) with a seeded permutation.
+
+    val and test get ``round(f * n)`` logs (at least one when f > 0 and n >= 3); train keeps the rest.
+    """
+    if len(fractions) != 3 or any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-6:
+        raise ValueError(
+            f"split fractions must be 3 non-negative numbers summing to 1, got {list(fractions)}"
+        )
+    names = sorted(logs)
+    perm = np.random.default_rng(seed).permutation(len(names))
+    n = len(names)
+    counts = [round(f * n) if f > 0 else 0 for f in fractions]
+    for s in (1, 2):
+        if fractions[s] > 0 and n >= 3:
+            counts[s] = max(counts[s], 1)
+    if n - counts[1] - counts[2] < 1:
+        raise ValueError(f"{n} logs are too few for split fractions {list(fractions)}: train would be empty")
+    shuffled = [names[i] for i in perm]
+    val = sorted(shuffled[: counts[1]])
+    test = sorted(shuffled[counts[1] : counts[1] + counts[2]])
+    train = sorted(shuffled[counts[1] + counts[2] :])
+    return {"train": train, "val": val, "test": test}
+
+
+class DrivingDataModule(L.LightningDataModule):
+    """History windows (``mode="windows"``) or route chunks (``mode="routes"``) from ``cache_dir``.
+
+    Batches follow Contract 3 (see ``lady.data.collate``). Args:
+        history_frames: T of a window (windows mode).
+        chunk_frames: L of a route chunk (routes mode); one route per batch row.
+        split: (train, val, test) fractions of the logs; ``train_logs`` / ``val_logs`` / ``test_logs``
+            override them (a split not given explicitly is empty).
+        scenarios: keep only samples (windows) or routes tagged with one of these.
+        skip_bad_samples: skip unreadable tokens and count them (``num_skipped``) instead of raising.
+        load_metric: read ``lady_metric.gz`` when the cache has it (batch key ``metric``).
+        expected_profile: the resolution profile the model is built for; a cache at another one raises.
+        prepare_cache: ``f(cache_dir)`` that writes the cache when ``index.json`` is missing.
+    """
+
+    def __init__(
+        self,
+        cache_dir: str | os.PathLike,
+        history_frames: int = 4,
+        batch_size: int = 8,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        seed: int = 0,
+        mode: Literal["windows", "routes"] = "windows",
+        chunk_frames: int = 8,
+        split: Sequence[float] = (0.8, 0.1, 0.1),
+        train_logs: Sequence[str] | None = None,
+        val_logs: Sequence[str] | None = None,
+        test_logs: Sequence[str] | None = None,
+        scenarios: Sequence[str] | None = None,
+        skip_bad_samples: bool = False,
+        load_metric: bool = True,
+        expected_profile: str | None = None,
+        prepare_cache: Callable[[Path], None] | None = None,
+        val_batch_size: int | None = None,
+    ):
+        super().__init__()
+        if mode not in ("windows", "routes"):
+            raise ValueError(f"mode must be 'windows' or 'routes', got {mode!r}")
+        self.cache_dir = Path(cache_dir)
+        self.history_frames = history_frames
+        self.batch_size = batch_size
+        self.val_batch_size = val_batch_size or batch_size
+        self.num_workers = num_workers
+        self.pin_memory = pin_memory
+        self.seed = seed
+        self.mode = mode
+        self.chunk_frames = chunk_frames
+        self.split = tuple(split)
+        self.explicit_logs = {"train": train_logs, "val": val_logs, "test": test_logs}
+        self.scenarios = None if scenarios is None else list(scenarios)
+        self.skip_bad_samples = skip_bad_samples
+        self.load_metric = load_metric
+        self.expected_profile = expected_profile
+        self.prepare_cache = prepare_cache
+        self.index: CacheIndex | None = None
+        self.profile: Profile | None = None
+        self.reader: TokenReader | None = None
+        self.split_logs: dict[str, list[str]] = {}
+        self.datasets: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ Lightning hooks
+
+    def prepare_data(self) -> None:
+        if not (self.cache_dir / INDEX_FILE).is_file() and self.prepare_cache is not None:
+            self.prepare_cache(self.cache_dir)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.index is not None:
+            return
+        meta = read_meta(self.cache_dir)
+        self.profile = profile_from_meta(meta, self.expected_profile, path=self.cache_dir / META_FILE)
+        self.index = read_index(self.cache_dir, skip_missing=self.skip_bad_samples)
+        self.split_logs = self._split(sorted(self.index.logs))
+        has_metric = False
+        if self.load_metric:
+            first = next(iter(self.index.logs.items()))
+            has_metric = (self.cache_dir / first[0] / first[1].tokens[0] / f"{METRIC_BUILDER}.gz").is_file()
+        self.reader = TokenReader(self.cache_dir, self.profile, has_metric=has_metric)
+        for s in SPLITS:
+            self.datasets[s] = self._dataset(s)
+
+    def _split(self, logs: list[str]) -> dict[str, list[str]]:
+        if all(v is None for v in self.explicit_logs.values()):
+            return split_logs(logs, self.split, self.seed)
+        out = {s: sorted(v or []) for s, v in self.explicit_logs.items()}
+        known = set(logs)
+        for s, v in out.items():
+            unknown = [lg for lg in v if lg not in known]
+            if unknown:
+                raise ValueError(f"{s}_logs names logs not in {self.cache_dir / INDEX_FILE}: {unknown[:5]}")
+        for a, b in (("train", "val"), ("train", "test"), ("val", "test")):
+            both = set(out[a]) & set(out[b])
+            if both:
+                raise ValueError(
+                    f"logs {sorted(both)[:5]} are in both {a}_logs and {b}_logs; a log is in one split"
+                )
+        return out
+
+    def _dataset(self, split: str) -> Any:
+        logs = self.split_logs[split]
+        if self.mode == "windows":
+            return HistoryWindowDataset(
+                self.reader,
+                self.index,
+                logs,
+                self.history_frames,
+                scenarios=self.scenarios,
+                skip_bad_samples=self.skip_bad_samples,
+            )
+        return RouteChunkDataset(
+            self.reader,
+            self.index,
+            logs,
+            self.batch_size if split == "train" else self.val_batch_size,
+            self.chunk_frames,
+            shuffle=split == "train",
+            seed=self.seed,
+            scenarios=self.scenarios,
+            skip_bad_samples=self.skip_bad_samples,
+        )
+
+    def _loader(self, split: str) -> DataLoader:
+        if not self.datasets:
+            self.setup()
+        ds = self.datasets[split]
+        common = dict(num_workers=self.num_workers, pin_memory=self.pin_memory)
+        if self.num_workers > 0:
+            common["persistent_workers"] = False
+        if self.mode == "routes":
+            return DataLoader(ds, batch_size=None, **common)
+        train = split == "train"
+        return DataLoader(
+            ds,
+            batch_size=self.batch_size if train else self.val_batch_size,
+            shuffle=train,
+            drop_last=train and len(ds) >= self.batch_size,
+            collate_fn=collate_windows,
+            generator=torch.Generator().manual_seed(self.seed) if train else None,
+            **common,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+    # ------------------------------------------------------------------ extras
+
+    @property
+    def num_skipped(self) -> int:
+        """Bad samples skipped in this process (worker processes count their own and log warnings)."""
+        return sum(ds.skipped.count for ds in self.datasets.values())
+
+    def train_trajectories(self, progress: bool = True) -> torch.Tensor:
+        """The (N, 8, 3) float32 future trajectories of every train-split token (for K-means anchors)."""
+        if not self.datasets:
+            self.setup()
+        skipped = SkipCounter()
+        out = []
+        pairs = [(lg, tok) for lg in self.split_logs["train"] for tok in self.index.logs[lg].tokens]
+        for lg, tok in tqdm(pairs, desc="read trajectories", unit="tok", disable=not progress):
+            try:
+                out.append(self.reader.targets(lg, tok)["trajectory"])
+            except CacheError as e:
+                if not self.skip_bad_samples:
+                    raise
+                skipped.add(e)
+        if not out:
+            raise ValueError(f"the train split of {self.cache_dir} holds no readable token")
+        return torch.stack(out)  # (N, 8, 3)
+
+
+# ---------------------------------------------------------------------- throughput measurement
+
+
+def measure_read_throughput(
+    cache_dir: str | os.PathLike,
+    history_frames: int,
+    num_workers: int,
+    *,
+    batch_size: int = 4,
+    max_batches: int = 20,
+) -> float:
+    """Samples/s of the train window loader of ``cache_dir`` (first batch excluded: worker start-up)."""
+    dm = DrivingDataModule(
+        cache_dir,
+        history_frames=history_frames,
+        batch_size=batch_size,
+        num_workers=num_workers,
+        split=(1, 0, 0),
+    )
+    dm.setup()
+    n, t0 = 0, None
+    for i, batch in enumerate(dm.train_dataloader()):
+        if i == 0:
+            t0 = time.perf_counter()
+            continue
+        n += len(batch["token"])
+        if i >= max_batches:
+            break
+    if t0 is None or n == 0:
+        raise ValueError(f"{cache_dir} has too few samples to measure; write more tokens")
+    return n / (time.perf_counter() - t0)
+
+
+def _main(argv: Sequence[str] | None = None) -> None:
+    from lady.data.cache import write_random_cache
+
+    ap = argparse.ArgumentParser(prog="python -m lady.data.datamodule", description="Measure read samples/s.")
+    ap.add_argument(
+        "--cache", type=Path, help="an existing cache (default: write a random one in a temp dir)"
+    )
+    ap.add_argument("--profile", default="tiny", help="profile of the random cache")
+    ap.add_argument("--tokens", type=int, default=64, help="tokens of the random cache")
+    ap.add_argument("--history-frames", type=int, default=10)
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--batches", type=int, default=20)
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = args.cache
+        if cache is None:
+            cache = Path(tmp) / "cache"
+            write_random_cache(cache, args.profile, n_logs=2, frames_per_log=args.tokens // 2, metric=True)
+        for w in args.workers:
+            sps = measure_read_throughput(
+                cache, args.history_frames, w, batch_size=args.batch_size, max_batches=args.batches
+            )
+            print(f"profile={args.profile} T={args.history_frames} workers={w}: {sps:.1f} samples/s")
+
+
+if __name__ == "__main__":
+    _main()

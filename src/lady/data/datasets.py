@@ -1,0 +1,103 @@
+"""Reading one token into the batch vocabulary of Contract 3, shared by the window and route datasets.
+
+NAVSIM keys are renamed (``camera_feature`` -> ``camera`` ...) and cast to the batch dtypes
+(``trajectory`` float32, ``bev_semantic_map`` long); metric tensors keep their schema dtypes.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import torch
+
+from lady.data.cache import builder_path, check_builder, read_builder
+from lady.data.errors import CacheError
+from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, METRIC_DTYPES, TARGET_BUILDER, Profile
+
+__all__ = ["TokenReader", "SkipCounter", "FEATURE_KEYS", "TARGET_KEYS"]
+
+log = logging.getLogger(__name__)
+
+FEATURE_KEYS = {"camera_feature": "camera", "lidar_feature": "lidar", "status_feature": "status"}
+TARGET_KEYS = ("trajectory", "agent_states", "agent_labels", "bev_semantic_map")
+
+
+class SkipCounter:
+    """Bad samples skipped by this process (each worker has its own copy), with the first reasons."""
+
+    def __init__(self, keep: int = 20):
+        self.count = 0
+        self.reasons: list[str] = []
+        self._keep = keep
+
+    def add(self, err: CacheError) -> None:
+        self.count += 1
+        if len(self.reasons) < self._keep:
+            self.reasons.append(str(err))
+        log.warning("skipping bad sample (%d so far in this process): %s", self.count, err)
+
+
+class TokenReader:
+    """Reads and checks the builder files of one token at ``profile``.
+
+    has_metric: whether ``lady_metric.gz`` is read (a token without it then raises).
+    """
+
+    def __init__(
+        self, cache_dir: str | os.PathLike, profile: Profile, *, has_metric: bool, check: bool = True
+    ):
+        self.cache_dir = Path(cache_dir)
+        self.profile = profile
+        self.has_metric = has_metric
+        self.check = check
+
+    def _read(self, log: str, token: str, builder: str) -> dict[str, torch.Tensor]:
+        path = builder_path(self.cache_dir, log, token, builder)
+        data = read_builder(path, token=token)
+        if self.check:
+            check_builder(data, builder, self.profile, path=path, token=token)
+        return data
+
+    def features(self, log: str, token: str) -> dict[str, torch.Tensor]:
+        """camera (3, H, W), lidar (1, H, W), status (8,), float32."""
+        d = self._read(log, token, FEATURE_BUILDER)
+        return {new: d[old].float() for old, new in FEATURE_KEYS.items()}
+
+    def targets(self, log: str, token: str) -> dict[str, torch.Tensor]:
+        """trajectory (8, 3) f32, agent_states (30, 5) f32, agent_labels (30,) bool, bev_semantic_map long."""
+        d = self._read(log, token, TARGET_BUILDER)
+        return {
+            "trajectory": d["trajectory"].float(),
+            "agent_states": d["agent_states"].float(),
+            "agent_labels": d["agent_labels"].bool(),
+            "bev_semantic_map": d["bev_semantic_map"].long(),
+        }
+
+    def metric(self, log: str, token: str) -> dict[str, torch.Tensor]:
+        """The schema's metric record (keys of ``Profile.metric_shapes``)."""
+        d = self._read(log, token, METRIC_BUILDER)
+        return {k: d[k] for k in self.profile.metric_shapes()}
+
+    def zero_features(self) -> dict[str, torch.Tensor]:
+        return {
+            new: torch.zeros(shape, dtype=torch.float32)
+            for old, new in FEATURE_KEYS.items()
+            for shape in [self.profile.feature_shapes()[old]]
+        }
+
+    def zero_targets(self) -> dict[str, torch.Tensor]:
+        s = self.profile.target_shapes()
+        return {
+            "trajectory": torch.zeros(s["trajectory"]),
+            "agent_states": torch.zeros(s["agent_states"]),
+            "agent_labels": torch.zeros(s["agent_labels"], dtype=torch.bool),
+            "bev_semantic_map": torch.zeros(s["bev_semantic_map"], dtype=torch.long),
+        }
+
+    def zero_metric(self) -> dict[str, torch.Tensor]:
+        return {
+            k: torch.zeros(shape, dtype=getattr(torch, METRIC_DTYPES[k]))
+            for k, shape in self.profile.metric_shapes().items()
+        }

@@ -1,0 +1,387 @@
+"""The frame order of a cache: ``index.json`` / ``meta.json`` readers, and an index builder for NAVSIM.
+
+NAVSIM's training cache has no frame order (``<cache>/<log>/<token>/``), so LADY keeps one at the
+cache root. For an existing NAVSIM / DiffusionDrive cache build it from the OpenScene log pickles
+(``navsim_logs/<split>/<log>.pkl``, each a list of frame dicts with ``token``, ``timestamp``,
+``log_name``)::
+
+    python -m lady.data.index --cache $NAVSIM_EXP_ROOT/training_cache \
+        --logs $OPENSCENE_DATA_ROOT/navsim_logs/trainval [--profile navsim]
+
+Only ``index.json`` (and ``meta.json`` when absent) are written; token files are never touched.
+Tokens in the cache that no log pickle names are reported and left out of the index.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from lady.data.cache import builder_path, write_index, write_meta
+from lady.data.errors import CorruptFileError, IndexInvalidError, IndexMissingError, ProfileMismatchError
+from lady.data.schema import (
+    FRAME_INTERVAL_S,
+    INDEX_FILE,
+    META_FILE,
+    PROFILES,
+    REQUIRED_BUILDERS,
+    Profile,
+    get_profile,
+)
+from lady.data.unpickle import restricted_load
+
+__all__ = [
+    "LogEntry",
+    "CacheIndex",
+    "read_index",
+    "read_meta",
+    "profile_from_meta",
+    "scan_cache_tokens",
+    "build_index",
+    "IndexReport",
+    "GAP_FACTOR",
+]
+
+# A step between consecutive indexed tokens longer than GAP_FACTOR intervals is a gap (missing history).
+GAP_FACTOR = 1.5
+
+
+@dataclass(frozen=True)
+class LogEntry:
+    """One log of the index: tokens in time order."""
+
+    tokens: tuple[str, ...]
+    timestamps_us: tuple[int, ...]
+    scenario: tuple[str, ...] | None = None
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def follows_previous(self, frame_interval_s: float) -> list[bool]:
+        """``out[i]`` is True when token i is one frame interval after token i-1 (no gap); out[0] is False."""
+        step = frame_interval_s * 1e6
+        out = [False]
+        for a, b in zip(self.timestamps_us, self.timestamps_us[1:]):
+            dt = b - a
+            # anything other than ~one interval breaks the chain: a gap is missing history, never a jump
+            out.append((1.0 - (GAP_FACTOR - 1.0)) * step < dt <= GAP_FACTOR * step)
+        return out
+
+    def scenario_of(self, i: int) -> str:
+        return self.scenario[i] if self.scenario is not None else "unknown"
+
+
+@dataclass(frozen=True)
+class CacheIndex:
+    """The parsed ``index.json`` of ``cache_dir``."""
+
+    cache_dir: Path
+    frame_interval_s: float
+    logs: dict[str, LogEntry]
+    dropped_tokens: tuple[tuple[str, str], ...] = field(default=())  # (log, token) left out by read_index
+
+    @property
+    def num_tokens(self) -> int:
+        return sum(len(e) for e in self.logs.values())
+
+
+def _invalid(msg: str, path: Path) -> IndexInvalidError:
+    return IndexInvalidError(msg + "; rebuild it with `python -m lady.data.index`", path=path)
+
+
+def read_index(
+    cache_dir: str | os.PathLike,
+    *,
+    check_tokens: bool = True,
+    skip_missing: bool = False,
+    builders: Sequence[str] = REQUIRED_BUILDERS,
+) -> CacheIndex:
+    """Read and validate ``<cache>/index.json``.
+
+    check_tokens: every indexed token must have all ``builders`` files; a missing one raises
+    :class:`IndexInvalidError` naming the first ones, or, with ``skip_missing``, is dropped and
+    listed in ``CacheIndex.dropped_tokens``.
+    """
+    cache_dir = Path(cache_dir)
+    path = cache_dir / INDEX_FILE
+    if not cache_dir.is_dir():
+        raise IndexMissingError(f"cache directory {cache_dir} does not exist; expected a NAVSIM-format cache")
+    if not path.is_file():
+        raise IndexMissingError(
+            "cache has no index.json (the frame order of each log); build it with "
+            f"`python -m lady.data.index --cache {cache_dir} --logs <navsim_logs/split>` "
+            "or write the cache with lady.data.synth",
+            path=path,
+        )
+    try:
+        raw = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CorruptFileError(f"index.json is not valid JSON ({e})", path=path) from None
+    if not isinstance(raw, dict) or not isinstance(raw.get("logs"), dict):
+        raise _invalid('expected {"version": 1, "frame_interval_s": float, "logs": {log: {...}}}', path)
+    interval = float(raw.get("frame_interval_s", FRAME_INTERVAL_S))
+    logs: dict[str, LogEntry] = {}
+    dropped: list[tuple[str, str]] = []
+    missing: list[tuple[str, str, str]] = []
+    for log, rec in raw["logs"].items():
+        if not isinstance(rec, dict) or "tokens" not in rec or "timestamps_us" not in rec:
+            raise _invalid(f"log {log!r} needs 'tokens' and 'timestamps_us' lists", path)
+        tokens, stamps, scenario = rec["tokens"], rec["timestamps_us"], rec.get("scenario")
+        if len(tokens) != len(stamps) or (scenario is not None and len(scenario) != len(tokens)):
+            raise _invalid(f"log {log!r}: tokens, timestamps_us and scenario differ in length", path)
+        if any(b <= a for a, b in zip(stamps, stamps[1:])):
+            raise _invalid(f"log {log!r}: timestamps_us are not strictly increasing", path)
+        keep = list(range(len(tokens)))
+        if check_tokens:
+            keep = []
+            for i, tok in enumerate(tokens):
+                absent = [b for b in builders if not builder_path(cache_dir, log, tok, b).is_file()]
+                if absent:
+                    missing.append((log, tok, absent[0]))
+                    dropped.append((log, tok))
+                else:
+                    keep.append(i)
+        if keep:
+            logs[log] = LogEntry(
+                tokens=tuple(tokens[i] for i in keep),
+                timestamps_us=tuple(int(stamps[i]) for i in keep),
+                scenario=None if scenario is None else tuple(scenario[i] for i in keep),
+            )
+    if missing and not skip_missing:
+        log, tok, b = missing[0]
+        raise IndexInvalidError(
+            f"index.json names {len(missing)} token(s) without their builder files, first {log}/{tok} "
+            f"(missing {b}.gz); expected every indexed token to hold {', '.join(builders)}. "
+            "Rebuild the index or pass skip_bad_samples=True to skip them",
+            path=builder_path(cache_dir, log, tok, b),
+            token=tok,
+        )
+    return CacheIndex(
+        cache_dir=cache_dir, frame_interval_s=interval, logs=logs, dropped_tokens=tuple(dropped)
+    )
+
+
+def read_meta(cache_dir: str | os.PathLike) -> dict[str, Any]:
+    """Read ``<cache>/meta.json``; raises :class:`IndexMissingError` if absent."""
+    path = Path(cache_dir) / META_FILE
+    if not path.is_file():
+        raise IndexMissingError(
+            "cache has no meta.json (resolution profile); write it with lady.data.cache.write_meta or "
+            "`python -m lady.data.index --profile ...`",
+            path=path,
+        )
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CorruptFileError(f"meta.json is not valid JSON ({e})", path=path) from None
+    if not isinstance(meta, dict) or "profile" not in meta:
+        raise IndexInvalidError('meta.json needs at least {"profile": name, ...}', path=path)
+    return meta
+
+
+_RESOLUTION_FIELDS = ("camera_hw", "lidar_hw", "bev_hw", "drivable_hw")
+
+
+def profile_from_meta(
+    meta: dict[str, Any], expected_profile: str | None = None, *, path: Path | None = None
+) -> Profile:
+    """The :class:`Profile` a cache was written at, checked against ``expected_profile``.
+
+    A registered profile name must also match its registered resolutions; an unregistered one is
+    rebuilt from the meta fields. Raises :class:`ProfileMismatchError` on any disagreement.
+    """
+    name = meta["profile"]
+    if name in PROFILES:
+        prof = PROFILES[name]
+        for f in _RESOLUTION_FIELDS:
+            if f in meta and tuple(meta[f]) != tuple(getattr(prof, f)):
+                raise ProfileMismatchError(
+                    f"meta.json says profile {name!r} with {f}={tuple(meta[f])}, but {name!r} is "
+                    f"{tuple(getattr(prof, f))}; fix meta.json or register a new profile",
+                    path=path,
+                )
+    else:
+        try:
+            kw = {f.name: meta[f.name] for f in fields(Profile)}
+        except KeyError as e:
+            raise IndexInvalidError(
+                f"meta.json names unregistered profile {name!r} and lacks field {e}", path=path
+            ) from None
+        prof = Profile(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+    if expected_profile is not None:
+        want = get_profile(expected_profile)
+        got = {f: tuple(getattr(prof, f)) for f in _RESOLUTION_FIELDS}
+        exp = {f: tuple(getattr(want, f)) for f in _RESOLUTION_FIELDS}
+        if got != exp:
+            diff = ", ".join(
+                f"{f} {got[f]} (expected {exp[f]})" for f in _RESOLUTION_FIELDS if got[f] != exp[f]
+            )
+            raise ProfileMismatchError(
+                f"cache is profile {prof.name!r} but the model expects {expected_profile!r}: {diff}; "
+                "point data.cache_dir at a cache of that profile or change the model/data profile",
+                path=path,
+            )
+    return prof
+
+
+# ----------------------------------------------------------------------------- building from NAVSIM logs
+
+
+def scan_cache_tokens(
+    cache_dir: str | os.PathLike, builders: Sequence[str] = REQUIRED_BUILDERS, *, progress: bool = True
+) -> dict[str, list[str]]:
+    """``{log: [token]}`` of tokens holding every builder file (NAVSIM ``CacheOnlyDataset``'s rule)."""
+    cache_dir = Path(cache_dir)
+    log_dirs = sorted(e.name for e in os.scandir(cache_dir) if e.is_dir() and not e.name.startswith("."))
+    out: dict[str, list[str]] = {}
+    for log in tqdm(log_dirs, desc="scan cache", unit="log", disable=not progress):
+        toks = []
+        for e in os.scandir(cache_dir / log):
+            if e.is_dir() and all(os.path.isfile(os.path.join(e.path, f"{b}.gz")) for b in builders):
+                toks.append(e.name)
+        if toks:
+            out[log] = sorted(toks)
+    return out
+
+
+@dataclass
+class IndexReport:
+    """What :func:`build_index` placed and what it could not."""
+
+    placed: int = 0
+    unplaced: list[tuple[str, str]] = field(default_factory=list)  # (log, token) no log pickle names
+    log_mismatch: list[tuple[str, str, str]] = field(default_factory=list)  # (cache log, token, pickle log)
+    duplicate_timestamps: list[tuple[str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        lines = [f"placed {self.placed} tokens in {self.seconds:.2f} s"]
+        if self.unplaced:
+            lines.append(
+                f"{len(self.unplaced)} cached tokens are in no log pickle (left out), e.g. "
+                + ", ".join(f"{log}/{tok}" for log, tok in self.unplaced[:5])
+            )
+        if self.log_mismatch:
+            lines.append(f"{len(self.log_mismatch)} tokens sit under another log dir than their log_name")
+        if self.duplicate_timestamps:
+            lines.append(f"{len(self.duplicate_timestamps)} tokens share a timestamp with another (left out)")
+        return "\n".join(lines)
+
+
+def _iter_log_pickles(paths: Iterable[str | os.PathLike]) -> list[Path]:
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out.extend(sorted(p.glob("*.pkl")))
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise FileNotFoundError(
+                f"log pickle path {p} does not exist; expected navsim_logs/<split>[/<log>.pkl]"
+            )
+    return out
+
+
+def build_index(
+    cache_dir: str | os.PathLike,
+    log_pickles: Iterable[str | os.PathLike],
+    *,
+    builders: Sequence[str] = REQUIRED_BUILDERS,
+    progress: bool = True,
+) -> tuple[dict[str, dict[str, list]], IndexReport]:
+    """Order a cache's tokens by the timestamps in OpenScene log pickles.
+
+    Returns ``({log: {"tokens": [...], "timestamps_us": [...]}}, report)`` for :func:`write_index`.
+    """
+    t0 = time.perf_counter()
+    cached = scan_cache_tokens(cache_dir, builders, progress=progress)
+    frames: dict[str, tuple[int, str]] = {}  # token -> (timestamp_us, log_name)
+    for pkl in tqdm(_iter_log_pickles(log_pickles), desc="read logs", unit="log", disable=not progress):
+        with open(pkl, "rb") as f:
+            try:
+                log_frames = restricted_load(f, source=str(pkl))
+            except EOFError:
+                raise CorruptFileError("truncated log pickle", path=pkl) from None
+        if not isinstance(log_frames, list):
+            raise CorruptFileError(
+                f"expected a list of frame dicts, got {type(log_frames).__name__}", path=pkl
+            )
+        for fr in log_frames:
+            try:
+                frames[str(fr["token"])] = (int(fr["timestamp"]), str(fr["log_name"]))
+            except (KeyError, TypeError):
+                raise CorruptFileError(
+                    "a frame lacks token / timestamp / log_name; expected OpenScene frame dicts", path=pkl
+                ) from None
+    report = IndexReport()
+    logs: dict[str, dict[str, list]] = {}
+    for log, toks in cached.items():
+        placed = []
+        for tok in toks:
+            if tok not in frames:
+                report.unplaced.append((log, tok))
+                continue
+            ts, log_name = frames[tok]
+            if log_name != log:
+                report.log_mismatch.append((log, tok, log_name))
+            placed.append((ts, tok))
+        placed.sort()
+        entry: dict[str, list] = {"tokens": [], "timestamps_us": []}
+        for ts, tok in placed:
+            if entry["timestamps_us"] and entry["timestamps_us"][-1] == ts:
+                report.duplicate_timestamps.append((log, tok))
+                continue
+            entry["tokens"].append(tok)
+            entry["timestamps_us"].append(ts)
+        if entry["tokens"]:
+            logs[log] = entry
+            report.placed += len(entry["tokens"])
+    report.seconds = time.perf_counter() - t0
+    return logs, report
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m lady.data.index", description="Build index.json for a NAVSIM-format cache."
+    )
+    ap.add_argument("--cache", required=True, type=Path, help="cache root: <cache>/<log>/<token>/*.gz")
+    ap.add_argument("--logs", required=True, nargs="+", help="navsim_logs/<split> dirs or <log>.pkl files")
+    ap.add_argument(
+        "--profile", default="navsim", help="profile for meta.json if it is absent (default navsim)"
+    )
+    ap.add_argument("--frame-interval", type=float, default=FRAME_INTERVAL_S, help="seconds between frames")
+    ap.add_argument(
+        "--builders", nargs="+", default=list(REQUIRED_BUILDERS), help="builder files a token needs"
+    )
+    ap.add_argument("--force", action="store_true", help="overwrite an existing index.json")
+    ap.add_argument("--report", type=Path, help="write the unplaced tokens (log token per line) to this file")
+    args = ap.parse_args(argv)
+    if not args.cache.is_dir():
+        ap.error(f"--cache {args.cache} is not a directory")
+    if (args.cache / INDEX_FILE).exists() and not args.force:
+        ap.error(f"{args.cache / INDEX_FILE} exists; pass --force to rebuild it")
+    logs, report = build_index(args.cache, args.logs, builders=args.builders)
+    print(report.summary())
+    if args.report:
+        args.report.write_text("".join(f"{log} {tok}\n" for log, tok in report.unplaced))
+    if not logs:
+        print("error: no cached token was found in the given log pickles; nothing written", file=sys.stderr)
+        return 1
+    write_index(args.cache, logs, frame_interval_s=args.frame_interval)
+    if not (args.cache / META_FILE).exists():
+        write_meta(args.cache, args.profile, frame_interval_s=args.frame_interval)
+    print(f"wrote {args.cache / INDEX_FILE}: {len(logs)} logs, {report.placed} tokens")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
