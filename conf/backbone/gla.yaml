@@ -1,0 +1,2 @@
+# Sequence mixer of the temporal fusion (and of LICA): lady.mixers.build_mixer("gla", ...).
+name: gla

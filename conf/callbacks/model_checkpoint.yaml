@@ -1,0 +1,11 @@
+# checkpoints/best.ckpt (highest val PDMS) and checkpoints/last.ckpt (end of every epoch).
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: best
+  monitor: val/pdms
+  mode: max
+  save_top_k: 1
+  save_last: true
+  auto_insert_metric_name: false
+  enable_version_counter: false

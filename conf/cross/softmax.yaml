@@ -1,0 +1,2 @@
+# Multi-head softmax cross-attention (the baseline LICA replaces).
+name: softmax

@@ -1,0 +1,7 @@
+# @package _global_
+defaults:
+  - default
+trainer:
+  max_epochs: 1
+  limit_train_batches: 20
+  profiler: simple

@@ -1,0 +1,3 @@
+# No feature state dropout.
+fused_dropout: 0.0
+status_dropout: 0.0

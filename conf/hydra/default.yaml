@@ -1,0 +1,14 @@
+# One run dir per run; under torchrun / SLURM every rank resolves the same name (see
+# lady.utils.config.run_stamp), so all ranks write into one directory.
+run:
+  dir: ${paths.log_dir}/${task_name}/runs/${lady.run_stamp:}
+sweep:
+  dir: ${paths.log_dir}/${task_name}/multiruns/${lady.run_stamp:}
+  subdir: ${hydra.job.num}
+job:
+  chdir: false
+job_logging:
+  handlers:
+    file:
+      # Per-rank log files: ranks > 0 never write into rank 0's log.
+      filename: ${hydra.runtime.output_dir}/${task_name}${lady.rank_suffix:}.log

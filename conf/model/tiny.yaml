@@ -1,0 +1,34 @@
+# LADY at CPU size: every part of the paper model, small widths and the `tiny` data resolutions
+# (lady.model.MODEL_CONFIGS["tiny"]). Keys under net override that registry entry.
+_target_: lady.lit.LadyModule
+net:
+  _target_: lady.model.build_lady
+  size: tiny
+  backbone: ${backbone.name}
+  cross: ${cross.name}
+  history_frames: ${data.history_frames}
+  # K-means anchors of the train split (computed by lady.train when the file is missing).
+  anchors: ${anchors.path}
+  fused_dropout: ${fsd.fused_dropout}
+  status_dropout: ${fsd.status_dropout}
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1e-3
+  weight_decay: 1e-4
+scheduler:
+  _target_: lady.lit.schedules.WarmupCosineLR
+  _partial_: true
+  warmup: 20
+  min_lr: 1e-6
+scheduler_interval: step
+# DiffusionDrive trains its (ImageNet-initialised) image encoder at half the learning rate; here the
+# image encoder is the camera branch.
+image_encoder_lr_mult: 0.5
+image_encoder_key: encoder.camera_branch
+scorer:
+  _target_: lady.metrics.pdm.PDMScorer
+metrics:
+  _target_: lady.metrics.DrivingMetrics
+  _partial_: true
+compile: false

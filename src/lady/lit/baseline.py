@@ -1,0 +1,28 @@
+"""Score the constant-velocity baseline on the same held-out logs as the planner."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+from tqdm import tqdm
+
+from lady.lit.module import flatten_metrics, update_metrics
+
+
+@torch.no_grad()
+def score_baseline(datamodule: L.LightningDataModule, split: str, metrics: Any) -> dict[str, float]:
+    """Constant-velocity plans for every sample of ``split`` ("val" | "test"), scored by ``metrics``.
+
+    Returns ``{"<split>/<name>": value}``. Runs in this process over the whole split (no DDP
+    sharding), so the numbers are exact.
+    """
+    from lady.metrics import ConstantVelocityPlanner
+
+    planner = ConstantVelocityPlanner()
+    loader = datamodule.val_dataloader() if split == "val" else datamodule.test_dataloader()
+    for batch in tqdm(loader, desc=f"constant velocity ({split})", unit="batch", leave=False):
+        update_metrics(metrics, planner.outputs(batch), batch)
+    values = flatten_metrics(metrics.compute())
+    return {f"{split}/{k}": float(v) for k, v in values.items()}

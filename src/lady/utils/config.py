@@ -1,0 +1,184 @@
+"""Config helpers: OmegaConf resolvers, value checks with clear messages, atomic JSON, config printing.
+
+Importing this module registers the resolvers the configs in ``conf/`` use:
+
+- ``${lady.run_stamp:}``: the run directory's name. A timestamp normally; under ``torchrun`` or
+  SLURM every rank composes its own config, so the stamp comes from a value all ranks share
+  (``LADY_RUN_STAMP``, ``SLURM_JOB_ID``, ``TORCHELASTIC_RUN_ID``) and every rank writes into one run dir.
+- ``${lady.rank_suffix:}``: ``""`` on rank 0, ``"_rank<R>"`` elsewhere (per-rank job log files).
+- ``${lady.project_root:}``: the checkout this package is installed from (editable install).
+- ``${lady.basename:PATH}``: the last component of PATH (names anchor files after their cache).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Mapping
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from lady.data.cache import atomic_write_bytes
+from lady.utils.pylogger import process_rank
+
+
+def run_stamp() -> str:
+    """A run-directory name that every rank of one distributed job agrees on."""
+    if os.environ.get("LADY_RUN_STAMP"):
+        return os.environ["LADY_RUN_STAMP"]
+    if os.environ.get("SLURM_JOB_ID"):
+        job = os.environ["SLURM_JOB_ID"]
+        task = os.environ.get("SLURM_ARRAY_TASK_ID")
+        return f"slurm_{job}" + (f"_{task}" if task else "")
+    rdzv = os.environ.get("TORCHELASTIC_RUN_ID")
+    if rdzv and rdzv != "none":
+        return f"torchrun_{rdzv}"
+    return datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def rank_suffix() -> str:
+    rank = process_rank()
+    return "" if rank == 0 else f"_rank{rank}"
+
+
+def project_root() -> str:
+    """The checkout this package runs from (``src/lady`` -> repo root), else the working directory."""
+    here = Path(__file__).resolve().parents[3]
+    if (here / "pyproject.toml").is_file() and (here / "conf").is_dir():
+        return str(here)
+    return os.getcwd()
+
+
+def basename(path: str) -> str:
+    """Last component of a path (``/data/navsim_cache/`` -> ``navsim_cache``)."""
+    return Path(str(path).rstrip("/")).name
+
+
+def register_resolvers() -> None:
+    """Register the ``lady.*`` resolvers once (idempotent)."""
+    resolvers = (
+        ("lady.run_stamp", run_stamp),
+        ("lady.rank_suffix", rank_suffix),
+        ("lady.project_root", project_root),
+        ("lady.basename", basename),
+    )
+    for name, fn in resolvers:
+        if not OmegaConf.has_resolver(name):
+            # use_cache: one stamp per process, however many times the key is read.
+            OmegaConf.register_new_resolver(name, fn, use_cache=True)
+
+
+register_resolvers()
+
+
+# ----------------------------------------------------------------------------- value checks
+
+_Check = tuple[str, Callable[[Any], bool], str]
+
+_CHECKS: tuple[_Check, ...] = (
+    ("data.history_frames", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
+    ("data.batch_size", lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"),
+    ("data.num_workers", lambda v: isinstance(v, int) and v >= 0, "an integer >= 0"),
+    ("model.optimizer.lr", lambda v: isinstance(v, int | float) and 0 < v < 1, "a float in (0, 1)"),
+    (
+        "model.optimizer.weight_decay",
+        lambda v: isinstance(v, int | float) and v >= 0,
+        "a float >= 0",
+    ),
+    (
+        "model.image_encoder_lr_mult",
+        lambda v: isinstance(v, int | float) and 0 <= v <= 10,
+        "a float in [0, 10]",
+    ),
+    ("model.scheduler_interval", lambda v: v in ("step", "epoch"), "'step' or 'epoch'"),
+    (
+        "model.grad_clip_norm",
+        lambda v: v is None or (isinstance(v, int | float) and v > 0),
+        "null or a float > 0",
+    ),
+    ("trainer.max_epochs", lambda v: v is None or (isinstance(v, int) and (v >= 1 or v == -1)), "-1 or >= 1"),
+    (
+        "trainer.precision",
+        lambda v: (
+            str(v) in {"32", "32-true", "16-mixed", "bf16-mixed", "64", "64-true", "bf16-true", "16-true"}
+        ),
+        "one of 32-true, 16-mixed, bf16-mixed, bf16-true, 64-true",
+    ),
+    ("trainer.gradient_clip_val", lambda v: v is None or v > 0, "null or a float > 0"),
+    (
+        "callbacks.model_checkpoint.every_n_train_steps",
+        lambda v: v is None or (isinstance(v, int) and v >= 0),
+        "null or an integer >= 0",
+    ),
+)
+
+
+def _get(cfg: DictConfig, key: str) -> tuple[bool, Any]:
+    node: Any = cfg
+    for part in key.split("."):
+        if not isinstance(node, DictConfig) or part not in node:
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Raise ``ValueError`` naming every config value that is out of range, with what was expected.
+
+    Runs before anything is built, so a typo costs seconds, not a cache generation.
+    """
+    problems = []
+    for key, ok, expected in _CHECKS:
+        present, value = _get(cfg, key)
+        if not present:
+            continue
+        try:
+            good = bool(ok(value))
+        except TypeError:
+            good = False
+        if isinstance(value, float) and not math.isfinite(value):
+            good = False
+        if not good:
+            problems.append(f"  {key}={value!r}: expected {expected}")
+    if problems:
+        raise ValueError(
+            "invalid config value(s):\n" + "\n".join(problems) + "\nfix them on the command line, e.g. "
+            "`python -m lady.train data.history_frames=4`"
+        )
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def write_json_atomic(path: str | os.PathLike, payload: Mapping[str, Any]) -> None:
+    """Write ``payload`` as pretty JSON through a temporary file and a rename."""
+    text = json.dumps(payload, indent=2, sort_keys=True, default=_json_default) + "\n"
+    atomic_write_bytes(Path(path), text.encode())
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "item"):
+        return obj.item()
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return str(obj)
+
+
+def config_to_yaml(cfg: DictConfig, resolve: bool = True) -> str:
+    return OmegaConf.to_yaml(cfg, resolve=resolve)
+
+
+def metric_value(metrics: Mapping[str, Any], name: str | None) -> float | None:
+    """The objective an Optuna sweep maximises; raises with the available names if ``name`` is unknown."""
+    if not name:
+        return None
+    if name not in metrics:
+        raise KeyError(
+            f"optimized_metric={name!r} is not among the run's metrics {sorted(metrics)}; "
+            "set optimized_metric to one of them"
+        )
+    return float(metrics[name])
