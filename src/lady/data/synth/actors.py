@@ -1,0 +1,214 @@
+"""Actors of the synthetic world: lane-following IDM vehicles, scripted pedestrians, static objects.
+
+Vehicles are a struct of arrays so one 10 Hz step is a handful of vectorised numpy calls:
+each vehicle follows its lane with IDM behind the nearest object in its forward corridor
+(vehicles, the ego, pedestrians, static objects) and stops at stop lines when its light is not
+green or, on the minor road of a priority junction, when cross traffic is near.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lady.data.schema import ObjectType
+from lady.data.synth.geometry import to_local
+from lady.data.synth.roads import Route
+
+DT = 0.1  # simulation step, s (10 Hz)
+IDM_T, IDM_S0, IDM_A, IDM_B = 1.4, 2.0, 1.5, 2.5
+CORRIDOR_HALF_M = 1.6
+VEHICLE_HEIGHT_M = 1.6
+PED_SIZE_M = (0.6, 0.6, 1.75)
+LIGHT_HEAD_Z = (4.0, 5.0)
+
+# Camera colours of object kinds (vehicles get a per-vehicle body colour).
+CAR_COLOURS = np.array(
+    [[200, 30, 30], [30, 60, 190], [220, 220, 225], [25, 25, 28], [40, 140, 60], [230, 170, 20], [120, 120, 130]],
+    dtype=np.uint8,
+)
+PED_COLOUR = np.array([150, 40, 170], dtype=np.uint8)
+STATIC_COLOUR = np.array([255, 110, 0], dtype=np.uint8)
+
+
+def light_state(route: Route, junction: int, axis: int, t: float) -> int:
+    """0 green, 1 yellow, 2 red for ``axis`` (0 = the route's entry axis, 1 = lateral) at time ``t``."""
+    j = route.junctions[junction]
+    if j.control != "signal":
+        return 0
+    g, y, _ = j.light_period
+    phase = (t + j.light_offset) % (2 * (g + y + 1.0))  # all-red second between the two axes
+    if axis == 1:
+        phase = (phase + g + y + 1.0) % (2 * (g + y + 1.0))
+    return 0 if phase < g else 1 if phase < g + y else 2
+
+
+@dataclass
+class Pedestrian:
+    """A scripted walker: waypoints (K, 2) walked at ``speed`` once the ego's route position passes
+    ``trigger_s``; ``waits`` (K,) seconds are spent standing at each waypoint on arrival."""
+
+    id: int
+    waypoints: np.ndarray
+    waits: np.ndarray
+    speed: float
+    trigger_s: float
+    t_start: float | None = None
+
+    def position(self, t: float) -> tuple[np.ndarray, float]:
+        """World position and heading at time ``t`` (standing at the first waypoint before the start)."""
+        wp = self.waypoints
+        heading = float(np.arctan2(*(wp[1] - wp[0])[::-1]))
+        if self.t_start is None or t <= self.t_start:
+            return wp[0].copy(), heading
+        tau = t - self.t_start
+        for k in range(len(wp) - 1):
+            tau -= self.waits[k]
+            if tau <= 0:
+                return wp[k].copy(), float(np.arctan2(*(wp[k + 1] - wp[k])[::-1]))
+            seg = wp[k + 1] - wp[k]
+            dur = np.linalg.norm(seg) / self.speed
+            heading = float(np.arctan2(seg[1], seg[0]))
+            if tau <= dur:
+                return wp[k] + seg * (tau / dur), heading
+            tau -= dur
+        return wp[-1].copy(), heading
+
+
+class Traffic:
+    """Every moving vehicle on the route's lanes (struct of arrays, one row per vehicle)."""
+
+    FIELDS = ("id", "lane", "s", "v", "a", "v0", "length", "width", "colour", "brake_t", "brake_a", "brake_hold")
+
+    def __init__(self, route: Route):
+        self.route = route
+        lanes = route.lanes
+        self._n = np.array([len(l.path.s) for l in lanes])
+        self._off = np.concatenate([[0], np.cumsum(self._n)[:-1]])
+        self._pts = np.concatenate([l.path.points for l in lanes])
+        self._head = np.concatenate([l.path.heading for l in lanes])
+        self._len = np.array([l.path.length for l in lanes])
+        self.id = np.zeros(0, np.int64)
+        self.lane = np.zeros(0, np.int64)
+        for f in self.FIELDS[2:]:
+            setattr(self, f, np.zeros(0, np.int64 if f == "colour" else np.float64))
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+    def add(self, oid: int, lane: int, s: float, v: float, v0: float, length: float = 4.6, width: float = 1.9,
+            colour: int = 0, brake_t: float = np.inf, brake_a: float = 0.0, brake_hold: float = 0.0) -> None:
+        row = dict(id=oid, lane=lane, s=s, v=v, a=0.0, v0=v0, length=length, width=width, colour=colour,
+                   brake_t=brake_t, brake_a=brake_a, brake_hold=brake_hold)
+        for f in self.FIELDS:
+            setattr(self, f, np.append(getattr(self, f), row[f]))
+
+    def keep(self, mask: np.ndarray) -> None:
+        for f in self.FIELDS:
+            setattr(self, f, getattr(self, f)[mask])
+
+    def poses(self) -> np.ndarray:
+        """(V, 3) world poses from (lane, s)."""
+        f = np.clip(self.s / 0.5, 0, self._n[self.lane] - 1.000001)
+        i = np.floor(f).astype(np.int64)
+        w = (f - i)[:, None]
+        k = self._off[self.lane] + i
+        p = self._pts[k] * (1 - w) + self._pts[k + 1] * w
+        h = self._head[k] * (1 - w[:, 0]) + self._head[k + 1] * w[:, 0]
+        return np.concatenate([p, h[:, None]], 1)
+
+    def boxes(self) -> np.ndarray:
+        """(V, 5) boxes (x, y, heading, length, width)."""
+        return np.concatenate([self.poses(), self.length[:, None], self.width[:, None]], 1)
+
+    def step(self, t: float, obstacles: np.ndarray, obstacle_v: np.ndarray, always: np.ndarray,
+             conflict: dict[int, bool]) -> None:
+        """Advance every vehicle by DT.
+
+        obstacles (O, 5) boxes of non-vehicle objects (ego first), obstacle_v (O, 2) their world velocity,
+        always (O,) bool: a leader whatever its heading (the ego, pedestrians, statics);
+        conflict: junction -> whether cross traffic is near (for the minor road at priority junctions).
+        """
+        if len(self) == 0:
+            return
+        pose = self.poses()
+        vel = self.v[:, None] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], 1)
+        boxes = np.concatenate([np.concatenate([pose, self.length[:, None], self.width[:, None]], 1), obstacles])
+        vels = np.concatenate([vel, obstacle_v])
+        lead_any = np.concatenate([np.zeros(len(self), bool), always])
+        n = len(self)
+        # forward corridor of each vehicle: everything in its frame with 0 < x < 40 and |y| small
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        d = boxes[None, :, :2] - pose[:, None, :2]  # (V, O', 2)
+        lx = d[..., 0] * c[:, None] + d[..., 1] * s[:, None]
+        ly = -d[..., 0] * s[:, None] + d[..., 1] * c[:, None]
+        along = vels[None, :, 0] * c[:, None] + vels[None, :, 1] * s[:, None]  # leader speed along heading
+        aligned = np.cos(boxes[None, :, 2] - pose[:, None, 2]) > 0.5
+        in_corr = (lx > 0) & (lx < 40) & (np.abs(ly) < CORRIDOR_HALF_M + boxes[None, :, 4] / 2 - 0.6)
+        in_corr &= aligned | lead_any[None]
+        in_corr[np.arange(n), np.arange(n)] = False
+        gap = lx - self.length[:, None] / 2 - boxes[None, :, 3] / 2
+        gap = np.where(in_corr, gap, np.inf)
+        k = np.argmin(gap, 1)
+        lead_gap = gap[np.arange(n), k]
+        lead_v = np.where(np.isfinite(lead_gap), np.maximum(along[np.arange(n), k], 0.0), 0.0)
+        # stop lines: red / yellow lights, and yielding on the minor road of priority junctions
+        for i in range(n):
+            lane = self.route.lanes[self.lane[i]]
+            for s_stop, ji, axis in lane.stops:
+                g = s_stop - self.s[i] - self.length[i] / 2
+                if g < -0.5 or g > 60:
+                    continue
+                st = light_state(self.route, ji, axis, t)
+                j = self.route.junctions[ji]
+                stop = st == 2 or (st == 1 and g > self.v[i] ** 2 / 6.0)
+                if j.control == "priority" and lane.kind != "cross":
+                    stop = conflict.get(ji, False)
+                if stop and g < lead_gap[i]:
+                    lead_gap[i], lead_v[i] = g, 0.0
+                break
+        v0 = self.v0.copy()
+        a = idm(self.v, v0, lead_gap, lead_v)
+        braking = (t >= self.brake_t) & (t < self.brake_t + self.brake_hold)
+        a = np.where(braking, np.minimum(a, -self.brake_a), a)
+        self.a = np.clip(a, -8.0, IDM_A)
+        self.v = np.maximum(self.v + self.a * DT, 0.0)
+        self.s = self.s + self.v * DT
+        # lane ends: move to the successor lane or leave the world
+        over = self.s > self._len[self.lane]
+        for i in np.flatnonzero(over):
+            succ = self.route.lanes[self.lane[i]].successor
+            if succ is not None:
+                self.s[i] = succ[1] + self.s[i] - self._len[self.lane[i]]
+                self.lane[i] = succ[0]
+        self.keep(self.s <= self._len[self.lane])
+
+
+def idm(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, lead_v: np.ndarray, a_max: float = IDM_A,
+        b: float = IDM_B, headway: float = IDM_T, s0: float = IDM_S0) -> np.ndarray:
+    """Intelligent Driver Model acceleration (all arrays broadcast; gap = inf means a free road)."""
+    free = 1.0 - (v / np.maximum(v0, 0.1)) ** 4
+    s_star = s0 + v * headway + v * (v - lead_v) / (2 * np.sqrt(a_max * b))
+    inter = np.where(np.isfinite(gap), (np.maximum(s_star, s0) / np.maximum(gap, 0.1)) ** 2, 0.0)
+    return a_max * (free - inter)
+
+
+@dataclass
+class StaticObject:
+    """A box that never moves: a parked car (VEHICLE), a broken-down car or cones (STATIC)."""
+
+    id: int
+    box: np.ndarray  # (5,)
+    type: ObjectType
+    height: float
+    colour: np.ndarray
+    closure: bool = False  # a lane closure: the ego merges away and stays in the new lane
+
+
+def local_boxes(boxes: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Boxes (N, >=5) from the world into the frame of ``pose`` (3,)."""
+    out = boxes.copy()
+    out[:, :2] = to_local(boxes[:, :2], pose)
+    out[:, 2] = (boxes[:, 2] - pose[2] + np.pi) % (2 * np.pi) - np.pi
+    return out

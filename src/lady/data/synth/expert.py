@@ -1,0 +1,234 @@
+"""The privileged expert ego driver and the ego's kinematic state.
+
+The expert drives in route coordinates (arc length ``s`` along the reference line, lateral offset
+``d``): IDM behind the nearest constraint ahead (vehicles and obstacles in its corridor, pedestrians
+it knows will step in, red lights, cross traffic at junctions where it must yield, curve speed),
+jerk-limited so it stays inside NAVSIM's comfort bounds; lane changes (bypass, merge) are a smooth
+second-order lateral motion started only when the target lane is free.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from lady.data.schema import ObjectType
+from lady.data.synth.actors import DT, idm
+from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M
+
+if TYPE_CHECKING:
+    from lady.data.synth.world import World
+
+EGO_LENGTH_M, EGO_WIDTH_M = 5.176, 2.297  # Pacifica, as NAVSIM
+EGO_FRONT_M = 4.049  # rear axle to front bumper
+EGO_REAR_TO_CENTER_M = (4.049 - 1.127) / 2
+JERK_MAX = 3.5  # m/s^3, under NAVSIM's 4.13 longitudinal bound
+LAT_ACC_MAX = 2.0  # m/s^2 in curves
+LAT_OMEGA = 0.9  # rad/s, lateral (lane change) natural frequency: ~4-5 s per lane
+
+
+class Expert:
+    """The ego: its state, and the rule-based policy that drives it when no controller does."""
+
+    def __init__(self, world: World):
+        self.world = world
+        plan = world.plan
+        self.s = float(plan.ego_start_s)
+        self.home_lane = plan.home_lanes[0][1] if plan.home_lanes else 0
+        self.d = float(world.route.lane_offsets[self.home_lane])
+        self.d_rate = 0.0
+        self.d_target = self.d
+        self.v = float(plan.ego_start_v)
+        self.a = 0.0
+        self.yaw_rate = 0.0
+        self.bypass: tuple[int, float, bool] | None = None  # (object id, s to pass, is a lane closure)
+        self.speed_limit = plan.speed_limit
+        self._segment = -1
+        self.pose = self._frenet_pose()
+
+    # ------------------------------------------------------------------ kinematics
+    def _frenet_pose(self) -> np.ndarray:
+        p = self.world.route.reference.interp(self.s)
+        n = np.array([-np.sin(p[2]), np.cos(p[2])])
+        heading = p[2] + np.arctan2(self.d_rate, max(self.v, 0.5))
+        return np.array([*(p[:2] + self.d * n), heading])
+
+    def dynamics(self) -> np.ndarray:
+        """(4,) [vx, vy, ax, ay] in the ego frame (rear axle: no side slip)."""
+        return np.array([self.v, 0.0, self.a, self.v * self.yaw_rate])
+
+    def _set(self, pose: np.ndarray, v: float, a: float) -> None:
+        self.yaw_rate = float((pose[2] - self.pose[2] + np.pi) % (2 * np.pi) - np.pi) / DT
+        self.pose, self.v, self.a = pose, max(float(v), 0.0), float(a)
+
+    def set_pose(self, pose: np.ndarray, v: float, a: float = 0.0) -> None:
+        """Take an externally computed state; re-derive the route coordinates."""
+        self._set(np.asarray(pose, dtype=np.float64), v, a)
+        self.s, self.d = self.world.route.reference.project(self.pose[:2], self.s)
+        self.d_target, self.d_rate = self.d, 0.0
+
+    def apply_bicycle(self, accel: float, steer: float, wheelbase: float) -> None:
+        """One kinematic-bicycle step at the rear axle (steer clipped to +-pi/3, as NAVSIM)."""
+        steer = float(np.clip(steer, -np.pi / 3, np.pi / 3))
+        x, y, h = self.pose
+        v = self.v
+        pose = np.array([x + v * np.cos(h) * DT, y + v * np.sin(h) * DT, h + v / wheelbase * np.tan(steer) * DT])
+        self.set_pose(pose, v + accel * DT, accel)
+
+    # ------------------------------------------------------------------ perception (privileged)
+    def frenet(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Route (s, d, reference heading) of points (N, 2) near the ego."""
+        ref = self.world.route.reference
+        lo = max(int((self.s - 40) / ref.ds), 0)
+        hi = min(int((self.s + 110) / ref.ds) + 1, len(ref.s))
+        pts, hd = ref.points[lo:hi], ref.heading[lo:hi]
+        if len(xy) == 0:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        d2 = ((xy[:, None] - pts[None]) ** 2).sum(-1)  # (N, M)
+        k = np.argmin(d2, 1)
+        rel = xy - pts[k]
+        c, s = np.cos(hd[k]), np.sin(hd[k])
+        along = rel[:, 0] * c + rel[:, 1] * s
+        lat = -rel[:, 0] * s + rel[:, 1] * c
+        far = (k == 0) | (k == len(pts) - 1)
+        return np.where(far, np.inf, ref.s[lo + k] + along), lat, hd[k]
+
+    def junction_conflict(self, ji: int, axis: int | None = None) -> bool:
+        """Whether cross traffic of junction ``ji`` is in it or will be within ~5 s."""
+        w = self.world
+        j = w.route.junctions[ji]
+        tr = w.traffic
+        for k in range(len(tr)):
+            lane = w.route.lanes[tr.lane[k]]
+            if lane.kind != "cross" or lane.junction != ji or (axis is not None and lane.axis != axis):
+                continue
+            to_centre = ARM_LENGTH_M + j.half - tr.s[k]
+            if -j.half - 3 < to_centre < j.half + 3:
+                return True
+            ttc = (to_centre - j.half) / max(tr.v[k], 0.1)
+            if to_centre > j.half and ttc < 5.0 and tr.v[k] > 1.0:
+                return True
+        return False
+
+    # ------------------------------------------------------------------ the policy
+    def drive(self, ids: np.ndarray, types: np.ndarray, boxes: np.ndarray, vels: np.ndarray) -> None:
+        w = self.world
+        route = w.route
+        seg = sum(1 for s0, _ in w.plan.home_lanes if self.s >= s0) - 1
+        if seg != self._segment and seg >= 0 and self.bypass is None:  # a new segment: its home lane
+            self._segment = seg
+            self.home_lane = w.plan.home_lanes[seg][1]
+        home_d = float(route.lane_offsets[self.home_lane])
+        s_o, d_o, h_ref = self.frenet(boxes[:, :2])
+        v_along = vels[:, 0] * np.cos(h_ref) + vels[:, 1] * np.sin(h_ref) if len(boxes) else np.zeros(0)
+        half = boxes[:, 4] / 2 + EGO_WIDTH_M / 2 + 0.25
+        ahead = (s_o > self.s) & (s_o - self.s < 100)
+        static = np.isin(ids, [o.id for o in w.statics])
+        gaps: list[float] = []
+        speeds: list[float] = []
+
+        # bypass a blocking static object when the lane to the left is free
+        block = ahead & static & (np.abs(d_o - self.d_target) < half) & (s_o - self.s < 45)
+        if self.bypass is None and block.any():
+            k = int(np.flatnonzero(block)[np.argmin(s_o[block])])
+            d_c = self.d_target + LANE_WIDTH_M
+            s_end = s_o[k] + boxes[k, 3] / 2 + 8.0
+            if d_c < LANE_WIDTH_M / 2 + 0.1 and self._lane_free(d_c, s_end, s_o, d_o, v_along, static, boxes):
+                closure = next(o.closure for o in w.statics if o.id == ids[k])
+                self.bypass = (int(ids[k]), s_end, closure)
+                self.d_target = d_c
+        elif self.bypass is not None and self.s - 1.2 > self.bypass[1]:
+            if self.bypass[2]:
+                self.home_lane = int(np.argmin(np.abs(route.lane_offsets - self.d_target)))
+                self.bypass = None
+            elif self._lane_free(home_d, self.s + 10, s_o, d_o, v_along, static, boxes):
+                self.d_target = home_d
+                self.bypass = None
+        elif self.bypass is None and abs(self.d_target - home_d) > 0.1:
+            if self._lane_free(home_d, self.s + 10, s_o, d_o, v_along, static, boxes):
+                self.d_target = home_d
+
+        # objects in the corridor of where the ego is and where it is going
+        corr = ahead & ((np.abs(d_o - self.d) < half) | (np.abs(d_o - self.d_target) < half))
+        corr &= types != int(ObjectType.PEDESTRIAN)
+        for k in np.flatnonzero(corr):
+            gaps.append(s_o[k] - self.s - EGO_FRONT_M - boxes[k, 3] / 2)
+            speeds.append(max(v_along[k], 0.0))
+        # pedestrians: privileged knowledge of where they will walk over the next 3 s
+        for p in w.peds:
+            for tau in np.arange(0.0, 3.01, 0.5):
+                xy, _ = p.position(w.t + tau)
+                ps, pd, _ = self.frenet(xy[None])
+                if ps[0] > self.s and (abs(pd[0] - self.d) < EGO_WIDTH_M / 2 + 0.8 or abs(pd[0] - self.d_target) < EGO_WIDTH_M / 2 + 0.8):
+                    gaps.append(ps[0] - self.s - EGO_FRONT_M - 1.0)
+                    speeds.append(0.0)
+                    break
+        # junctions: red lights and yielding to cross traffic
+        for ji, j in enumerate(route.junctions):
+            gap = j.s_entry - CROSSWALK_M - 1.0 - (self.s + EGO_FRONT_M)
+            if gap < -0.5 or gap > 70:
+                continue
+            from lady.data.synth.actors import light_state
+
+            st = light_state(route, ji, 0, w.t)
+            stop = False
+            if j.control == "signal":
+                stop = st == 2 or (st == 1 and gap > self.v**2 / 6.0)
+                if not stop and j.turn > 0:
+                    stop = self.junction_conflict(ji, axis=0)
+            else:
+                stop = self.junction_conflict(ji)
+            if stop:
+                gaps.append(gap + 1.0)
+                speeds.append(0.0)
+
+        # speed: the limit, and slow enough for the curvature ahead
+        ref = route.reference
+        i0 = int(self.s / ref.ds)
+        kap = np.abs(ref.curvature()[i0 : i0 + int(60 / ref.ds)])
+        dist = np.arange(len(kap)) * ref.ds
+        v_curve = np.sqrt(LAT_ACC_MAX / np.maximum(kap, 1e-4))
+        v_target = float(min(self.speed_limit, np.min(np.sqrt(v_curve**2 + 2 * 1.5 * dist)) if len(kap) else self.speed_limit))
+        if abs(self.d_target - self.d) > 0.5:
+            v_target = min(v_target, 9.0)
+        acc = idm(np.array(self.v), np.array(v_target), np.array(np.inf), np.array(0.0), a_max=1.5, s0=3.0)
+        if gaps:
+            g, sp = np.array(gaps), np.array(speeds)
+            acc = min(float(acc), float(idm(self.v, v_target, g, sp, a_max=1.5, b=2.0, headway=1.5, s0=3.0).min()))
+        acc = float(np.clip(acc, -6.0, 1.5))
+        # jerk limit (NAVSIM comfort): change the acceleration by at most JERK_MAX * DT per step
+        acc = float(np.clip(acc, self.a - JERK_MAX * DT * (2.0 if acc < -3.0 else 1.0), self.a + JERK_MAX * DT))
+        v = max(self.v + acc * DT, 0.0)
+        if v == 0.0:
+            acc = min(acc, 0.0) if self.v > 0 else 0.0
+        # lateral: critically damped motion to the target offset, slower at low speed
+        dd = LAT_OMEGA**2 * (self.d_target - self.d) - 2 * LAT_OMEGA * self.d_rate
+        self.d_rate = float(np.clip(self.d_rate + dd * DT, -0.25 * max(v, 0.5), 0.25 * max(v, 0.5)))
+        self.d_rate = float(np.clip(self.d_rate, -1.2, 1.2))
+        self.d += self.d_rate * DT
+        kappa = float(np.interp(self.s, ref.s, ref.curvature()))
+        self.s += 0.5 * (self.v + v) * DT / max(1.0 - kappa * self.d, 0.2)
+        self.v = v
+        self._set(self._frenet_pose(), v, acc)
+
+    def _lane_free(self, d_c: float, s_end: float, s_o, d_o, v_along, static, boxes) -> bool:
+        """No vehicle or obstacle near lane offset ``d_c`` between the ego and ``s_end`` (with margins)."""
+        in_lane = np.abs(d_o - d_c) < boxes[:, 4] / 2 + EGO_WIDTH_M / 2 + 0.6
+        if not in_lane.any():
+            return True
+        rel = s_o - self.s
+        t_pass = (s_end - self.s) / max(self.v, 3.0) + 3.0
+        for k in np.flatnonzero(in_lane):
+            if static[k]:
+                if -8 < rel[k] < s_end - self.s + 15:
+                    return False
+            elif v_along[k] < -0.5:  # oncoming: must be beyond where it meets us while we pass
+                if rel[k] > -5 and rel[k] < (s_end - self.s) + 15 + (-v_along[k]) * t_pass:
+                    return False
+            else:
+                behind_need = 8.0 + max(v_along[k] - self.v, 0.0) * 3.0
+                ahead_need = 6.0 + max(self.v - v_along[k], 0.0) * 2.0
+                if -behind_need - EGO_LENGTH_M < rel[k] < ahead_need + EGO_FRONT_M:
+                    return False
+        return True

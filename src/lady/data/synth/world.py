@@ -1,0 +1,424 @@
+"""The steppable synthetic world: route, actors, a privileged expert ego, and per-step events.
+
+Usage (open loop: the expert drives; closed loop: a planner's controller sets the ego)::
+
+    world = World.from_seed(0, families=["traffic_light", "emergency_brake"])
+    for _ in range(50):                       # 5 s at 10 Hz
+        events = world.step()                 # or world.step(EgoControl(accel, steer)) / EgoPose(...)
+    feats = world.observe("tiny")             # camera_feature, lidar_feature, status_feature
+    plan = world.expert_plan()                # (8, 3) expert poses over 4 s in the ego frame
+
+The world runs at 10 Hz (``DT``); NAVSIM frames are every 5th step. Everything is deterministic
+given the seed and the sequence of controls.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lady.data.schema import SCENARIO_FAMILIES, ObjectType
+from lady.data.synth.actors import (
+    CAR_COLOURS,
+    DT,
+    LIGHT_HEAD_Z,
+    PED_COLOUR,
+    PED_SIZE_M,
+    STATIC_COLOUR,
+    VEHICLE_HEIGHT_M,
+    Pedestrian,
+    StaticObject,
+    Traffic,
+    light_state,
+)
+from lady.data.synth.expert import EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
+from lady.data.synth.geometry import boxes_overlap, wrap_angle
+from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
+from lady.data.synth.scenarios import RoutePlan, make_route
+
+WHEELBASE_M = 3.089  # Pacifica, as NAVSIM's motion model
+LIGHT_COLOURS = np.array([[0, 230, 60], [255, 200, 0], [255, 20, 20]], dtype=np.uint8)
+POLE_COLOUR = np.array([90, 90, 90], dtype=np.uint8)
+
+
+@dataclass
+class EgoControl:
+    """Acceleration (m/s^2) and front-wheel steering angle (rad) for one kinematic-bicycle step."""
+
+    accel: float
+    steer: float
+
+
+@dataclass
+class EgoPose:
+    """An externally computed ego state that replaces the ego's for this step (rear-axle pose)."""
+
+    x: float
+    y: float
+    heading: float
+    v: float
+    accel: float = 0.0
+
+
+@dataclass
+class Collision:
+    object_id: int
+    object_type: ObjectType
+
+
+@dataclass
+class StepEvents:
+    """What happened during one step (what closed-loop scoring needs)."""
+
+    t: float
+    collisions: list[Collision] = field(default_factory=list)  # objects the ego box overlaps now
+    red_light: list[int] = field(default_factory=list)  # junctions whose stop line was crossed at red
+    off_road: bool = False  # a corner of the ego box is off the drivable area
+    route_s: float = 0.0  # ego position along the route, metres
+    route_progress: float = 0.0  # fraction of the route driven, [0, 1]
+    route_completed: bool = False
+    family: str = ""
+
+
+@dataclass
+class Snapshot:
+    """Everything the renderers and target builders need from one step."""
+
+    t: float
+    ego_pose: np.ndarray  # (3,) world rear-axle pose
+    ego_dynamics: np.ndarray  # (4,) [vx, vy, ax, ay] in the ego frame
+    ego_s: float
+    home_lane: int
+    ids: np.ndarray  # (N,) objects (vehicles, pedestrians, statics)
+    types: np.ndarray  # (N,) ObjectType
+    boxes: np.ndarray  # (N, 5) world boxes
+    z: np.ndarray  # (N, 2) bottom and top
+    colours: np.ndarray  # (N, 3) uint8
+    extras_boxes: np.ndarray  # (M, 5) camera-only boxes (traffic-light heads and poles)
+    extras_z: np.ndarray  # (M, 2)
+    extras_colours: np.ndarray  # (M, 3)
+    family: str
+    target_ids: tuple[int, ...] = ()  # objects the current family is about (the hidden pedestrian)
+
+
+class World:
+    """A route with traffic and an ego; see the module docstring."""
+
+    def __init__(self, plan: RoutePlan, seed: int = 0):
+        self.plan = plan
+        self.rng = np.random.default_rng(seed + 104729)
+        self.route = Route(plan.pieces, plan.n_lanes)
+        self.ground = GroundMap(self.route)
+        self.traffic = Traffic(self.route)
+        self.statics: list[StaticObject] = []
+        self.peds: list[Pedestrian] = []
+        self.t = 0.0
+        self.steps = 0
+        self._next_id = 1
+        self.goal_s = self.route.length - 140.0
+        for j in self.route.junctions:
+            if j.control == "signal":
+                g = float(self.rng.uniform(7.0, 11.0))
+                j.light_period = (g, 3.0, g + 4.0)
+                j.light_offset = float(self.rng.uniform(0, 2 * (g + 4.0)))
+        self.expert = Expert(self)
+        self._pending_vehicles = list(plan.vehicles)
+        self._pending_statics = list(plan.statics)
+        self._pending_peds = list(plan.pedestrians)
+        self._flow_next: dict[tuple[int, int], float] = {}
+        self._release_s: dict[int, float] = {}  # vehicle -> ego route position after which it leaves
+        self._waves: dict[int, tuple[float, float, float]] = {}
+        self._target_ids: set[int] = set()
+        self._spawn()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_seed(cls, seed: int, families: list[str] | None = None, plan: RoutePlan | None = None) -> World:
+        """A world for ``families`` (default: one random family) built from ``seed``."""
+        if plan is None:
+            if families is None:
+                families = [SCENARIO_FAMILIES[np.random.default_rng(seed).integers(len(SCENARIO_FAMILIES))]]
+            plan = make_route(seed, list(families))
+        return cls(plan, seed)
+
+    def __deepcopy__(self, memo: dict) -> World:
+        # the road network is immutable: share it between forks
+        memo[id(self.route)] = self.route
+        memo[id(self.ground)] = self.ground
+        new = copy.copy(self)
+        for k, v in self.__dict__.items():
+            if k not in ("route", "ground", "plan"):
+                setattr(new, k, copy.deepcopy(v, memo))
+        new.expert.world = new
+        return new
+
+    def _new_id(self) -> int:
+        self._next_id += 1
+        return self._next_id - 1
+
+    def _lane_s(self, lane: int, s_ref: float) -> float:
+        p = self.route.reference.interp(s_ref)
+        return self.route.lanes[lane].path.project(p[:2])[0]
+
+    def _spawn(self) -> None:
+        ego_s = self.expert.s
+        for spec in [v for v in self._pending_vehicles if ego_s >= v.trigger_s]:
+            self._pending_vehicles.remove(spec)
+            lane = self.route.lanes[spec.lane]
+            s_ref = ego_s + spec.gap if lane.kind == "route" else ego_s - spec.gap
+            oid = self._new_id()
+            brake_t = self.t + spec.brake[0] if spec.brake else np.inf
+            self.traffic.add(oid, spec.lane, self._lane_s(spec.lane, s_ref), spec.v, spec.v0,
+                             colour=int(self.rng.integers(len(CAR_COLOURS))), brake_t=brake_t,
+                             brake_a=spec.brake[1] if spec.brake else 0.0, brake_hold=spec.brake[2] if spec.brake else 0.0)
+            if spec.wave:
+                self._waves[oid] = (spec.v0, *spec.wave)
+            if np.isfinite(spec.release_s):
+                self._release_s[oid] = spec.release_s
+        for spec in [s for s in self._pending_statics if ego_s >= s.s - 120]:
+            self._pending_statics.remove(spec)
+            p = self.route.reference.interp(spec.s)
+            xy = p[:2] + spec.d * np.array([-np.sin(p[2]), np.cos(p[2])])
+            colour = CAR_COLOURS[spec.colour] if spec.colour >= 0 else STATIC_COLOUR
+            box = np.array([xy[0], xy[1], p[2], spec.length, spec.width])
+            self.statics.append(StaticObject(self._new_id(), box, spec.type, spec.height, colour, spec.closure))
+        for spec in [p for p in self._pending_peds if ego_s >= p.trigger_s - 80]:
+            self._pending_peds.remove(spec)
+            pts = []
+            for s, d in spec.points:
+                q = self.route.reference.interp(s)
+                pts.append(q[:2] + d * np.array([-np.sin(q[2]), np.cos(q[2])]))
+            ped = Pedestrian(self._new_id(), np.array(pts), np.array(spec.waits), spec.speed, spec.trigger_s)
+            self.peds.append(ped)
+            if spec.family_target:
+                self._target_ids.add(ped.id)
+        for ped in self.peds:
+            if ped.t_start is None and ego_s >= ped.trigger_s:
+                ped.t_start = self.t
+        self._spawn_flows(ego_s)
+
+    def _flow_lanes(self, lanes: list[int]) -> list[int]:
+        out = []
+        for li in lanes:
+            if li < 0:
+                out += [k for k, lane in enumerate(self.route.lanes) if lane.kind == "cross" and lane.junction == -li - 1]
+            else:
+                out.append(li)
+        return out
+
+    def _spawn_flows(self, ego_s: float) -> None:
+        for fi, flow in enumerate(self.plan.flows):
+            if not (flow.start_s <= ego_s <= flow.end_s):
+                continue
+            for li in self._flow_lanes(flow.lanes):
+                lane = self.route.lanes[li]
+                if lane.kind == "cross":
+                    s_new = 0.0
+                else:  # opposite lanes: enter 150 m ahead of the ego, beyond every sensor
+                    s_new = self._lane_s(li, min(ego_s + 150.0, self.route.length))
+                key = (fi, li)
+                if key not in self._flow_next:
+                    self._flow_next[key] = self.t
+                    if flow.prefill:  # a stream already under way when it starts
+                        pos = s_new + float(self.rng.uniform(10, 30))
+                        while pos < lane.path.length - 5 and (lane.kind == "cross" or pos < s_new + 200):
+                            self._add_flow_vehicle(li, pos, flow)
+                            pos += float(self.rng.uniform(*flow.headway)) * float(np.mean(flow.speed))
+                if self.t >= self._flow_next[key]:
+                    on = self.traffic.lane == li
+                    if not np.any(on & (np.abs(self.traffic.s - s_new) < 12.0)):
+                        self._add_flow_vehicle(li, s_new, flow)
+                    self._flow_next[key] = self.t + float(self.rng.uniform(*flow.headway))
+
+    def _add_flow_vehicle(self, lane: int, s: float, flow) -> None:
+        v = float(self.rng.uniform(*flow.speed))
+        self.traffic.add(self._new_id(), lane, s, v, v, colour=int(self.rng.integers(len(CAR_COLOURS))))
+
+    # ------------------------------------------------------------------ state
+    def family_at(self, s: float) -> str:
+        """The scenario family of the route segment at arc length ``s``."""
+        fam = self.plan.segments[0][0] if self.plan.segments else SCENARIO_FAMILIES[0]
+        for f, s0, _ in self.plan.segments:
+            if s >= s0:
+                fam = f
+        return fam
+
+    def ego_box(self) -> np.ndarray:
+        """(5,) the ego's box (centre, heading, length, width) in the world frame."""
+        x, y, h = self.expert.pose
+        return np.array([x + EGO_REAR_TO_CENTER_M * np.cos(h), y + EGO_REAR_TO_CENTER_M * np.sin(h), h,
+                         EGO_LENGTH_M, EGO_WIDTH_M])
+
+    def objects(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ids (N,), types (N,), boxes (N, 5), world velocities (N, 2), z ranges (N, 2), colours (N, 3)."""
+        tb = self.traffic.boxes()
+        tv = self.traffic.v[:, None] * np.stack([np.cos(tb[:, 2]), np.sin(tb[:, 2])], 1)
+        ids = [self.traffic.id]
+        types = [np.full(len(tb), int(ObjectType.VEHICLE))]
+        boxes, vels = [tb], [tv]
+        z = [np.tile([0.0, VEHICLE_HEIGHT_M], (len(tb), 1))]
+        colours = [CAR_COLOURS[self.traffic.colour]]
+        if self.peds:
+            pb, pv = [], []
+            for p in self.peds:
+                xy, h = p.position(self.t)
+                xy2, _ = p.position(self.t + DT)
+                pb.append([xy[0], xy[1], h, PED_SIZE_M[0], PED_SIZE_M[1]])
+                pv.append((xy2 - xy) / DT)
+            ids.append(np.array([p.id for p in self.peds]))
+            types.append(np.full(len(pb), int(ObjectType.PEDESTRIAN)))
+            boxes.append(np.array(pb))
+            vels.append(np.array(pv))
+            z.append(np.tile([0.0, PED_SIZE_M[2]], (len(pb), 1)))
+            colours.append(np.tile(PED_COLOUR, (len(pb), 1)))
+        if self.statics:
+            ids.append(np.array([o.id for o in self.statics]))
+            types.append(np.array([int(o.type) for o in self.statics]))
+            boxes.append(np.stack([o.box for o in self.statics]))
+            vels.append(np.zeros((len(self.statics), 2)))
+            z.append(np.array([[0.0, o.height] for o in self.statics]))
+            colours.append(np.stack([o.colour for o in self.statics]))
+        return (np.concatenate(ids).astype(np.int64), np.concatenate(types).astype(np.int64),
+                np.concatenate(boxes).reshape(-1, 5), np.concatenate(vels).reshape(-1, 2),
+                np.concatenate(z).reshape(-1, 2), np.concatenate(colours).reshape(-1, 3).astype(np.uint8))
+
+    def _light_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        boxes, z, colours = [], [], []
+        hw = self.route.half_width
+        for ji, j in enumerate(self.route.junctions):
+            if j.control != "signal":
+                continue
+            st = light_state(self.route, ji, 0, self.t)
+            u = np.array([np.cos(j.heading), np.sin(j.heading)])
+            left = np.array([-u[1], u[0]])
+            d_lanes = -(self.route.n_lanes * LANE_WIDTH_M) / 2
+            far = j.center + (j.half + 1.0) * u
+            near = j.center - (j.half + CROSSWALK_M + 1.5) * u - (hw + 0.6) * left
+            for c, head_d in ((far, d_lanes), (near, 0.0)):
+                boxes.append([*(c + head_d * left), j.heading, 0.5, 0.9])
+                z.append(LIGHT_HEAD_Z)
+                colours.append(LIGHT_COLOURS[st])
+            pole = far - (hw + 0.6) * left
+            boxes += [[*pole, j.heading, 0.3, 0.3], [*(far + (d_lanes - 0.45) * left / 2 - (hw + 0.6) * left / 2), j.heading, 0.2, hw + 0.6 + abs(d_lanes) - 0.5]]
+            z += [(0.0, LIGHT_HEAD_Z[1]), (LIGHT_HEAD_Z[1] - 0.2, LIGHT_HEAD_Z[1])]
+            colours += [POLE_COLOUR, POLE_COLOUR]
+            boxes.append([*near, j.heading, 0.3, 0.3])
+            z.append((0.0, LIGHT_HEAD_Z[0]))
+            colours.append(POLE_COLOUR)
+        return np.array(boxes).reshape(-1, 5), np.array(z).reshape(-1, 2), np.array(colours, np.uint8).reshape(-1, 3)
+
+    def snapshot(self) -> Snapshot:
+        ids, types, boxes, _, z, colours = self.objects()
+        eb, ez, ec = self._light_boxes()
+        e = self.expert
+        return Snapshot(self.t, e.pose.copy(), e.dynamics(), e.s, e.home_lane, ids, types, boxes, z, colours,
+                        eb, ez, ec, self.family_at(e.s), tuple(sorted(self._target_ids)))
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, control: EgoControl | EgoPose | None = None) -> StepEvents:
+        """Advance the world by one 10 Hz step; ``None`` lets the expert drive the ego."""
+        ids, types, boxes, vels, _, _ = self.objects()
+        front_before = self.expert.s + EGO_LENGTH_M - 1.127
+        if control is None:
+            self.expert.drive(ids, types, boxes, vels)
+        elif isinstance(control, EgoControl):
+            self.expert.apply_bicycle(control.accel, control.steer, WHEELBASE_M)
+        elif isinstance(control, EgoPose):
+            self.expert.set_pose(np.array([control.x, control.y, control.heading]), control.v, control.accel)
+        else:
+            raise TypeError(f"step(control=...) takes None, EgoControl or EgoPose, got {type(control).__name__}")
+        # other actors react to where the ego is now
+        self._update_speeds()
+        non_vehicle = types != int(ObjectType.VEHICLE)
+        non_vehicle |= ~np.isin(ids, self.traffic.id)
+        ego_v = self.expert.v * np.array([np.cos(self.expert.pose[2]), np.sin(self.expert.pose[2])])
+        obst = np.concatenate([self.ego_box()[None], boxes[non_vehicle]])
+        obst_v = np.concatenate([ego_v[None], vels[non_vehicle]])
+        conflict = {ji: self.expert.junction_conflict(ji) for ji, j in enumerate(self.route.junctions)
+                    if j.control == "priority"}
+        self.traffic.step(self.t, obst, obst_v, np.ones(len(obst), bool), conflict)
+        self.t = round(self.t + DT, 6)
+        self.steps += 1
+        self._spawn()
+        self._despawn()
+        return self._events(front_before)
+
+    def _update_speeds(self) -> None:
+        rel = self._release_s
+        for k, oid in enumerate(self.traffic.id):
+            oid = int(oid)
+            if oid in rel and self.expert.s > rel[oid]:
+                self.traffic.v0[k] = 16.0  # the scenario is over: drive away
+            elif oid in self._waves and self._waves[oid][1] > 0:
+                base, amp, period = self._waves[oid]
+                self.traffic.v0[k] = max(base + amp * np.sin(2 * np.pi * self.t / period), 1.0)
+
+    def _despawn(self) -> None:
+        if len(self.traffic) == 0:
+            return
+        d = np.linalg.norm(self.traffic.poses()[:, :2] - self.expert.pose[:2], axis=1)
+        lane_kind = np.array([self.route.lanes[k].kind for k in self.traffic.lane])
+        # vehicles far behind the ego (or oncoming ones that passed it) leave the world
+        self.traffic.keep((d < 220.0) | (lane_kind == "cross"))
+
+    def _events(self, front_before: float) -> StepEvents:
+        ids, types, boxes, _, _, _ = self.objects()
+        ego = self.ego_box()
+        ev = StepEvents(t=self.t, route_s=self.expert.s, family=self.family_at(self.expert.s))
+        near = np.linalg.norm(boxes[:, :2] - ego[:2], axis=1) < 12.0 if len(boxes) else np.zeros(0, bool)
+        hit = np.zeros(len(boxes), bool)
+        hit[near] = boxes_overlap(ego, boxes[near])
+        ev.collisions = [Collision(int(i), ObjectType(int(t))) for i, t in zip(ids[hit], types[hit])]
+        from lady.data.synth.geometry import box_corners
+
+        corners = box_corners(ego[None])[0]
+        ev.off_road = bool(not self.ground.sample(corners, "drivable").all())
+        front_now = self.expert.s + EGO_LENGTH_M - 1.127
+        for ji, j in enumerate(self.route.junctions):
+            s_stop = j.s_entry - CROSSWALK_M - 1.0
+            if j.control == "signal" and front_before < s_stop <= front_now and light_state(self.route, ji, 0, self.t) == 2:
+                ev.red_light.append(ji)
+        start = self.plan.ego_start_s
+        ev.route_progress = float(np.clip((self.expert.s - start) / max(self.goal_s - start, 1.0), 0, 1))
+        ev.route_completed = self.expert.s >= self.goal_s
+        return ev
+
+    # ------------------------------------------------------------------ planner-facing views
+    def observe(self, profile: str = "tiny") -> dict:
+        """The current frame's ``transfuser_feature`` dict (camera_feature, lidar_feature, status_feature)."""
+        from lady.data.synth.render import Renderer
+
+        return Renderer.get(profile).features(self.snapshot(), self)
+
+    def expert_plan(self, horizon_s: float = 4.0) -> np.ndarray:
+        """(8, 3) float64 poses the expert would drive at +0.5 ... +4.0 s, in the current ego frame.
+
+        Computed on a fork of the world (other actors react to the expert there), so the world
+        itself does not move.
+        """
+        from lady.data.synth.geometry import poses_to_local
+
+        fork = copy.deepcopy(self)
+        poses = []
+        for k in range(int(round(horizon_s / DT))):
+            fork.step()
+            if (k + 1) % 5 == 0:
+                poses.append(fork.expert.pose.copy())
+        return poses_to_local(np.array(poses), self.expert.pose)
+
+    @property
+    def ego_pose(self) -> np.ndarray:
+        return self.expert.pose.copy()
+
+    @property
+    def ego_speed(self) -> float:
+        return float(self.expert.v)
+
+
+def heading_error(a: float, b: float) -> float:
+    return float(wrap_angle(a - b))
+
+
+__all__ = ["World", "EgoControl", "EgoPose", "StepEvents", "Collision", "Snapshot", "DT", "ARM_LENGTH_M"]
