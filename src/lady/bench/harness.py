@@ -11,8 +11,9 @@ for *one new frame* when it has seen ``N`` frames:
 * ``recompute`` -- one parallel call over the whole ``N``-frame window from the empty state, as a
   multi-frame planner without a cache does every frame.
 
-``state_mb`` is what the planner must keep between two frames: the carried state in the first two
-modes, the buffer of the last ``N - 1`` input frames in ``recompute``.
+``state_mb`` is what the planner must keep between two frames, counted analytically (elements x
+element size): the carried state in the first two modes, the buffer of the last ``N - 1`` input
+frames in ``recompute``.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from lady.bench.timing import MB, measure_latency, peak_memory_bytes, tensor_bytes
+from lady.bench.timing import MB, compact, measure_latency, peak_memory_bytes, state_bytes
 
 MODES = ("streaming", "kv_cache", "recompute")
 CSV_COLUMNS = ("model", "mode", "frames", "latency_ms_median", "latency_ms_p90", "peak_mem_mb", "state_mb")
@@ -93,13 +94,17 @@ def measure_case(
         state_in = model.init_state(1) if hasattr(model, "init_state") else None
         if frames > 1:
             state_in = absorb(model, _to(make_batch(frames - 1), device), absorb_chunk, state=state_in)
+            # A state built from a multi-frame chunk may hold views into that chunk's activations
+            # (e.g. a token-shift cache); a planner streaming one frame per call never does, so keep
+            # compact copies only.
+            state_in = compact(state_in)
         inputs = _to(make_batch(1), device)  # (1, 1, ...) each
 
         def call() -> Any:
             return model(inputs, state=state_in)
 
         # With no history yet, what is kept after this frame is the state it produces.
-        kept_bytes = tensor_bytes(state_in if state_in is not None else call()[1])
+        kept_bytes = state_bytes(state_in if state_in is not None else call()[1])
     latency = measure_latency(call, device=device, warmup=warmup, repeats=repeats)
     peak = peak_memory_bytes(call, alive=(model, inputs, state_in), device=device)
     return {
