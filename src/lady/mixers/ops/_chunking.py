@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ._common import acc
+
 # Largest |Γ_i − Γ_ref| for which the factorized (matmul) form is used: e^{2·30} stays far below the
 # float32 limit (e^88), so neither factor nor any masked product overflows.
 _FACTOR_SPREAD = 30.0
@@ -23,7 +25,7 @@ def pad_time(x: torch.Tensor, chunk: int) -> torch.Tensor:
 def to_chunks(x: torch.Tensor, chunk: int) -> torch.Tensor:
     """[B, T, H, ...] (T a multiple of chunk) -> [B, H, N, C, ...] in float32."""
     B, T, H = x.shape[:3]
-    x = x.float().reshape(B, T // chunk, chunk, H, *x.shape[3:])
+    x = acc(x).reshape(B, T // chunk, chunk, H, *x.shape[3:])
     return x.transpose(2, 3).transpose(1, 2)  # (B, H, N, C, ...)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import causal_mask, from_chunks, pad_time, to_chunks
-from ._common import check_qkv, zero_state
+from ._common import acc, check_qkv, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -24,11 +24,11 @@ def delta_rule_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, beta: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k (B, H, K), v (B, H, V), beta (B, H), state (B, H, K, V) fp32 -> (o, state)."""
-    k = k.float()
+    k = acc(k)
     pred = (k.unsqueeze(-2) @ state).squeeze(-2)  # Sᵀk, (B, H, V)
-    u = beta.float().unsqueeze(-1) * (v.float() - pred)  # (B, H, V)
+    u = acc(beta).unsqueeze(-1) * (acc(v) - pred)  # (B, H, V)
     state = state + k.unsqueeze(-1) * u.unsqueeze(-2)
-    o = (q.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
-from ._common import check_qkv, zero_state
+from ._common import acc, check_qkv, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -19,8 +19,8 @@ def gla_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k, g (B, H, K), v (B, H, V), state (B, H, K, V) fp32 -> (o (B, H, V) fp32, state)."""
-    state = state * g.float().exp().unsqueeze(-1) + k.float().unsqueeze(-1) * v.float().unsqueeze(-2)
-    o = (q.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    state = state * acc(g).exp().unsqueeze(-1) + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
+    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 

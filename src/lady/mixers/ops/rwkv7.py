@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
-from ._common import check_qkv, zero_state
+from ._common import acc, check_qkv, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 32  # the factorized intra-chunk form stays exact to ~1e-6 here for any RWKV-7 decay
@@ -31,13 +31,13 @@ def rwkv7_step(
 
     The rank-1 term reads the pre-decay state, as the official kernel does.
     """
-    sa = (a.float().unsqueeze(-2) @ state).squeeze(-2)  # aᵀS, (B, H, V)
+    sa = (acc(a).unsqueeze(-2) @ state).squeeze(-2)  # aᵀS, (B, H, V)
     state = (
-        state * w.float().exp().unsqueeze(-1)
-        + b.float().unsqueeze(-1) * sa.unsqueeze(-2)
-        + k.float().unsqueeze(-1) * v.float().unsqueeze(-2)
+        state * acc(w).exp().unsqueeze(-1)
+        + acc(b).unsqueeze(-1) * sa.unsqueeze(-2)
+        + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
     )
-    o = (r.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    o = (acc(r).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import causal_mask, from_chunks, pad_time, to_chunks
-from ._common import check_qkv, zero_state
+from ._common import acc, check_qkv, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -24,8 +24,8 @@ def simple_gla_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k (B, H, K), v (B, H, V), g (B, H), state (B, H, K, V) fp32 -> (o (B, H, V), state)."""
-    state = state * g.float().exp()[..., None, None] + k.float().unsqueeze(-1) * v.float().unsqueeze(-2)
-    o = (q.float().unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    state = state * acc(g).exp()[..., None, None] + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
+    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 

@@ -1,0 +1,174 @@
+"""Ops: chunked forms vs their token-by-token definition and the FLA naive oracles; gradients."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+from conftest import rel_err
+
+from lady.mixers import ops
+
+try:
+    from fla.ops.delta_rule.naive import delta_rule_recurrence
+    from fla.ops.generalized_delta_rule.dplr.naive import dplr_recurrence
+    from fla.ops.gla.naive import naive_recurrent_gla
+    from fla.ops.simple_gla.naive import naive_chunk_simple_gla
+
+    HAVE_FLA = True
+except Exception:  # FLA is an optional dev dependency
+    HAVE_FLA = False
+
+needs_fla = pytest.mark.skipif(
+    not HAVE_FLA, reason="flash-linear-attention (the CPU oracles) is not installed"
+)
+
+
+def make_inputs(family: str, B=2, T=75, H=2, K=16, V=8, harsh=1.0, dtype=torch.float32, seed=0):
+    """Random op inputs in the conventions each mixer uses (T = 75 is not a multiple of any chunk)."""
+    g = torch.Generator().manual_seed(seed)
+
+    def rn(*s):
+        return torch.randn(*s, generator=g, dtype=dtype)
+
+    q, k, v, h0 = rn(B, T, H, K), rn(B, T, H, K), rn(B, T, H, V), rn(B, H, K, V)
+    if family == "rwkv7":
+        kk = F.normalize(rn(B, T, H, K), dim=-1)
+        a_icl = torch.rand(B, T, H, K, generator=g, dtype=dtype)
+        w = -0.6065306597 * torch.sigmoid(rn(B, T, H, K) * 2)
+        return dict(r=q, w=w, k=k * 0.5, v=v, a=-kk, b=kk * a_icl, initial_state=h0)
+    if family == "gla":
+        return dict(q=q, k=k, v=v, g=F.logsigmoid(rn(B, T, H, K)) * harsh, initial_state=h0)
+    if family == "simple_gla":
+        return dict(q=q, k=k, v=v, g=F.logsigmoid(rn(B, T, H)) * harsh, initial_state=h0)
+    if family == "delta_rule":
+        beta = torch.rand(B, T, H, generator=g, dtype=dtype)
+        return dict(q=F.normalize(q, dim=-1), k=F.normalize(k, dim=-1), v=v, beta=beta, initial_state=h0)
+    raise ValueError(family)
+
+
+CHUNK = {
+    "rwkv7": ops.chunk_rwkv7,
+    "gla": ops.chunk_gla,
+    "simple_gla": ops.chunk_simple_gla,
+    "delta_rule": ops.chunk_delta_rule,
+}
+RECURRENT = {
+    "rwkv7": ops.fused_recurrent_rwkv7,
+    "gla": lambda q, k, v, g, **kw: ops.fused_recurrent_gla(q, k, v, g, **kw),
+    "simple_gla": ops.fused_recurrent_simple_gla,
+    "delta_rule": ops.fused_recurrent_delta_rule,
+}
+
+
+def fla_oracle(family, inp):
+    """The FLA naive function of reference §5, called in each mixer's convention."""
+    h0 = inp["initial_state"]
+    if family == "rwkv7":
+        hf = [inp[n].transpose(1, 2) for n in ("r", "k", "v", "a", "b", "w")]  # head-first
+        K = hf[0].shape[-1]
+        o, S = dplr_recurrence(hf[0] * K**0.5, hf[1], hf[2], hf[3], hf[4], hf[5], initial_state=h0)
+        return o.transpose(1, 2), S
+    if family == "gla":
+        return naive_recurrent_gla(
+            inp["q"], inp["k"], inp["v"], inp["g"], initial_state=h0, output_final_state=True
+        )
+    if family == "simple_gla":
+        q, k, v, g = (inp[n] for n in "qkvg")
+        return naive_chunk_simple_gla(q, k, v, g, initial_state=h0, output_final_state=True)
+    if family == "delta_rule":
+        hf = [inp[n].transpose(1, 2) for n in ("q", "k", "v", "beta")]
+        o, S = delta_rule_recurrence(*hf, initial_state=h0)
+        return o.transpose(1, 2), S
+    raise ValueError(family)
+
+
+@pytest.mark.parametrize("family", sorted(CHUNK))
+@pytest.mark.parametrize("harsh", [1.0, 8.0])
+def test_chunk_matches_step_definition(family, harsh):
+    # harsh = 8 pushes GLA's log gates past the factorized range, onto the sub-chunked path.
+    inp = make_inputs(family, harsh=harsh)
+    o1, s1 = CHUNK[family](**inp, output_final_state=True)
+    o2, s2 = RECURRENT[family](**inp, output_final_state=True)
+    assert o1.shape == o2.shape == inp["v"].shape
+    assert rel_err(o1, o2) < 1e-5 and rel_err(s1, s2) < 1e-5
+    assert torch.isfinite(o1).all()
+
+
+@pytest.mark.parametrize("family", sorted(CHUNK))
+def test_no_final_state_unless_asked(family):
+    o, s = CHUNK[family](**make_inputs(family, T=5))
+    assert s is None and o.shape[1] == 5
+
+
+@needs_fla
+@pytest.mark.parametrize("family", sorted(CHUNK))
+def test_chunk_matches_fla_oracle_forward_state_and_grads(family):
+    inp = make_inputs(family, T=50)
+    for t in inp.values():
+        t.requires_grad_(True)
+    o, S = CHUNK[family](**inp, output_final_state=True)
+    ref = {n: t.detach().clone().requires_grad_(True) for n, t in inp.items()}
+    o_ref, S_ref = fla_oracle(family, ref)
+    assert rel_err(o, o_ref) < 1e-5
+    assert rel_err(S, S_ref) < 1e-5
+    g = torch.Generator().manual_seed(1)
+    do, dS = torch.randn(o.shape, generator=g), torch.randn(S.shape, generator=g)
+    ((o * do).sum() + (S * dS).sum()).backward()
+    ((o_ref * do).sum() + (S_ref * dS).sum()).backward()
+    for n in inp:
+        assert rel_err(inp[n].grad, ref[n].grad) < 1e-4, n
+
+
+@pytest.mark.parametrize("family", sorted(CHUNK))
+@pytest.mark.parametrize("harsh", [1.0, 12.0])
+def test_gradcheck_chunked_float64(family, harsh):
+    if family in ("rwkv7", "delta_rule") and harsh != 1.0:
+        pytest.skip("harsh gates only change the GLA-family paths")
+    inp = make_inputs(
+        family, B=1, T=20 if harsh == 1.0 else 36, H=1, K=4, V=3, harsh=harsh, dtype=torch.float64
+    )
+    names = list(inp)
+    args = tuple(inp[n].requires_grad_(True) for n in names)
+
+    def fn(*xs):
+        o, S = CHUNK[family](**dict(zip(names, xs)), output_final_state=True)
+        return o, S
+
+    # fast_mode checks random projections of the Jacobian: the same test, far fewer evaluations.
+    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+
+
+def test_step_is_one_token_of_chunk():
+    inp = make_inputs("rwkv7", T=1)
+    o_chunk, s_chunk = ops.chunk_rwkv7(**inp, output_final_state=True)
+    o_step, s_step = ops.rwkv7_step(
+        inp["initial_state"], *(inp[n][:, 0] for n in ("r", "w", "k", "v", "a", "b")), 1.0
+    )
+    assert rel_err(o_step, o_chunk[:, 0]) < 1e-6 and rel_err(s_step, s_chunk) < 1e-6
+
+
+def test_bad_shapes_are_rejected():
+    inp = make_inputs("gla", T=8)
+    with pytest.raises(ValueError, match="g must have q's shape"):
+        ops.chunk_gla(inp["q"], inp["k"], inp["v"], inp["g"][..., :3])
+    with pytest.raises(ValueError, match="initial_state must be"):
+        ops.chunk_gla(inp["q"], inp["k"], inp["v"], inp["g"], initial_state=inp["initial_state"][:1])
+    with pytest.raises(ValueError, match="4-D"):
+        ops.chunk_gla(inp["q"][0], inp["k"][0], inp["v"][0], inp["g"][0])
+    d = make_inputs("delta_rule", T=8)
+    with pytest.raises(ValueError, match="beta must be"):
+        ops.chunk_delta_rule(d["q"], d["k"], d["v"], d["beta"].unsqueeze(-1))
+
+
+def test_kernel_mode_env(monkeypatch):
+    inp = make_inputs("simple_gla", T=8)
+    monkeypatch.setenv("LADY_KERNELS", "torch")
+    assert ops.kernel_path("cpu") == "torch"
+    monkeypatch.setenv("LADY_KERNELS", "bogus")
+    with pytest.raises(ValueError, match="LADY_KERNELS"):
+        ops.chunk_simple_gla(**inp)
+    monkeypatch.setenv("LADY_KERNELS", "fla")
+    with pytest.raises(RuntimeError, match="LADY_KERNELS=fla"):
+        ops.chunk_simple_gla(**inp)  # CPU tensors cannot take the Triton path
+    monkeypatch.setenv("LADY_KERNELS", "auto")
+    o, _ = ops.chunk_simple_gla(**inp)  # falls back to torch on CPU
+    assert o.shape == inp["v"].shape
