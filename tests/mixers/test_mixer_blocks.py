@@ -1,0 +1,177 @@
+"""Blocks: Contract 1 streaming equivalence, state semantics and utilities, bad input."""
+
+import dataclasses
+
+import pytest
+import torch
+from conftest import rel_err, small_block
+
+from lady.mixers import (
+    MIXERS,
+    KVCacheState,
+    build_mixer,
+    detach_state,
+    reset_state_rows,
+    state_nbytes,
+    state_to,
+)
+
+
+def fields(state):
+    return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+
+
+def assert_states_close(a, b, tol=1e-5):
+    assert type(a) is type(b)
+    for name, ta in fields(a).items():
+        tb = fields(b)[name]
+        assert ta.shape == tb.shape, name
+        if ta.is_floating_point():
+            if ta.numel():
+                assert rel_err(ta, tb) < tol, name
+        else:
+            assert torch.equal(ta, tb), name
+
+
+def run_in_pieces(block, x, cuts):
+    state, ys = None, []
+    for lo, hi in zip([0, *cuts], [*cuts, x.shape[1]]):
+        y, state = block(x[:, lo:hi], state)
+        ys.append(y)
+    return torch.cat(ys, dim=1), state
+
+
+def test_streaming_equals_one_call_at_random_splits(mixer_name):
+    block = small_block(mixer_name)
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(2, 83, 32, generator=g)  # 83: not a multiple of any chunk size
+    y_full, s_full = block(x)
+    assert y_full.shape == x.shape
+    for _ in range(2):
+        cuts = sorted(torch.randperm(82, generator=g)[:3].add(1).tolist())
+        y, s = run_in_pieces(block, x, cuts)
+        assert rel_err(y, y_full) < 1e-5, cuts
+        assert_states_close(s, s_full)
+
+
+def test_token_by_token_steps_equal_one_call(mixer_name):
+    block = small_block(mixer_name)
+    x = torch.randn(2, 21, 32, generator=torch.Generator().manual_seed(2))
+    y_full, s_full = block(x)
+    y, s = run_in_pieces(block, x, list(range(1, 21)))  # every call has L = 1 (the step form)
+    assert rel_err(y, y_full) < 1e-5
+    assert_states_close(s, s_full)
+
+
+def test_output_depends_on_the_carried_state(mixer_name):
+    # Guards the equivalence tests against a block that ignores its state.
+    block = small_block(mixer_name)
+    x = torch.randn(1, 12, 32, generator=torch.Generator().manual_seed(3))
+    _, s = block(x[:, :6])
+    assert rel_err(block(x[:, 6:], s)[0], block(x[:, 6:])[0]) > 1e-3
+
+
+@pytest.mark.parametrize("name", [n for n in sorted(MIXERS) if n != "transformer"])
+def test_state_size_is_independent_of_history(name):
+    block = small_block(name)
+    x = torch.randn(1, 300, 32)
+    s10 = block(x[:, :10])[1]
+    s300 = block(x)[1]
+    assert state_nbytes(s10) == state_nbytes(s300) > 0
+
+
+def test_kv_cache_grows_with_history():
+    block = small_block("transformer")
+    x = torch.randn(1, 30, 32)
+    assert state_nbytes(block(x)[1]) > state_nbytes(block(x[:, :10])[1])
+
+
+def test_reset_rows_behave_like_a_fresh_state(mixer_name):
+    block = small_block(mixer_name)
+    g = torch.Generator().manual_seed(4)
+    x, x_next = torch.randn(3, 17, 32, generator=g), torch.randn(3, 9, 32, generator=g)
+    _, s = block(x)
+    mask = torch.tensor([False, True, False])
+    y, s_new = block(x_next, reset_state_rows(s, mask))
+    y_fresh, s_fresh = block(x_next[1:2])
+    y_kept, _ = block(x_next, s)
+    assert rel_err(y[1:2], y_fresh) < 1e-5
+    assert rel_err(y[[0, 2]], y_kept[[0, 2]]) < 1e-6
+    if not isinstance(
+        s_new, KVCacheState
+    ):  # the KV cache keeps (masked) slots, so only compare linear states
+        row = type(s_new)(**{n: t[1:2] for n, t in fields(s_new).items()})
+        assert_states_close(row, s_fresh)
+
+
+def test_reset_rows_rejects_a_wrong_mask():
+    _, s = small_block("gla")(torch.randn(2, 4, 32))
+    with pytest.raises(ValueError, match="mask has 3 rows"):
+        reset_state_rows(s, torch.zeros(3, dtype=torch.bool))
+
+
+def test_detach_and_move_state(mixer_name):
+    block = small_block(mixer_name)
+    x = torch.randn(2, 5, 32, requires_grad=True)
+    _, s = block(x)
+    d = detach_state(s)
+    assert all(not t.requires_grad for t in fields(d).values())
+    assert any(t.requires_grad for t in fields(s).values())
+    s64 = state_to(d, "cpu", torch.float64)
+    for t, t64 in zip(fields(d).values(), fields(s64).values()):
+        assert t64.dtype == (torch.float64 if t.is_floating_point() else t.dtype)
+
+
+def test_gradients_reach_every_parameter(mixer_name):
+    block = small_block(mixer_name)
+    y, s = block(torch.randn(2, 40, 32))
+    y.square().mean().backward()
+    missing = [n for n, p in block.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing
+
+
+def test_bad_input_errors(mixer_name):
+    block = small_block(mixer_name)
+    with pytest.raises(ValueError, match=r"\(B, L, D=32\)"):
+        block(torch.randn(4, 32))
+    with pytest.raises(ValueError, match=r"\(B, L, D=32\)"):
+        block(torch.randn(1, 4, 16))
+    with pytest.raises(ValueError, match="multiple of n_heads"):
+        build_mixer(mixer_name, 30, 4)
+    _, s = block(torch.randn(2, 4, 32))
+    with pytest.raises(ValueError, match="another batch size"):
+        block(torch.randn(3, 4, 32), s)
+    other = "gla" if mixer_name != "gla" else "rwkv7"
+    _, s_other = small_block(other)(torch.randn(2, 4, 32))
+    with pytest.raises(TypeError, match="same mixer type"):
+        block(torch.randn(2, 4, 32), s_other)
+    _, s_wide = small_block(mixer_name, d_model=64, n_heads=2)(torch.randn(2, 4, 64))
+    with pytest.raises(ValueError, match="other dimensions"):
+        block(torch.randn(2, 4, 32), s_wide)
+
+
+def test_unknown_mixer_lists_valid_names():
+    with pytest.raises(KeyError, match="valid names are .*'deltanet'.*'rwkv7'"):
+        build_mixer("lstm", 32, 2)
+    with pytest.raises(TypeError, match="bad option"):
+        build_mixer("gla", 32, 2, no_such_option=1)
+
+
+def test_rwkv7_follows_the_reference_init():
+    b = build_mixer("rwkv7", 256, 4, layer_id=1, n_layers=4)
+    assert b.ln_x.eps == pytest.approx(64e-5)
+    assert torch.all(b.output.weight == 0) and torch.all(b.ffn_value.weight == 0)
+    assert b.w_lora.A.shape == (256, 32) and b.g_lora.A.shape == (256, 64)
+    assert b.ln_x.weight[0].item() == pytest.approx((2 / 4) ** 0.7)
+    # w0 = www + 0.5 + 2.5·zigzag with www = −6 and zigzag = −1 on channel 0.
+    assert b.w_lora.bias[0].item() == pytest.approx(-6 + 0.5 - 2.5, abs=1e-5)
+
+
+def test_mamba2_follows_the_reference_init():
+    torch.manual_seed(0)
+    b = build_mixer("mamba2", 64, 4, d_state=16)
+    dt = torch.nn.functional.softplus(b.dt_bias)
+    assert dt.min() >= 1e-4 * 0.999 and dt.max() <= 0.1 * 1.001
+    A = torch.exp(b.A_log)
+    assert A.min() >= 1 and A.max() <= 16
+    assert torch.all(b.D == 1)
