@@ -23,6 +23,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from lady.data.errors import (
@@ -233,6 +234,16 @@ def expected_shapes(profile: Profile, builder: str) -> dict[str, tuple[int, ...]
     raise ValueError(f"unknown builder {builder!r}; expected one of {REQUIRED_BUILDERS + (METRIC_BUILDER,)}")
 
 
+def _count_non_finite(t: torch.Tensor) -> int:
+    # numpy, not torch: torch.isfinite on a small CPU tensor can cost ~1000x more under thread contention.
+    # The sum is a fast test (NaN/inf propagate); only a non-finite sum pays for the exact count.
+    a = t.detach().float().numpy() if t.dtype in (torch.bfloat16,) else t.detach().numpy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        if np.isfinite(a.sum(dtype=np.float64)):
+            return 0
+    return int((~np.isfinite(a)).sum())
+
+
 def check_builder(
     data: Mapping[str, torch.Tensor],
     builder: str,
@@ -268,8 +279,7 @@ def check_builder(
                 path=path,
                 token=token,
             )
-        if check_finite and t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            n_bad = int((~torch.isfinite(t)).sum())
+        if check_finite and t.is_floating_point() and (n_bad := _count_non_finite(t)):
             raise NonFiniteError(
                 f"{builder}[{key!r}] holds {n_bad} NaN/inf values; expected finite numbers",
                 path=path,

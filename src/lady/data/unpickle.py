@@ -13,6 +13,7 @@ the same call with ``weights_only=True``.
 
 from __future__ import annotations
 
+import _compat_pickle
 import collections
 import importlib
 import io
@@ -93,6 +94,10 @@ class RestrictedUnpickler(pickle.Unpickler):
         self.source = source
 
     def find_class(self, module: str, name: str) -> Any:
+        # protocol < 3 pickles name Python 2 modules (__builtin__.set); map them as pickle itself does
+        if (module, name) in _compat_pickle.NAME_MAPPING:
+            module, name = _compat_pickle.NAME_MAPPING[(module, name)]
+        module = _compat_pickle.IMPORT_MAPPING.get(module, module)
         key = (module, name)
         if key in ADMITTED_GLOBALS:
             return ADMITTED_GLOBALS[key]
