@@ -1,0 +1,32 @@
+"""Benchmark entry point.
+
+python -m lady.benchmark mixers [--quick] [--out DIR]   # sequence-mixer throughput / state size
+python -m lady.benchmark [hydra overrides]              # model latency / memory vs history length
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "mixers":
+        from lady.bench.mixers import main as mixers_main
+
+        mixers_main(argv[1:])
+        return
+    try:
+        from lady.bench.model import main as model_main
+    except ModuleNotFoundError as e:
+        if e.name != "lady.bench.model":
+            raise
+        raise SystemExit(
+            "the model benchmark (lady.bench.model) is not available in this checkout; "
+            "run `python -m lady.benchmark mixers` for the mixer benchmark."
+        ) from None
+    model_main()  # Hydra reads its overrides from sys.argv
+
+
+if __name__ == "__main__":
+    main()
