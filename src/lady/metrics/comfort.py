@@ -91,7 +91,7 @@ def comfort_checks(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> 
     mag = torch.hypot(a_lon, a_lat)
     jerk = savgol(savgol(mag, 8, 2), n, 2, deriv=1, delta=dt)
     lon_jerk = savgol(savgol(a_lon, 8, 2), n, 2, deriv=1, delta=dt)
-    # Yaw: NAVSIM does not forward the window here, so its default 5 applies; poly order 3 for the 2nd derivative.
+    # Yaw: NAVSIM does not forward the window here, so its default 5 applies (poly order 3 for yaw accel).
     unwrapped = _unwrap(heading)
     yaw_rate = savgol(unwrapped, 5, 2, deriv=1, delta=dt)
     yaw_accel = savgol(unwrapped, 5, 3, deriv=2, delta=dt)

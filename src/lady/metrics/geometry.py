@@ -120,26 +120,48 @@ def raster_lookup(raster: Tensor, origin_res: Tensor, points: Tensor) -> Tensor:
     return (values & inside).reshape(b, *lead)
 
 
+def _nearest_vertex(pts: Tensor, vertices: Tensor) -> Tensor:
+    """Nearest vertex per point, argmin of |c|^2 - 2 p.c as one GEMM. (B, P, 2), (B, C, 2) -> (B, P)."""
+    lhs = torch.cat([pts, torch.ones_like(pts[..., :1])], dim=-1)  # (B, P, 3)
+    rhs = torch.cat([-2 * vertices, (vertices**2).sum(-1, keepdim=True)], dim=-1)  # (B, C, 3)
+    return torch.bmm(lhs, rhs.transpose(1, 2)).argmin(dim=-1)
+
+
 def project_to_centerline(
-    points: Tensor, centerline: Tensor, s_start: float, s_step: float
+    points: Tensor, centerline: Tensor, s_start: float, s_step: float, coarse: int = 5, refine: int = 2
 ) -> tuple[Tensor, Tensor]:
     """Arc position and signed lateral offset (left positive) of points on a route centerline.
 
     points (B, ..., 2); centerline (B, C, 3) of (x, y, heading) sampled every s_step metres from s_start.
-    Returns s (B, ...) and lateral (B, ...). The nearest vertex is found by brute force over the C
-    vertices, then the point is projected on that vertex's tangent; at 1 m vertex spacing this is exact
-    on straight segments and within millimetres on curves.
+    Returns s (B, ...) and lateral (B, ...). Coarse to fine: the nearest of every `coarse`-th vertex, its
+    tangent's estimate of the arc position, then the nearest of the 2 * refine + 1 vertices around that
+    estimate; the point is projected on that vertex's tangent. At 1 m spacing this is exact on straight
+    stretches and within millimetres on smooth curves; points beyond either end extrapolate linearly.
     """
     b = points.shape[0]
     lead = points.shape[1:-1]
     pts = points.reshape(b, -1, 2)  # (B, P, 2)
-    cx, cy, ch = centerline[..., 0], centerline[..., 1], centerline[..., 2]  # (B, C)
-    dist2 = (pts[..., 0:1] - cx.unsqueeze(1)) ** 2 + (pts[..., 1:2] - cy.unsqueeze(1)) ** 2  # (B, P, C)
-    nearest = dist2.argmin(dim=-1)  # (B, P)
-    nx, ny, nh = (torch.gather(v, 1, nearest) for v in (cx, cy, ch))  # (B, P)
-    dx, dy = pts[..., 0] - nx, pts[..., 1] - ny
-    along = dx * torch.cos(nh) + dy * torch.sin(nh)
-    lateral = -dx * torch.sin(nh) + dy * torch.cos(nh)
+    c = centerline.shape[1]
+    cx, cy, ch = (centerline[..., i].contiguous() for i in range(3))  # (B, C)
+    base = (torch.arange(b, device=pts.device) * c)[:, None]  # (B, 1) offsets into the flat vertices
+
+    def vertex(index: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        flat = (index + base.view(b, *([1] * (index.ndim - 1)))).reshape(-1)
+        return tuple(v.reshape(-1).index_select(0, flat).view(index.shape) for v in (cx, cy, ch))
+
+    def along_lateral(index: Tensor, p: Tensor) -> tuple[Tensor, Tensor]:
+        vx, vy, vh = vertex(index)
+        dx, dy = p[..., 0] - vx, p[..., 1] - vy
+        return dx * torch.cos(vh) + dy * torch.sin(vh), -dx * torch.sin(vh) + dy * torch.cos(vh)
+
+    coarse_idx = _nearest_vertex(pts, centerline[:, ::coarse, :2].contiguous()) * coarse  # (B, P)
+    along, _ = along_lateral(coarse_idx, pts)
+    guess = (coarse_idx + torch.round(along / s_step).long()).clamp(0, c - 1)  # (B, P)
+    window = (guess.unsqueeze(-1) + torch.arange(-refine, refine + 1, device=pts.device)).clamp(0, c - 1)
+    wx, wy, _ = vertex(window)  # (B, P, W)
+    d2 = (pts[..., 0:1] - wx) ** 2 + (pts[..., 1:2] - wy) ** 2
+    nearest = window.gather(-1, d2.argmin(dim=-1, keepdim=True)).squeeze(-1)  # (B, P)
+    along, lateral = along_lateral(nearest, pts)
     s = s_start + nearest.to(pts.dtype) * s_step + along
     return s.reshape(b, *lead), lateral.reshape(b, *lead)
 

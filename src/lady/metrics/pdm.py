@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from lady.data.schema import CENTERLINE_START_M, CENTERLINE_STEP_M, ObjectType
+from lady.metrics.collision import Contacts, find_contacts, first_per_track
 from lady.metrics.comfort import comfort_score
 from lady.metrics.geometry import (
     PACIFICA,
@@ -57,7 +58,8 @@ _NONE, _NOT_AT_FAULT, _AT_FAULT = 0, 1, 2
 def _check_metric(trajectories: Tensor, metric: dict[str, Tensor]) -> None:
     if trajectories.ndim != 4 or trajectories.shape[-1] != 3:
         raise ValueError(
-            f"PDMScorer: trajectories must be (B, M, poses, 3) in the ego frame, got {tuple(trajectories.shape)}; "
+            "PDMScorer: trajectories must be (B, M, poses, 3) in the ego frame, "
+            f"got {tuple(trajectories.shape)}; "
             "add a candidate axis with trajectories[:, None] for a single plan"
         )
     missing = [k for k in METRIC_KEYS if k not in metric]
@@ -136,7 +138,7 @@ class PDMScorer:
     # ------------------------------------------------------------------ entry point
     @torch.no_grad()
     def __call__(self, trajectories: Tensor, metric: dict[str, Tensor]) -> dict[str, Tensor]:
-        """trajectories (B, M, P, 3) at 2 Hz in the rear-axle frame; metric: batched record -> {key: (B, M)}."""
+        """trajectories (B, M, P, 3) at 2 Hz, rear-axle frame; metric: batched record -> {key: (B, M)}."""
         _check_metric(trajectories, metric)
         trajectories = trajectories.float()
         metric = {k: metric[k].to(trajectories.device) for k in METRIC_KEYS}
@@ -182,8 +184,13 @@ class PDMScorer:
 
         obj_speed = _object_speed(objects, valid, STATE_DT)  # (B, N, T)
         obj_stopped = (obj_speed <= STOPPED_SPEED) | (types == ObjectType.STATIC).unsqueeze(-1)
-        nc = self._no_collision(states, center, off_lane_or_road, objects, valid, types, obj_stopped)
-        ttc = self._time_to_collision(states, center, off_lane_or_road, objects, valid)
+        contacts = find_contacts(
+            center, states.heading, states.speed, objects, valid, veh, TTC_OFFSETS, STATE_DT
+        )
+        nc = self._no_collision(
+            states, contacts.select(contacts.k == 0), off_lane_or_road, objects, types, obj_stopped
+        )
+        ttc = self._time_to_collision(states, contacts, off_lane_or_road, objects)
         c = comfort_score(states.a_lon, states.a_lat, states.heading, STATE_DT)
 
         progress = (s[..., -1] - s[..., 0]).clamp_min(0.0)  # (B, M)
@@ -205,119 +212,68 @@ class PDMScorer:
     def _no_collision(
         self,
         states: EgoStates,
-        center: Tensor,
+        contacts: Contacts,
         off_lane_or_road: Tensor,
         objects: Tensor,
-        valid: Tensor,
         types: Tensor,
         obj_stopped: Tensor,
     ) -> Tensor:
-        """NC per candidate (B, M): the first contact with each track decides whether it is at fault."""
+        """NC per candidate (B, M): the first contact with each track decides whether it is at fault.
+
+        contacts: the offset-0 contacts (the ego's own footprint at state t against the tracks at t).
+        """
         veh = self.vehicle
-        hits = _contacts(center, states.heading, veh, objects, valid, offset=0, shift=None)  # (P, 4) b m n t
-        b, m, t = states.x.shape
+        b, m, _ = states.x.shape
         n = objects.shape[1]
-        code = torch.zeros(b, m, n, t, dtype=torch.int8, device=center.device)
-        if hits.numel():
-            bi, mi, ni, ti = hits.unbind(-1)
-            ego_stopped = states.speed[bi, mi, ti] <= STOPPED_SPEED
-            track_stopped = obj_stopped[bi, ni, ti]
-            box = objects[bi, ni, ti]  # (P, 5)
-            rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
-            heading = states.heading[bi, mi, ti]
-            behind = relative_angle(rear, heading, box[:, :2]) > BEHIND_ANGLE
-            # The front edge (front-left to front-right corner) as a zero-length box at the bumper.
-            bumper = rear + veh.front_length * torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)
-            edge_half = torch.tensor([0.0, veh.width / 2], device=center.device).expand(len(bi), 2)
-            front = oriented_boxes_intersect(
-                bumper, heading, edge_half, box[:, :2], box[:, 2], box[:, 3:5] / 2
-            )
-            lateral_at_fault = off_lane_or_road[bi, mi, ti]
-            at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault)))
-            code[bi, mi, ni, ti] = torch.where(at_fault, _AT_FAULT, _NOT_AT_FAULT).to(torch.int8)
-        outcome = _first_event(code)  # (B, M, N)
-        agent = (types != ObjectType.STATIC).unsqueeze(1)  # (B, 1, N)
-        per_track = torch.where(
-            outcome == _AT_FAULT,
-            torch.where(agent, 0.0, 0.5),
-            torch.ones((), device=center.device),
-        )
-        return per_track.amin(dim=-1) if n else torch.ones(b, m, device=center.device)
+        nc = torch.ones(b * m, device=states.x.device)
+        if not len(contacts):
+            return nc.reshape(b, m)
+        bi, mi, ni, ti = contacts.b, contacts.m, contacts.n, contacts.t
+        track = (bi * m + mi) * n + ni
+        first = first_per_track(track, ti, b * m * n)  # NAVSIM ignores a track after its first contact
+        bi, mi, ni, ti = bi[first], mi[first], ni[first], ti[first]
+        ego_stopped = states.speed[bi, mi, ti] <= STOPPED_SPEED
+        track_stopped = obj_stopped[bi, ni, ti]
+        box = objects[bi, ni, ti]  # (P, 5)
+        heading = states.heading[bi, mi, ti]
+        direction = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)
+        rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
+        behind = relative_angle(rear, heading, box[:, :2]) > BEHIND_ANGLE
+        # The front edge (front-left to front-right corner) is a box of zero length at the bumper.
+        bumper = rear + veh.front_length * direction
+        edge_half = torch.tensor([0.0, veh.width / 2], device=rear.device).expand(len(bi), 2)
+        front = oriented_boxes_intersect(bumper, heading, edge_half, box[:, :2], box[:, 2], box[:, 3:5] / 2)
+        lateral_at_fault = off_lane_or_road[bi, mi, ti]
+        # nuPlan's order: stopped ego (no fault), stopped track (fault), rear (no), front (fault), lateral.
+        at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault)))
+        penalty = torch.where(types[bi, ni] == ObjectType.STATIC, 0.5, 0.0)
+        value = torch.where(at_fault, penalty, torch.ones_like(penalty))
+        return nc.scatter_reduce(0, bi * m + mi, value, reduce="amin").reshape(b, m)
 
     def _time_to_collision(
-        self, states: EgoStates, center: Tensor, off_lane_or_road: Tensor, objects: Tensor, valid: Tensor
+        self, states: EgoStates, contacts: Contacts, off_lane_or_road: Tensor, objects: Tensor
     ) -> Tensor:
-        """TTC per candidate (B, M): 0 if a constant-speed projection hits a track ahead first."""
-        b, m, t = states.x.shape
+        """TTC per candidate (B, M): 0 if a constant-speed projection first meets a track ahead."""
+        b, m, _ = states.x.shape
         n = objects.shape[1]
-        code = torch.zeros(b, m, n, t, len(TTC_OFFSETS), dtype=torch.int8, device=center.device)
-        moving = states.speed >= TTC_STOPPED_SPEED  # (B, M, T)
-        direction = torch.stack([torch.cos(states.heading), torch.sin(states.heading)], dim=-1)
-        for k, offset in enumerate(TTC_OFFSETS):
-            shift = direction * (states.speed * offset * STATE_DT).unsqueeze(-1)  # (B, M, T, 2)
-            hits = _contacts(center, states.heading, self.vehicle, objects, valid, offset=offset, shift=shift)
-            if not hits.numel():
-                continue
-            bi, mi, ni, ti = hits.unbind(-1)
-            keep = moving[bi, mi, ti]
-            bi, mi, ni, ti = bi[keep], mi[keep], ni[keep], ti[keep]
-            rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
-            heading = states.heading[bi, mi, ti]
-            track = objects[bi, ni, ti + offset, :2]
-            angle = relative_angle(rear, heading, track)
-            at_fault = (angle < AHEAD_ANGLE) | (off_lane_or_road[bi, mi, ti] & (angle <= BEHIND_ANGLE))
-            code[bi, mi, ni, ti, k] = torch.where(at_fault, _AT_FAULT, _NOT_AT_FAULT).to(torch.int8)
-        outcome = _first_event(code.reshape(b, m, n, t * len(TTC_OFFSETS)))  # (t, offset) order, as NAVSIM
-        return (outcome != _AT_FAULT).all(dim=-1).float() if n else torch.ones(b, m, device=center.device)
+        ttc = torch.ones(b * m, device=states.x.device)
+        moving = states.speed[contacts.b, contacts.m, contacts.t] >= TTC_STOPPED_SPEED
+        contacts = contacts.select(moving)
+        if not len(contacts):
+            return ttc.reshape(b, m)
+        bi, mi, ni, ti, ki = contacts.b, contacts.m, contacts.n, contacts.t, contacts.k
+        track = (bi * m + mi) * n + ni
+        # NAVSIM walks states, then offsets; a track met first in a harmless position is ignored after.
+        first = first_per_track(track, ti * len(TTC_OFFSETS) + ki, b * m * n)
+        bi, mi, ni, ti, ki = bi[first], mi[first], ni[first], ti[first], ki[first]
+        offsets = torch.tensor(TTC_OFFSETS, device=ti.device)
+        rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
+        angle = relative_angle(rear, states.heading[bi, mi, ti], objects[bi, ni, ti + offsets[ki], :2])
+        at_fault = (angle < AHEAD_ANGLE) | (off_lane_or_road[bi, mi, ti] & (angle <= BEHIND_ANGLE))
+        return ttc.scatter_reduce(0, bi * m + mi, (~at_fault).float(), reduce="amin").reshape(b, m)
 
 
 # ---------------------------------------------------------------------- helpers
 def _corners(center: Tensor, heading: Tensor, veh: VehicleParameters) -> Tensor:
     """Ego footprint corners (..., 4, 2) from box centres (..., 2) and headings (...)."""
     return box_corners(center, heading, veh.length, veh.width)
-
-
-def _first_event(code: Tensor) -> Tensor:
-    """Code of the first non-zero event along the last axis (0 where none). (..., E) int8 -> (..., E)[..., 0]."""
-    first = (code > 0).to(torch.int8).argmax(dim=-1, keepdim=True)
-    return code.gather(-1, first.long()).squeeze(-1)
-
-
-def _contacts(
-    center: Tensor,
-    heading: Tensor,
-    veh: VehicleParameters,
-    objects: Tensor,
-    valid: Tensor,
-    offset: int,
-    shift: Tensor | None,
-) -> Tensor:
-    """Indices (P, 4) = (b, m, n, t) where the ego box at state t (moved by ``shift``) meets track n's box
-    at state t + offset. A bounding-circle test selects the few near pairs; only those get the exact
-    separating-axis test, so the cost is dominated by one distance per (b, m, n, t).
-
-    center, heading: (B, M, T, 2), (B, M, T); objects (B, N, T, 5); valid (B, N, T).
-    """
-    t = center.shape[2]
-    if offset:
-        center, heading = center[:, :, : t - offset], heading[:, :, : t - offset]
-        shift = shift[:, :, : t - offset] if shift is not None else None
-        objects, valid = objects[:, :, offset:], valid[:, :, offset:]
-    if shift is not None:
-        center = center + shift
-    obj_xy = objects[..., :2]  # (B, N, T', 2)
-    obj_radius = torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2  # (B, N, T')
-    reach = (obj_radius + veh.bounding_radius) ** 2  # (B, N, T')
-    dx = center[:, :, None, :, 0] - obj_xy[:, None, :, :, 0]  # (B, M, N, T')
-    dy = center[:, :, None, :, 1] - obj_xy[:, None, :, :, 1]
-    near = (dx * dx + dy * dy <= reach[:, None]) & valid[:, None]
-    idx = near.nonzero()  # (P, 4)
-    if not idx.numel():
-        return idx
-    bi, mi, ni, ti = idx.unbind(-1)
-    box = objects[bi, ni, ti]  # (P, 5)
-    ego_half = torch.tensor([veh.length / 2, veh.width / 2], device=center.device, dtype=center.dtype)
-    hit = oriented_boxes_intersect(
-        center[bi, mi, ti], heading[bi, mi, ti], ego_half, box[:, :2], box[:, 2], box[:, 3:5] / 2
-    )
-    return idx[hit]
