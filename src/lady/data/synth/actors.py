@@ -25,7 +25,15 @@ LIGHT_HEAD_Z = (4.0, 5.0)
 
 # Camera colours of object kinds (vehicles get a per-vehicle body colour).
 CAR_COLOURS = np.array(
-    [[200, 30, 30], [30, 60, 190], [220, 220, 225], [25, 25, 28], [40, 140, 60], [230, 170, 20], [120, 120, 130]],
+    [
+        [200, 30, 30],
+        [30, 60, 190],
+        [220, 220, 225],
+        [25, 25, 28],
+        [40, 140, 60],
+        [230, 170, 20],
+        [120, 120, 130],
+    ],
     dtype=np.uint8,
 )
 PED_COLOUR = np.array([150, 40, 170], dtype=np.uint8)
@@ -54,6 +62,7 @@ class Pedestrian:
     waits: np.ndarray
     speed: float
     trigger_s: float
+    trigger_tta: float | None = None  # start when the ego is this many seconds from trigger_s instead
     t_start: float | None = None
 
     def position(self, t: float) -> tuple[np.ndarray, float]:
@@ -79,7 +88,20 @@ class Pedestrian:
 class Traffic:
     """Every moving vehicle on the route's lanes (struct of arrays, one row per vehicle)."""
 
-    FIELDS = ("id", "lane", "s", "v", "a", "v0", "length", "width", "colour", "brake_t", "brake_a", "brake_hold")
+    FIELDS = (
+        "id",
+        "lane",
+        "s",
+        "v",
+        "a",
+        "v0",
+        "length",
+        "width",
+        "colour",
+        "brake_t",
+        "brake_a",
+        "brake_hold",
+    )
 
     def __init__(self, route: Route):
         self.route = route
@@ -89,6 +111,14 @@ class Traffic:
         self._pts = np.concatenate([l.path.points for l in lanes])
         self._head = np.concatenate([l.path.heading for l in lanes])
         self._len = np.array([l.path.length for l in lanes])
+        n_stop = max([len(l.stops) for l in lanes] + [1])
+        self._stop_s = np.full((len(lanes), n_stop), np.inf)
+        self._stop_j = np.zeros((len(lanes), n_stop), np.int64)
+        self._stop_axis = np.zeros((len(lanes), n_stop), np.int64)
+        for li, l in enumerate(lanes):
+            for k, (s_stop, ji, axis) in enumerate(l.stops):
+                self._stop_s[li, k], self._stop_j[li, k], self._stop_axis[li, k] = s_stop, ji, axis
+        self._cross = np.array([l.kind == "cross" for l in lanes])
         self.id = np.zeros(0, np.int64)
         self.lane = np.zeros(0, np.int64)
         for f in self.FIELDS[2:]:
@@ -97,10 +127,34 @@ class Traffic:
     def __len__(self) -> int:
         return len(self.id)
 
-    def add(self, oid: int, lane: int, s: float, v: float, v0: float, length: float = 4.6, width: float = 1.9,
-            colour: int = 0, brake_t: float = np.inf, brake_a: float = 0.0, brake_hold: float = 0.0) -> None:
-        row = dict(id=oid, lane=lane, s=s, v=v, a=0.0, v0=v0, length=length, width=width, colour=colour,
-                   brake_t=brake_t, brake_a=brake_a, brake_hold=brake_hold)
+    def add(
+        self,
+        oid: int,
+        lane: int,
+        s: float,
+        v: float,
+        v0: float,
+        length: float = 4.6,
+        width: float = 1.9,
+        colour: int = 0,
+        brake_t: float = np.inf,
+        brake_a: float = 0.0,
+        brake_hold: float = 0.0,
+    ) -> None:
+        row = dict(
+            id=oid,
+            lane=lane,
+            s=s,
+            v=v,
+            a=0.0,
+            v0=v0,
+            length=length,
+            width=width,
+            colour=colour,
+            brake_t=brake_t,
+            brake_a=brake_a,
+            brake_hold=brake_hold,
+        )
         for f in self.FIELDS:
             setattr(self, f, np.append(getattr(self, f), row[f]))
 
@@ -122,8 +176,14 @@ class Traffic:
         """(V, 5) boxes (x, y, heading, length, width)."""
         return np.concatenate([self.poses(), self.length[:, None], self.width[:, None]], 1)
 
-    def step(self, t: float, obstacles: np.ndarray, obstacle_v: np.ndarray, always: np.ndarray,
-             conflict: dict[int, bool]) -> None:
+    def step(
+        self,
+        t: float,
+        obstacles: np.ndarray,
+        obstacle_v: np.ndarray,
+        always: np.ndarray,
+        conflict: dict[int, bool],
+    ) -> None:
         """Advance every vehicle by DT.
 
         obstacles (O, 5) boxes of non-vehicle objects (ego first), obstacle_v (O, 2) their world velocity,
@@ -134,7 +194,9 @@ class Traffic:
             return
         pose = self.poses()
         vel = self.v[:, None] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], 1)
-        boxes = np.concatenate([np.concatenate([pose, self.length[:, None], self.width[:, None]], 1), obstacles])
+        boxes = np.concatenate(
+            [np.concatenate([pose, self.length[:, None], self.width[:, None]], 1), obstacles]
+        )
         vels = np.concatenate([vel, obstacle_v])
         lead_any = np.concatenate([np.zeros(len(self), bool), always])
         n = len(self)
@@ -154,20 +216,19 @@ class Traffic:
         lead_gap = gap[np.arange(n), k]
         lead_v = np.where(np.isfinite(lead_gap), np.maximum(along[np.arange(n), k], 0.0), 0.0)
         # stop lines: red / yellow lights, and yielding on the minor road of priority junctions
-        for i in range(n):
-            lane = self.route.lanes[self.lane[i]]
-            for s_stop, ji, axis in lane.stops:
-                g = s_stop - self.s[i] - self.length[i] / 2
-                if g < -0.5 or g > 60:
-                    continue
-                st = light_state(self.route, ji, axis, t)
-                j = self.route.junctions[ji]
-                stop = st == 2 or (st == 1 and g > self.v[i] ** 2 / 6.0)
-                if j.control == "priority" and lane.kind != "cross":
-                    stop = conflict.get(ji, False)
-                if stop and g < lead_gap[i]:
-                    lead_gap[i], lead_v[i] = g, 0.0
-                break
+        g_all = self._stop_s[self.lane] - self.s[:, None] - self.length[:, None] / 2  # (V, S)
+        g_all = np.where(g_all < -0.5, np.inf, g_all)
+        first = np.argmin(g_all, 1)
+        g_next = g_all[np.arange(n), first]
+        for i in np.flatnonzero(g_next < 60):  # only vehicles near their next stop line
+            g = g_next[i]
+            ji = int(self._stop_j[self.lane[i], first[i]])
+            st = light_state(self.route, ji, int(self._stop_axis[self.lane[i], first[i]]), t)
+            stop = st == 2 or (st == 1 and g > self.v[i] ** 2 / 6.0)
+            if self.route.junctions[ji].control == "priority" and not self._cross[self.lane[i]]:
+                stop = conflict.get(ji, False)
+            if stop and g < lead_gap[i]:
+                lead_gap[i], lead_v[i] = g, 0.0
         v0 = self.v0.copy()
         a = idm(self.v, v0, lead_gap, lead_v)
         braking = (t >= self.brake_t) & (t < self.brake_t + self.brake_hold)
@@ -185,8 +246,16 @@ class Traffic:
         self.keep(self.s <= self._len[self.lane])
 
 
-def idm(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, lead_v: np.ndarray, a_max: float = IDM_A,
-        b: float = IDM_B, headway: float = IDM_T, s0: float = IDM_S0) -> np.ndarray:
+def idm(
+    v: np.ndarray,
+    v0: np.ndarray,
+    gap: np.ndarray,
+    lead_v: np.ndarray,
+    a_max: float = IDM_A,
+    b: float = IDM_B,
+    headway: float = IDM_T,
+    s0: float = IDM_S0,
+) -> np.ndarray:
     """Intelligent Driver Model acceleration (all arrays broadcast; gap = inf means a free road)."""
     free = 1.0 - (v / np.maximum(v0, 0.1)) ** 4
     s_star = s0 + v * headway + v * (v - lead_v) / (2 * np.sqrt(a_max * b))

@@ -73,7 +73,9 @@ class Expert:
         steer = float(np.clip(steer, -np.pi / 3, np.pi / 3))
         x, y, h = self.pose
         v = self.v
-        pose = np.array([x + v * np.cos(h) * DT, y + v * np.sin(h) * DT, h + v / wheelbase * np.tan(steer) * DT])
+        pose = np.array(
+            [x + v * np.cos(h) * DT, y + v * np.sin(h) * DT, h + v / wheelbase * np.tan(steer) * DT]
+        )
         self.set_pose(pose, v + accel * DT, accel)
 
     # ------------------------------------------------------------------ perception (privileged)
@@ -155,15 +157,17 @@ class Expert:
         for k in np.flatnonzero(corr):
             gaps.append(s_o[k] - self.s - EGO_FRONT_M - boxes[k, 3] / 2)
             speeds.append(max(v_along[k], 0.0))
-        # pedestrians: privileged knowledge of where they will walk over the next 3 s
-        for p in w.peds:
-            for tau in np.arange(0.0, 3.01, 0.5):
-                xy, _ = p.position(w.t + tau)
-                ps, pd, _ = self.frenet(xy[None])
-                if ps[0] > self.s and (abs(pd[0] - self.d) < EGO_WIDTH_M / 2 + 0.8 or abs(pd[0] - self.d_target) < EGO_WIDTH_M / 2 + 0.8):
-                    gaps.append(ps[0] - self.s - EGO_FRONT_M - 1.0)
-                    speeds.append(0.0)
-                    break
+        # pedestrians: privileged knowledge of where they will walk over the next 5 s
+        if w.peds:
+            taus = np.arange(0.0, 5.01, 0.5)
+            xy = np.array([p.position(w.t + tau)[0] for p in w.peds for tau in taus])  # (P * 7, 2)
+            ps, pd, _ = self.frenet(xy)
+            near = EGO_WIDTH_M / 2 + 0.8
+            hit = (ps > self.s) & ((np.abs(pd - self.d) < near) | (np.abs(pd - self.d_target) < near))
+            for k in np.flatnonzero(hit.reshape(len(w.peds), len(taus)).any(1)):
+                first = np.flatnonzero(hit.reshape(len(w.peds), len(taus))[k])[0]
+                gaps.append(ps[k * len(taus) + first] - self.s - EGO_FRONT_M - 1.0)
+                speeds.append(0.0)
         # junctions: red lights and yielding to cross traffic
         for ji, j in enumerate(route.junctions):
             gap = j.s_entry - CROSSWALK_M - 1.0 - (self.s + EGO_FRONT_M)
@@ -189,16 +193,25 @@ class Expert:
         kap = np.abs(ref.curvature()[i0 : i0 + int(60 / ref.ds)])
         dist = np.arange(len(kap)) * ref.ds
         v_curve = np.sqrt(LAT_ACC_MAX / np.maximum(kap, 1e-4))
-        v_target = float(min(self.speed_limit, np.min(np.sqrt(v_curve**2 + 2 * 1.5 * dist)) if len(kap) else self.speed_limit))
+        v_target = float(
+            min(
+                self.speed_limit,
+                np.min(np.sqrt(v_curve**2 + 2 * 1.5 * dist)) if len(kap) else self.speed_limit,
+            )
+        )
         if abs(self.d_target - self.d) > 0.5:
             v_target = min(v_target, 9.0)
         acc = idm(np.array(self.v), np.array(v_target), np.array(np.inf), np.array(0.0), a_max=1.5, s0=3.0)
         if gaps:
             g, sp = np.array(gaps), np.array(speeds)
-            acc = min(float(acc), float(idm(self.v, v_target, g, sp, a_max=1.5, b=2.0, headway=1.5, s0=3.0).min()))
+            acc = min(
+                float(acc), float(idm(self.v, v_target, g, sp, a_max=1.5, b=2.0, headway=1.5, s0=3.0).min())
+            )
         acc = float(np.clip(acc, -6.0, 1.5))
         # jerk limit (NAVSIM comfort): change the acceleration by at most JERK_MAX * DT per step
-        acc = float(np.clip(acc, self.a - JERK_MAX * DT * (2.0 if acc < -3.0 else 1.0), self.a + JERK_MAX * DT))
+        acc = float(
+            np.clip(acc, self.a - JERK_MAX * DT * (2.0 if acc < -3.0 else 1.0), self.a + JERK_MAX * DT)
+        )
         v = max(self.v + acc * DT, 0.0)
         if v == 0.0:
             acc = min(acc, 0.0) if self.v > 0 else 0.0

@@ -48,7 +48,10 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
     sy = np.array([1.0, 1.0, -1.0, -1.0])
     lx = sx[None] * hl[:, None]  # (N, 4)
     ly = sy[None] * hw[:, None]
-    return np.stack([boxes[:, :1] + c[:, None] * lx - s[:, None] * ly, boxes[:, 1:2] + s[:, None] * lx + c[:, None] * ly], -1)
+    return np.stack(
+        [boxes[:, :1] + c[:, None] * lx - s[:, None] * ly, boxes[:, 1:2] + s[:, None] * lx + c[:, None] * ly],
+        -1,
+    )
 
 
 def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -76,7 +79,9 @@ def boxes_overlap(a: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return ~sep.any(-1)
 
 
-def ray_box_distances(origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def ray_box_distances(
+    origin: np.ndarray, dirs: np.ndarray, boxes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Horizontal entry and exit distances of 2-D rays through boxes (slab method).
 
     origin (2,), dirs (R, 2) unit vectors, boxes (B, >=5). Returns (t_in, t_out), each (R, B);
@@ -136,7 +141,9 @@ class Polyline:
         """(N,) signed curvature, 1/m."""
         return np.gradient(self.heading, self.ds)
 
-    def project(self, xy: np.ndarray, s_hint: float | None = None, window: float = 30.0) -> tuple[float, float]:
+    def project(
+        self, xy: np.ndarray, s_hint: float | None = None, window: float = 30.0
+    ) -> tuple[float, float]:
         """Arc length and signed lateral offset (left positive) of point ``xy`` (2,).
 
         With ``s_hint`` only the stretch within ``window`` metres of it is searched (fast, and it keeps

@@ -92,9 +92,9 @@ class Route:
         s = 0.0
         for p in pieces:
             if p.kind == "straight":
-                seg = pose[:2] + np.linspace(0, p.length, max(int(p.length / 0.5), 2) + 1)[:, None] * np.array(
-                    [np.cos(pose[2]), np.sin(pose[2])]
-                )
+                seg = pose[:2] + np.linspace(0, p.length, max(int(p.length / 0.5), 2) + 1)[
+                    :, None
+                ] * np.array([np.cos(pose[2]), np.sin(pose[2])])
                 length, new_heading = p.length, pose[2]
             elif p.kind == "arc":
                 seg = _arc_points(pose, p.radius, p.angle)
@@ -116,7 +116,17 @@ class Route:
                     drop = pose[2] if p.angle != 0 else pose[2] - np.pi / 2
                     arms = [a for a in arms if not np.isclose(a, drop)]
                 self.junctions.append(
-                    Junction(center, float(pose[2]), jh, arms, (pose[2] + np.pi, new_heading), p.control, s, s + length, p.angle)
+                    Junction(
+                        center,
+                        float(pose[2]),
+                        jh,
+                        arms,
+                        (pose[2] + np.pi, new_heading),
+                        p.control,
+                        s,
+                        s + length,
+                        p.angle,
+                    )
                 )
             else:
                 raise ValueError(f"unknown piece kind {p.kind!r}; expected straight, arc or junction")
@@ -229,7 +239,9 @@ class GroundMap:
             sl = slice(k, min(k + 41, len(pts)))
             d.polygon(self._px(np.concatenate([left[sl], right[sl][::-1]])), fill=code)
 
-    def _lines(self, d: ImageDraw.ImageDraw, pts: np.ndarray, code: int, width_m: float = 0.15, dash: bool = False) -> None:
+    def _lines(
+        self, d: ImageDraw.ImageDraw, pts: np.ndarray, code: int, width_m: float = 0.15, dash: bool = False
+    ) -> None:
         w = max(int(round(width_m / self.res)), 1)
         if not dash:
             d.line(self._px(pts), fill=code, width=w)
@@ -271,7 +283,9 @@ class GroundMap:
             self._lines(ds, route.offset_points(0.0, s0, s1), MARK_YELLOW)
             for k in range(1, n + 1):
                 for side in (-1, 1):
-                    self._lines(ds, route.offset_points(side * k * LANE_WIDTH_M, s0, s1), MARK_WHITE, dash=k < n)
+                    self._lines(
+                        ds, route.offset_points(side * k * LANE_WIDTH_M, s0, s1), MARK_WHITE, dash=k < n
+                    )
         for j, u, _ in arms:
             left = np.array([-u[1], u[0]])
             a0, a1 = j.center + (jh + CROSSWALK_M + 1.5) * u, j.center + (jh + ARM_LENGTH_M) * u

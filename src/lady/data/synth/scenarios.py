@@ -62,6 +62,7 @@ class PedSpec:
     speed: float
     trigger_s: float
     family_target: bool = False  # the pedestrian a family is about (the emergency-brake walker)
+    trigger_tta: float | None = None  # start instead when the ego is this many seconds from trigger_s
 
 
 @dataclass
@@ -147,44 +148,76 @@ def make_route(seed: int, families: list[str], n_lanes: int | None = None) -> Ro
             if fam == "lead_braking":
                 decel = float(rng.uniform(4.0, 7.0))
                 brake = (float(rng.uniform(2.5, 5.0)), decel, 8.0 / decel + float(rng.uniform(1.0, 3.0)))
-            wave = (float(rng.uniform(1.5, 3.0)), float(rng.uniform(6.0, 12.0))) if fam == "car_following" else None
+            wave = (
+                (float(rng.uniform(1.5, 3.0)), float(rng.uniform(6.0, 12.0)))
+                if fam == "car_following"
+                else None
+            )
             v = float(rng.uniform(6.0, 9.0))
-            plan.vehicles.append(VehicleSpec(home, focus - 10, float(rng.uniform(18, 30)), v, v, brake, wave, b.s))
+            plan.vehicles.append(
+                VehicleSpec(home, focus - 10, float(rng.uniform(18, 30)), v, v, brake, wave, b.s)
+            )
         elif fam == "overtaking":
             focus = b.s + 45
             b.add(Piece("straight", length=float(rng.uniform(120, 150))))
             if rng.random() < 0.5:
-                plan.statics.append(StaticSpec(focus, d_home + 0.3, 4.6, 1.9, 1.6, ObjectType.VEHICLE, int(rng.integers(7))))
+                plan.statics.append(
+                    StaticSpec(focus, d_home + 0.3, 4.6, 1.9, 1.6, ObjectType.VEHICLE, int(rng.integers(7)))
+                )
             else:
-                plan.statics.append(StaticSpec(focus, d_home, float(rng.uniform(1.5, 4.0)), 2.2, 1.0, ObjectType.STATIC))
+                plan.statics.append(
+                    StaticSpec(focus, d_home, float(rng.uniform(1.5, 4.0)), 2.2, 1.0, ObjectType.STATIC)
+                )
             if n == 2:
                 for g in rng.uniform(-50, 60, size=2):
                     plan.vehicles.append(VehicleSpec(0, focus - 60, float(g), 8.0, 9.0, release_s=b.s))
         elif fam == "merging":
             focus = b.s + 50
             b.add(Piece("straight", length=float(rng.uniform(130, 160))))
-            plan.statics.append(StaticSpec(focus + 15, d_home, 30.0, 2.4, 1.0, ObjectType.STATIC, closure=True))
+            plan.statics.append(
+                StaticSpec(focus + 15, d_home, 30.0, 2.4, 1.0, ObjectType.STATIC, closure=True)
+            )
             # dense traffic in the lane the ego has to merge into
             g = -70.0
             while g < 90:
-                plan.vehicles.append(VehicleSpec(home - 1, focus - 60, g, 7.0, float(rng.uniform(6.5, 8.5)), release_s=b.s))
+                plan.vehicles.append(
+                    VehicleSpec(home - 1, focus - 60, g, 7.0, float(rng.uniform(6.5, 8.5)), release_s=b.s)
+                )
                 g += float(rng.uniform(14, 38))
         elif fam == "emergency_brake":
             focus = b.s + 50
             b.add(Piece("straight", length=float(rng.uniform(110, 140))))
-            for ds in (-22.0, -13.0, 0.0, 10.0):
-                plan.statics.append(StaticSpec(focus + ds, d_park, 4.6, 1.9, 1.6, ObjectType.VEHICLE, int(rng.integers(7))))
-            hide = focus + 3.2
-            walk = [(hide + 0.5, -(b.hw + SIDEWALK_M / 2)), (hide, d_park), (hide, 1.0), (hide, b.hw + 1.5)]
-            plan.pedestrians.append(
-                PedSpec(walk, [0.0, float(rng.uniform(1.5, 2.5)), 0.0, 0.0], float(rng.uniform(1.3, 1.7)), focus - 42, True)
+            for ds in (-24.0, 16.0):
+                plan.statics.append(
+                    StaticSpec(focus + ds, d_park, 4.6, 1.9, 1.6, ObjectType.VEHICLE, int(rng.integers(7)))
+                )
+            # the occluder: a van, taller than the walker so neither camera nor LiDAR sees over it
+            plan.statics.append(
+                StaticSpec(focus, d_park, 5.6, 2.1, 2.5, ObjectType.VEHICLE, int(rng.integers(7)))
             )
+            # the walker waits on the sidewalk beyond the van (in view), walks behind the van's front
+            # (out of view), waits there, then steps into the ego's lane
+            hide, sw = focus + 3.4, -(b.hw + SIDEWALK_M / 2)
+            walk = [(focus + 8.0, sw), (hide, sw + 0.5), (hide, d_park), (hide, 1.0), (hide, b.hw + 1.5)]
+            waits = [0.0, 0.0, float(rng.uniform(1.5, 2.5)), 0.0, 0.0]
+            speed = float(rng.uniform(1.3, 1.7))
+            # start so that, at its speed, the ego would be ~2 s from the walker when it steps out
+            legs = np.linalg.norm(np.diff(np.array(walk[:3]), axis=0), axis=1).sum()
+            tta = legs / speed + waits[2] + 2.0
+            plan.pedestrians.append(PedSpec(walk, waits, speed, hide, True, trigger_tta=tta))
         elif fam in ("give_way", "traffic_light"):
             kind = "T" if rng.random() < 0.35 else "4way"
             turn = b.turn()
             if kind == "T" and turn == 0.0 and fam == "traffic_light":
                 kind = "4way"
-            s_j, s_j1 = b.add(Piece("junction", angle=turn, junction_kind=kind, control="priority" if fam == "give_way" else "signal"))
+            s_j, s_j1 = b.add(
+                Piece(
+                    "junction",
+                    angle=turn,
+                    junction_kind=kind,
+                    control="priority" if fam == "give_way" else "signal",
+                )
+            )
             focus = s_j
             b.add(Piece("straight", length=float(rng.uniform(50, 80))))
             plan.flows.append(FlowSpec([-(b.junction_count)], s_j - 120, s_j1 + 20, (2.5, 6.0), (7.0, 10.0)))
@@ -203,7 +236,14 @@ def short_log_plan(seed: int, family: str) -> RoutePlan:
     """A one-family route with the ego placed shortly before the family's event (for 15-20 s logs)."""
     plan = make_route(seed, [family])
     rng = np.random.default_rng(seed + 7919)
-    before = {"car_following": 15.0, "lead_braking": 10.0, "emergency_brake": 60.0, "overtaking": 60.0,
-              "merging": 65.0, "give_way": 55.0, "traffic_light": 65.0}[family]
+    before = {
+        "car_following": 15.0,
+        "lead_braking": 10.0,
+        "emergency_brake": 60.0,
+        "overtaking": 60.0,
+        "merging": 65.0,
+        "give_way": 55.0,
+        "traffic_light": 65.0,
+    }[family]
     plan.ego_start_s = max(20.0, plan.focus_s[0] - before - float(rng.uniform(0, 10)))
     return plan

@@ -131,6 +131,7 @@ class World:
         self._release_s: dict[int, float] = {}  # vehicle -> ego route position after which it leaves
         self._waves: dict[int, tuple[float, float, float]] = {}
         self._target_ids: set[int] = set()
+        self._objects_cache: tuple | None = None
         self._spawn()
 
     # ------------------------------------------------------------------ construction
@@ -160,7 +161,9 @@ class World:
 
     def _lane_s(self, lane: int, s_ref: float) -> float:
         p = self.route.reference.interp(s_ref)
-        return self.route.lanes[lane].path.project(p[:2])[0]
+        path = self.route.lanes[lane].path
+        hint = s_ref if self.route.lanes[lane].kind == "route" else path.length - s_ref
+        return path.project(p[:2], hint, window=40.0)[0]
 
     def _spawn(self) -> None:
         ego_s = self.expert.s
@@ -170,9 +173,17 @@ class World:
             s_ref = ego_s + spec.gap if lane.kind == "route" else ego_s - spec.gap
             oid = self._new_id()
             brake_t = self.t + spec.brake[0] if spec.brake else np.inf
-            self.traffic.add(oid, spec.lane, self._lane_s(spec.lane, s_ref), spec.v, spec.v0,
-                             colour=int(self.rng.integers(len(CAR_COLOURS))), brake_t=brake_t,
-                             brake_a=spec.brake[1] if spec.brake else 0.0, brake_hold=spec.brake[2] if spec.brake else 0.0)
+            self.traffic.add(
+                oid,
+                spec.lane,
+                self._lane_s(spec.lane, s_ref),
+                spec.v,
+                spec.v0,
+                colour=int(self.rng.integers(len(CAR_COLOURS))),
+                brake_t=brake_t,
+                brake_a=spec.brake[1] if spec.brake else 0.0,
+                brake_hold=spec.brake[2] if spec.brake else 0.0,
+            )
             if spec.wave:
                 self._waves[oid] = (spec.v0, *spec.wave)
             if np.isfinite(spec.release_s):
@@ -183,27 +194,45 @@ class World:
             xy = p[:2] + spec.d * np.array([-np.sin(p[2]), np.cos(p[2])])
             colour = CAR_COLOURS[spec.colour] if spec.colour >= 0 else STATIC_COLOUR
             box = np.array([xy[0], xy[1], p[2], spec.length, spec.width])
-            self.statics.append(StaticObject(self._new_id(), box, spec.type, spec.height, colour, spec.closure))
+            self.statics.append(
+                StaticObject(self._new_id(), box, spec.type, spec.height, colour, spec.closure)
+            )
         for spec in [p for p in self._pending_peds if ego_s >= p.trigger_s - 80]:
             self._pending_peds.remove(spec)
             pts = []
             for s, d in spec.points:
                 q = self.route.reference.interp(s)
                 pts.append(q[:2] + d * np.array([-np.sin(q[2]), np.cos(q[2])]))
-            ped = Pedestrian(self._new_id(), np.array(pts), np.array(spec.waits), spec.speed, spec.trigger_s)
+            ped = Pedestrian(
+                self._new_id(),
+                np.array(pts),
+                np.array(spec.waits),
+                spec.speed,
+                spec.trigger_s,
+                spec.trigger_tta,
+            )
             self.peds.append(ped)
             if spec.family_target:
                 self._target_ids.add(ped.id)
         for ped in self.peds:
-            if ped.t_start is None and ego_s >= ped.trigger_s:
-                ped.t_start = self.t
+            if ped.t_start is None:
+                if ped.trigger_tta is None:
+                    go = ego_s >= ped.trigger_s
+                else:
+                    go = (ped.trigger_s - ego_s) / max(self.expert.v, 2.0) <= ped.trigger_tta
+                if go:
+                    ped.t_start = self.t
         self._spawn_flows(ego_s)
 
     def _flow_lanes(self, lanes: list[int]) -> list[int]:
         out = []
         for li in lanes:
             if li < 0:
-                out += [k for k, lane in enumerate(self.route.lanes) if lane.kind == "cross" and lane.junction == -li - 1]
+                out += [
+                    k
+                    for k, lane in enumerate(self.route.lanes)
+                    if lane.kind == "cross" and lane.junction == -li - 1
+                ]
             else:
                 out.append(li)
         return out
@@ -214,11 +243,13 @@ class World:
                 continue
             for li in self._flow_lanes(flow.lanes):
                 lane = self.route.lanes[li]
+                key = (fi, li)
+                if key in self._flow_next and self.t < self._flow_next[key]:
+                    continue
                 if lane.kind == "cross":
                     s_new = 0.0
                 else:  # opposite lanes: enter 150 m ahead of the ego, beyond every sensor
                     s_new = self._lane_s(li, min(ego_s + 150.0, self.route.length))
-                key = (fi, li)
                 if key not in self._flow_next:
                     self._flow_next[key] = self.t
                     if flow.prefill:  # a stream already under way when it starts
@@ -248,11 +279,24 @@ class World:
     def ego_box(self) -> np.ndarray:
         """(5,) the ego's box (centre, heading, length, width) in the world frame."""
         x, y, h = self.expert.pose
-        return np.array([x + EGO_REAR_TO_CENTER_M * np.cos(h), y + EGO_REAR_TO_CENTER_M * np.sin(h), h,
-                         EGO_LENGTH_M, EGO_WIDTH_M])
+        return np.array(
+            [
+                x + EGO_REAR_TO_CENTER_M * np.cos(h),
+                y + EGO_REAR_TO_CENTER_M * np.sin(h),
+                h,
+                EGO_LENGTH_M,
+                EGO_WIDTH_M,
+            ]
+        )
 
     def objects(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """ids (N,), types (N,), boxes (N, 5), world velocities (N, 2), z ranges (N, 2), colours (N, 3)."""
+        key = (self.steps, len(self.traffic), len(self.peds), len(self.statics))
+        if self._objects_cache is None or self._objects_cache[0] != key:
+            self._objects_cache = (key, self._collect_objects())
+        return self._objects_cache[1]
+
+    def _collect_objects(self) -> tuple[np.ndarray, ...]:
         tb = self.traffic.boxes()
         tv = self.traffic.v[:, None] * np.stack([np.cos(tb[:, 2]), np.sin(tb[:, 2])], 1)
         ids = [self.traffic.id]
@@ -280,9 +324,14 @@ class World:
             vels.append(np.zeros((len(self.statics), 2)))
             z.append(np.array([[0.0, o.height] for o in self.statics]))
             colours.append(np.stack([o.colour for o in self.statics]))
-        return (np.concatenate(ids).astype(np.int64), np.concatenate(types).astype(np.int64),
-                np.concatenate(boxes).reshape(-1, 5), np.concatenate(vels).reshape(-1, 2),
-                np.concatenate(z).reshape(-1, 2), np.concatenate(colours).reshape(-1, 3).astype(np.uint8))
+        return (
+            np.concatenate(ids).astype(np.int64),
+            np.concatenate(types).astype(np.int64),
+            np.concatenate(boxes).reshape(-1, 5),
+            np.concatenate(vels).reshape(-1, 2),
+            np.concatenate(z).reshape(-1, 2),
+            np.concatenate(colours).reshape(-1, 3).astype(np.uint8),
+        )
 
     def _light_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         boxes, z, colours = [], [], []
@@ -301,20 +350,47 @@ class World:
                 z.append(LIGHT_HEAD_Z)
                 colours.append(LIGHT_COLOURS[st])
             pole = far - (hw + 0.6) * left
-            boxes += [[*pole, j.heading, 0.3, 0.3], [*(far + (d_lanes - 0.45) * left / 2 - (hw + 0.6) * left / 2), j.heading, 0.2, hw + 0.6 + abs(d_lanes) - 0.5]]
+            boxes += [
+                [*pole, j.heading, 0.3, 0.3],
+                [
+                    *(far + (d_lanes - 0.45) * left / 2 - (hw + 0.6) * left / 2),
+                    j.heading,
+                    0.2,
+                    hw + 0.6 + abs(d_lanes) - 0.5,
+                ],
+            ]
             z += [(0.0, LIGHT_HEAD_Z[1]), (LIGHT_HEAD_Z[1] - 0.2, LIGHT_HEAD_Z[1])]
             colours += [POLE_COLOUR, POLE_COLOUR]
             boxes.append([*near, j.heading, 0.3, 0.3])
             z.append((0.0, LIGHT_HEAD_Z[0]))
             colours.append(POLE_COLOUR)
-        return np.array(boxes).reshape(-1, 5), np.array(z).reshape(-1, 2), np.array(colours, np.uint8).reshape(-1, 3)
+        return (
+            np.array(boxes).reshape(-1, 5),
+            np.array(z).reshape(-1, 2),
+            np.array(colours, np.uint8).reshape(-1, 3),
+        )
 
     def snapshot(self) -> Snapshot:
         ids, types, boxes, _, z, colours = self.objects()
         eb, ez, ec = self._light_boxes()
         e = self.expert
-        return Snapshot(self.t, e.pose.copy(), e.dynamics(), e.s, e.home_lane, ids, types, boxes, z, colours,
-                        eb, ez, ec, self.family_at(e.s), tuple(sorted(self._target_ids)))
+        return Snapshot(
+            self.t,
+            e.pose.copy(),
+            e.dynamics(),
+            e.s,
+            e.home_lane,
+            ids,
+            types,
+            boxes,
+            z,
+            colours,
+            eb,
+            ez,
+            ec,
+            self.family_at(e.s),
+            tuple(sorted(self._target_ids)),
+        )
 
     # ------------------------------------------------------------------ stepping
     def step(self, control: EgoControl | EgoPose | None = None) -> StepEvents:
@@ -328,7 +404,9 @@ class World:
         elif isinstance(control, EgoPose):
             self.expert.set_pose(np.array([control.x, control.y, control.heading]), control.v, control.accel)
         else:
-            raise TypeError(f"step(control=...) takes None, EgoControl or EgoPose, got {type(control).__name__}")
+            raise TypeError(
+                f"step(control=...) takes None, EgoControl or EgoPose, got {type(control).__name__}"
+            )
         # other actors react to where the ego is now
         self._update_speeds()
         non_vehicle = types != int(ObjectType.VEHICLE)
@@ -336,8 +414,11 @@ class World:
         ego_v = self.expert.v * np.array([np.cos(self.expert.pose[2]), np.sin(self.expert.pose[2])])
         obst = np.concatenate([self.ego_box()[None], boxes[non_vehicle]])
         obst_v = np.concatenate([ego_v[None], vels[non_vehicle]])
-        conflict = {ji: self.expert.junction_conflict(ji) for ji, j in enumerate(self.route.junctions)
-                    if j.control == "priority"}
+        conflict = {
+            ji: self.expert.junction_conflict(ji)
+            for ji, j in enumerate(self.route.junctions)
+            if j.control == "priority"
+        }
         self.traffic.step(self.t, obst, obst_v, np.ones(len(obst), bool), conflict)
         self.t = round(self.t + DT, 6)
         self.steps += 1
@@ -378,7 +459,11 @@ class World:
         front_now = self.expert.s + EGO_LENGTH_M - 1.127
         for ji, j in enumerate(self.route.junctions):
             s_stop = j.s_entry - CROSSWALK_M - 1.0
-            if j.control == "signal" and front_before < s_stop <= front_now and light_state(self.route, ji, 0, self.t) == 2:
+            if (
+                j.control == "signal"
+                and front_before < s_stop <= front_now
+                and light_state(self.route, ji, 0, self.t) == 2
+            ):
                 ev.red_light.append(ji)
         start = self.plan.ego_start_s
         ev.route_progress = float(np.clip((self.expert.s - start) / max(self.goal_s - start, 1.0), 0, 1))

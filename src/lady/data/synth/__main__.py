@@ -1,0 +1,56 @@
+"""Write a synthetic NAVSIM-format cache.
+
+    python -m lady.data.synth out=data/synth logs=80 profile=tiny seed=0 workers=2
+    python -m lady.data.synth out=data/routes logs=0 routes=4 frames_per_route=480   # long routes
+
+Arguments are ``key=value``: out (required), logs, profile (tiny | navsim), seed, workers,
+frames_per_log, routes, frames_per_route, metric (1 | 0: write lady_metric.gz).
+A rerun with the same arguments skips finished logs and rewrites partial ones.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from lady.data.synth.generate import generate
+
+DEFAULTS = {
+    "logs": 80,
+    "profile": "tiny",
+    "seed": 0,
+    "workers": 1,
+    "frames_per_log": 30,
+    "routes": 0,
+    "frames_per_route": 240,
+    "metric": 1,
+}
+
+
+def parse(argv: list[str]) -> dict:
+    """``key=value`` arguments into generate()'s keyword arguments (ints where the default is one)."""
+    args: dict = dict(DEFAULTS)
+    for a in argv:
+        key, sep, value = a.partition("=")
+        key = key.lstrip("-")
+        if not sep or key not in {*DEFAULTS, "out"}:
+            raise SystemExit(
+                f"bad argument {a!r}: expected key=value with key in {sorted({*DEFAULTS, 'out'})}"
+            )
+        try:
+            args[key] = int(value) if isinstance(DEFAULTS.get(key), int) else value
+        except ValueError:
+            raise SystemExit(f"bad argument {a!r}: {key} takes an integer") from None
+    if "out" not in args:
+        raise SystemExit("missing out=DIR: where to write the cache (e.g. out=data/synth)")
+    args["metric"] = bool(args["metric"])
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    index = generate(**args)
+    print(f"wrote {index}")
+
+
+if __name__ == "__main__":
+    main()

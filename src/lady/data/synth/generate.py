@@ -1,0 +1,226 @@
+"""Write a synthetic NAVSIM-format cache: short one-family logs and long multi-family routes.
+
+Deterministic by seed (same seed, same bytes), parallel over logs, resumable: a log counts as done
+only once all its tokens and its manifest ``<log>/log.json`` are written (atomically, manifest last);
+a rerun skips done logs and rewrites partial ones. ``index.json`` and ``meta.json`` come last.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import pickle
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lady.data import cache
+from lady.data.schema import (
+    FRAME_INTERVAL_S,
+    METRIC_BUILDER,
+    REQUIRED_BUILDERS,
+    SCENARIO_FAMILIES,
+    get_profile,
+)
+from lady.data.synth.render import Renderer
+from lady.data.synth.scenarios import make_route, short_log_plan
+from lady.data.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, token_builders
+from lady.data.synth.world import World
+
+LOG_MANIFEST = "log.json"
+TIMESTAMP_BASE_US = 1_600_000_000_000_000
+
+
+@dataclass(frozen=True)
+class LogJob:
+    name: str
+    seed: int
+    families: tuple[str, ...]  # one: a short log placed before the family's event; several: a route
+    frames: int
+
+
+def log_seed(seed: int, index: int, kind: str) -> int:
+    return int(np.random.SeedSequence([seed, index, 0 if kind == "log" else 1]).generate_state(1)[0])
+
+
+def plan_jobs(
+    seed: int, logs: int, frames_per_log: int, routes: int = 0, frames_per_route: int = 240
+) -> list[LogJob]:
+    """The logs of a cache: ``logs`` short logs (families in equal shares) and ``routes`` long ones."""
+    jobs = []
+    rng = np.random.default_rng(seed)
+    offset = int(rng.integers(len(SCENARIO_FAMILIES)))
+    for i in range(logs):
+        fam = SCENARIO_FAMILIES[(i + offset) % len(SCENARIO_FAMILIES)]
+        jobs.append(LogJob(f"synth-{seed:04d}-log{i:05d}", log_seed(seed, i, "log"), (fam,), frames_per_log))
+    for i in range(routes):
+        s = log_seed(seed, i, "route")
+        r = np.random.default_rng(s)
+        # a family every ~20 s of driving
+        n = max(2, frames_per_route // 40)
+        fams = tuple(
+            SCENARIO_FAMILIES[k] for k in r.permutation(np.resize(np.arange(len(SCENARIO_FAMILIES)), n))
+        )
+        jobs.append(LogJob(f"synth-{seed:04d}-route{i:04d}", s, fams, frames_per_route))
+    return jobs
+
+
+def token_name(log: str, frame: int) -> str:
+    return hashlib.sha1(f"{log}/{frame}".encode()).hexdigest()[:16]
+
+
+def build_world(job: LogJob) -> World:
+    plan = (
+        short_log_plan(job.seed, job.families[0])
+        if len(job.families) == 1
+        else make_route(job.seed, list(job.families))
+    )
+    return World(plan, job.seed)
+
+
+def simulate(world: World, frames: int) -> list:
+    """Snapshots of every 10 Hz step for ``frames`` tokens plus the 4 s future of the last one."""
+    snaps = [world.snapshot()]
+    for _ in range((frames - 1) * STEPS_PER_FRAME + FUTURE_STEPS):
+        world.step()
+        snaps.append(world.snapshot())
+    return snaps
+
+
+def log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
+    """The manifest of a completely written log, else None."""
+    path = out / job.name / LOG_MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        man = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if len(man.get("tokens", [])) != job.frames:
+        return None
+    for tok in man["tokens"]:
+        if not all(cache.builder_path(out, job.name, tok, b).is_file() for b in builders):
+            return None
+    return man
+
+
+def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict]) -> None:
+    """Write a token's builder files as ``cache.write_token`` does (gzip level 1, mtime 0, temp file then
+    rename) but without an fsync per file: the log's manifest is written only after ``os.sync`` has
+    flushed all of them, so a crash still never leaves a log that looks complete with missing data.
+    (Three fsyncs per token cost more than rendering it.)"""
+    for builder, data in builders.items():
+        path = cache.builder_path(out, log, token, builder)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = gzip.compress(
+            pickle.dumps({k: v.contiguous() for k, v in data.items()}), compresslevel=1, mtime=0
+        )
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(payload)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
+    """Simulate, render and write one log; returns its manifest (tokens, timestamps, scenario tags)."""
+    out_s, job, profile, metric = args
+    out = Path(out_s)
+    builders = REQUIRED_BUILDERS + ((METRIC_BUILDER,) if metric else ())
+    done = log_done(out, job, builders)
+    if done is not None:
+        return done
+    world = build_world(job)
+    snaps = simulate(world, job.frames)
+    renderer = Renderer.get(profile)
+    tokens, stamps, tags = [], [], []
+    for f in range(job.frames):
+        k = f * STEPS_PER_FRAME
+        tok = token_name(job.name, f)
+        write_token_fast(out, job.name, tok, token_builders(snaps, k, renderer, world, with_metric=metric))
+        tokens.append(tok)
+        stamps.append(TIMESTAMP_BASE_US + int(round(snaps[k].t * 1e6)))
+        tags.append(snaps[k].family)
+    man = {
+        "log": job.name,
+        "tokens": tokens,
+        "timestamps_us": stamps,
+        "scenario": tags,
+        "families": list(job.families),
+        "seed": job.seed,
+    }
+    os.sync()  # the tokens are on disk before the manifest that declares the log complete
+    cache.atomic_write_json(out / job.name / LOG_MANIFEST, man)
+    return man
+
+
+def generate(
+    out: str | os.PathLike,
+    logs: int = 80,
+    profile: str = "tiny",
+    seed: int = 0,
+    workers: int = 1,
+    frames_per_log: int = 30,
+    routes: int = 0,
+    frames_per_route: int = 240,
+    metric: bool = True,
+    progress: bool = True,
+) -> Path:
+    """Write (or finish writing) a synthetic cache at ``out``; returns the path of its index.json.
+
+    ``logs`` short logs of ``frames_per_log`` frames (one scenario family each, in equal shares) and
+    ``routes`` long routes of ``frames_per_route`` frames (several families in sequence, tagged per
+    token). The defaults make a ~2400-token ``tiny`` cache, about a minute on two cores.
+    """
+    get_profile(profile)  # fail early on a bad name
+    if frames_per_log < 1 or frames_per_route < 1 or logs < 0 or routes < 0:
+        raise ValueError(
+            f"generate: logs={logs}, routes={routes}, frames_per_log={frames_per_log}, "
+            f"frames_per_route={frames_per_route}; expected counts >= 0 and frame counts >= 1"
+        )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = plan_jobs(seed, logs, frames_per_log, routes, frames_per_route)
+    args = [(str(out), job, profile, metric) for job in jobs]
+    manifests: dict[str, dict] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"synth {profile}", unit="log")
+    if workers > 1 and len(jobs) > 1:
+        with mp.get_context("fork").Pool(workers) as pool:
+            for man in pool.imap_unordered(run_log, args):
+                manifests[man["log"]] = man
+                if bar is not None:
+                    bar.update(1)
+    else:
+        for a in args:
+            man = run_log(a)
+            manifests[man["log"]] = man
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    index = {
+        name: {k: manifests[name][k] for k in ("tokens", "timestamps_us", "scenario")}
+        for name in sorted(manifests)
+    }
+    cache.write_meta(
+        out,
+        profile,
+        FRAME_INTERVAL_S,
+        generator="lady.data.synth",
+        seed=seed,
+        frames_per_log=frames_per_log,
+        frames_per_route=frames_per_route,
+    )
+    return cache.write_index(out, index, FRAME_INTERVAL_S)

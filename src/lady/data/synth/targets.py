@@ -1,0 +1,114 @@
+"""Builder dicts of one token from a recorded run: transfuser_feature, transfuser_target, lady_metric.
+
+A recorded run is the list of 10 Hz :class:`Snapshot` s of a world; the token at step ``k`` uses
+steps ``k .. k + 40`` for its future (trajectory every 5th step, metric boxes every step).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from lady.data.schema import (
+    CENTERLINE_POINTS,
+    CENTERLINE_START_M,
+    CENTERLINE_STEP_M,
+    FEATURE_BUILDER,
+    METRIC_BUILDER,
+    METRIC_MAX_OBJECTS,
+    METRIC_NUM_STATES,
+    NUM_POSES,
+    TARGET_BUILDER,
+    ObjectType,
+)
+from lady.data.synth.geometry import driving_command, poses_to_local, to_local
+from lady.data.synth.render import Renderer
+from lady.data.synth.roads import Route
+
+STEPS_PER_FRAME = 5  # 10 Hz simulation, 2 Hz frames
+FUTURE_STEPS = METRIC_NUM_STATES - 1  # 4 s at 10 Hz
+
+
+def status_vector(snap, route: Route) -> np.ndarray:
+    """(8,) float32 [command one-hot (left, straight, right, unknown), vx, vy, ax, ay]."""
+    out = np.zeros(8, np.float32)
+    out[driving_command(route.lanes[snap.home_lane].path, snap.ego_pose[:2])] = 1.0
+    out[4:] = snap.ego_dynamics
+    return out
+
+
+def token_builders(
+    snaps: list, k: int, renderer: Renderer, world, with_metric: bool = True
+) -> dict[str, dict]:
+    """``{builder: {key: tensor}}`` for the token at step ``k`` of ``snaps`` (needs ``k + 40`` recorded)."""
+    snap = snaps[k]
+    ground, route = world.ground, world.route
+    pose = snap.ego_pose
+    future = np.stack([snaps[k + STEPS_PER_FRAME * (i + 1)].ego_pose for i in range(NUM_POSES)])
+    states, labels = renderer.agents(snap)
+    feats = {
+        "camera_feature": torch.from_numpy(renderer.camera(snap, ground)),
+        "lidar_feature": torch.from_numpy(renderer.lidar(snap)),
+        "status_feature": torch.from_numpy(status_vector(snap, route)),
+    }
+    targets = {
+        "trajectory": torch.from_numpy(poses_to_local(future, pose)),  # float64, as NAVSIM
+        "agent_states": torch.from_numpy(states),
+        "agent_labels": torch.from_numpy(labels),
+        "bev_semantic_map": torch.from_numpy(renderer.bev_semantic(snap, ground).astype(np.float32)),
+    }
+    out = {FEATURE_BUILDER: feats, TARGET_BUILDER: targets}
+    if with_metric:
+        out[METRIC_BUILDER] = metric_record(snaps, k, renderer, world)
+    return out
+
+
+def _id_lookup(snap) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted ids, their rows) of a snapshot, cached on it: each snapshot serves ~8 tokens."""
+    if getattr(snap, "_ids_sorted", None) is None:
+        order = np.argsort(snap.ids, kind="stable")
+        snap._ids_sorted = (snap.ids[order], order)
+    return snap._ids_sorted
+
+
+def metric_record(snaps: list, k: int, renderer: Renderer, world) -> dict[str, torch.Tensor]:
+    """The scorer's record (schema.py): drivable raster, centerline, 64 objects' future boxes, progress."""
+    snap = snaps[k]
+    pose = snap.ego_pose
+    p = renderer.profile
+    lane = world.route.lanes[snap.home_lane].path
+    s0, _ = lane.project(pose[:2])
+    cl = lane.interp(s0 + CENTERLINE_START_M + CENTERLINE_STEP_M * np.arange(CENTERLINE_POINTS))
+    end_pose = snaps[k + FUTURE_STEPS].ego_pose
+    s1, _ = lane.project(end_pose[:2], s0, window=80.0)
+    # the nearest objects now; their boxes over the next 4 s, matched by id
+    objects = np.zeros((METRIC_MAX_OBJECTS, METRIC_NUM_STATES, 5), np.float32)
+    valid = np.zeros((METRIC_MAX_OBJECTS, METRIC_NUM_STATES), bool)
+    otype = np.full(METRIC_MAX_OBJECTS, int(ObjectType.VEHICLE), np.int64)
+    if len(snap.ids):
+        dist = np.linalg.norm(to_local(snap.boxes[:, :2], pose), axis=1)
+        order = np.argsort(dist, kind="stable")[:METRIC_MAX_OBJECTS]
+        order = order[dist[order] < 100.0]
+        chosen = snap.ids[order]
+        otype[: len(order)] = snap.types[order]
+        world_boxes = np.zeros((len(chosen), METRIC_NUM_STATES, 5))
+        for t in range(METRIC_NUM_STATES):
+            sorted_ids, order_t = _id_lookup(snaps[k + t])
+            if len(sorted_ids) == 0:
+                continue
+            pos = np.minimum(np.searchsorted(sorted_ids, chosen), len(sorted_ids) - 1)
+            valid[: len(chosen), t] = sorted_ids[pos] == chosen
+            world_boxes[:, t] = snaps[k + t].boxes[order_t[pos]]
+        loc = np.concatenate([poses_to_local(world_boxes[..., :3], pose), world_boxes[..., 3:]], -1)
+        objects[: len(chosen)] = np.where(valid[: len(chosen), :, None], loc, 0.0)
+    x0, y0 = p.drivable_origin_m
+    return {
+        "drivable_area": torch.from_numpy(renderer.drivable(snap, world.ground)),
+        "drivable_origin_res": torch.tensor([x0, y0, p.drivable_resolution_m], dtype=torch.float32),
+        "centerline": torch.from_numpy(poses_to_local(cl, pose).astype(np.float32)),
+        "objects": torch.from_numpy(objects),
+        "objects_valid": torch.from_numpy(valid),
+        "objects_type": torch.from_numpy(otype),
+        "expert_progress": torch.tensor(max(s1 - s0, 0.0), dtype=torch.float32),
+        "ego_dynamics": torch.from_numpy(snap.ego_dynamics.astype(np.float32)),
+    }
