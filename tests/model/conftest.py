@@ -42,6 +42,20 @@ def make_batch(profile: str = "tiny", b: int = 2, t: int = 4, seed: int = 0, rou
     }
 
 
+def wake_zero_inits(model: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
+    """Fill zero-initialised parameters (RWKV-7 / attention output projections, FiLM) with small noise.
+
+    At their initialisation several blocks pass no information between tokens, which would make a
+    streaming-equivalence test vacuous; trained weights are never all zero.
+    """
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in model.parameters():
+            if p.numel() > 1 and not p.any():
+                p.copy_(torch.randn(p.shape, generator=g) * 0.05)
+    return model
+
+
 class FakeScorer:
     """Duck-typed PDM scorer: deterministic sub-scores in [0, 1] from the candidates' endpoints."""
 

@@ -75,11 +75,12 @@ def default_anchors(k: int = 20) -> torch.Tensor:
     n_speed = max(1, int(round(math.sqrt(k / 2))))
     n_curv = math.ceil(k / n_speed)
     speeds = torch.linspace(2.0, 12.0, n_speed)
-    curvs = torch.linspace(-0.08, 0.08, n_curv)
     t = torch.arange(1, NUM_POSES + 1, dtype=torch.float32) * 0.5  # (8,)
     out = []
     for v in speeds:
-        for c in curvs:
+        # Turn at most ~1 rad over the 4 s so that every anchor keeps driving forward.
+        kappa = min(0.1, 1.0 / (float(v) * float(t[-1])))
+        for c in torch.linspace(-kappa, kappa, n_curv):
             s = v * t  # arc length
             if abs(float(c)) < 1e-6:
                 xy = torch.stack([s, torch.zeros_like(s)], -1)

@@ -1,0 +1,188 @@
+"""The whole planner: shapes, Contract 1 (parallel == streaming), warm state, route chunks, errors."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_POSES, get_profile
+from lady.model import MODEL_CONFIGS, build_lady
+
+from .conftest import BACKBONES, make_batch, wake_zero_inits
+
+FRAME_KEYS = ("camera", "lidar", "status")
+COMPARED = ("trajectory", "candidates", "confidence", "scores", "on_road", "agent_states", "bev_semantic_map")
+
+
+def frames(batch, i, j):
+    return {k: batch[k][:, i:j] for k in FRAME_KEYS}
+
+
+def assert_close(a, b, rtol=1e-4):
+    for k in COMPARED:
+        scale = a[k].abs().max().clamp(min=1e-6)
+        err = (a[k] - b[k]).abs().max() / scale
+        assert err < rtol, f"{k}: relative error {err:.2e}"
+
+
+@pytest.mark.parametrize("cross", ["lica", "softmax"])
+@pytest.mark.parametrize("backbone", BACKBONES)
+def test_output_shapes(backbone, cross):
+    torch.manual_seed(0)
+    model = build_lady("tiny", backbone=backbone, cross=cross)
+    batch = make_batch(b=2, t=2)
+    hb, wb = get_profile("tiny").bev_hw
+    m = MODEL_CONFIGS["tiny"]["anchors"]
+    for train in (True, False):
+        model.train(train)
+        out, state = model(batch)
+        expect = {
+            "trajectory": (2, NUM_POSES, 3),
+            "candidates": (2, m, NUM_POSES, 3),
+            "confidence": (2, m),
+            "scores": (2, m, 5),
+            "predicted_pdms": (2, m),
+            "on_road": (2, m),
+            "on_route": (2, m),
+            "agent_states": (2, NUM_AGENTS, 5),
+            "agent_logits": (2, NUM_AGENTS),
+            "bev_semantic_map": (2, NUM_BEV_CLASSES, hb, wb),
+        }
+        for k, shape in expect.items():
+            assert tuple(out[k].shape) == shape, k
+            assert torch.isfinite(out[k]).all(), k
+        assert len(out["layers"]) == 2
+        assert tuple(out["layers"][0]["candidates"].shape) == (2, m, NUM_POSES, 3)
+        assert state.frames == 2
+        assert ((out["predicted_pdms"] >= 0) & (out["predicted_pdms"] <= 1)).all()
+
+
+@pytest.mark.parametrize("backbone", BACKBONES)
+def test_parallel_equals_streaming(backbone):
+    """Contract 1 for the whole model: one call over T = 6 frames == 6 one-frame calls with the state.
+
+    The cross-attention is per frame (no state), so softmax keeps this test about the temporal part.
+    """
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_lady("tiny", backbone=backbone, cross="softmax")).eval()
+    batch = make_batch(b=2, t=6, seed=1)
+    with torch.no_grad():
+        parallel, p_state = model(batch, generator=torch.Generator().manual_seed(3))
+        state, sizes = None, []
+        for i in range(6):
+            streamed, state = model(
+                frames(batch, i, i + 1), state, generator=torch.Generator().manual_seed(3)
+            )
+            sizes.append(state.nbytes)
+        # The history matters: the current frame alone plans differently.
+        alone, _ = model(frames(batch, 5, 6), generator=torch.Generator().manual_seed(3))
+    assert_close(parallel, streamed)
+    assert state.frames == p_state.frames == 6
+    assert (alone["candidates"] - parallel["candidates"]).abs().max() > 1e-4
+    if backbone == "transformer":  # the softmax baseline's KV cache grows by design
+        assert all(a < b for a, b in zip(sizes, sizes[1:]))
+    else:
+        assert len(set(sizes)) == 1
+
+
+def test_warm_state_equals_zero_filled_window():
+    """init_state + one frame == the parallel call on a window whose history is zero-filled."""
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_lady("tiny", backbone="rwkv7")).eval()
+    h = model.history_frames
+    batch = make_batch(b=2, t=1, seed=2)
+    window = {
+        k: torch.cat([torch.zeros_like(batch[k]).repeat_interleave(h - 1, 1), batch[k]], 1)
+        for k in FRAME_KEYS
+    }
+    with torch.no_grad():
+        parallel, _ = model(window, generator=torch.Generator().manual_seed(0))
+    traj, planned, state = model.plan(
+        {k: batch[k][:, 0] for k in FRAME_KEYS}, generator=torch.Generator().manual_seed(0)
+    )
+    assert_close(parallel, planned)
+    assert torch.equal(traj, planned["trajectory"])
+    assert state.frames == h
+
+
+def test_init_state_cache_follows_weights():
+    torch.manual_seed(0)
+    model = build_lady("tiny", backbone="gla")
+    a = model.init_state(3)
+    b = model.init_state(3)
+    assert a.frames == model.history_frames - 1
+    assert all(torch.equal(x, y) for x, y in zip(_leaves(a), _leaves(b), strict=True))
+    assert model.training  # computing it restores the mode
+    with torch.no_grad():
+        for p in model.encoder.fusions[0].parameters():
+            p.add_(0.1)
+    c = model.init_state(3)
+    assert any(not torch.equal(x, y) for x, y in zip(_leaves(a), _leaves(c), strict=True))
+
+
+def test_reset_state_rows_restores_warm_rows():
+    torch.manual_seed(0)
+    model = build_lady("tiny", backbone="deltanet").eval()
+    batch = make_batch(b=3, t=2)
+    with torch.no_grad():
+        _, state = model(frames(batch, 0, 2), model.init_state(3))
+    reset = model.reset_state_rows(state, torch.tensor([True, False, True]))
+    warm = model.init_state(3)
+    for r, s, w in zip(_leaves(reset), _leaves(state), _leaves(warm), strict=True):
+        assert torch.equal(r[0], w[0]) and torch.equal(r[2], w[2]) and torch.equal(r[1], s[1])
+
+
+def test_route_chunks_carry_state(scorer):
+    """Route training: all_frames over (B, L) chunks; two chunks with a carried state == one call."""
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_lady("tiny", backbone="mamba2")).eval()
+    route = make_batch(b=2, t=4, route_len=4, seed=3)
+    with torch.no_grad():
+        whole, _ = model(route, all_frames=True, generator=torch.Generator().manual_seed(0))
+        first, state = model(frames(route, 0, 2), all_frames=True, generator=torch.Generator().manual_seed(0))
+        second, _ = model(frames(route, 2, 4), state.detach(), all_frames=True)
+    assert whole["trajectory"].shape == (8, NUM_POSES, 3)
+    rows = torch.arange(8).view(2, 4)  # flattened as (B, L)
+    assert torch.allclose(
+        whole["agent_states"][rows[:, 2:].flatten()], second["agent_states"], rtol=1e-4, atol=1e-5
+    )
+    assert torch.allclose(
+        whole["bev_semantic_map"][rows[:, :2].flatten()], first["bev_semantic_map"], atol=1e-5
+    )
+    model.train()
+    out, _ = model(route, all_frames=True)
+    route["metric"] = {"drivable_area": torch.zeros(2, 4, 3)}
+    losses = model.loss(out, route, scorer)
+    assert torch.isfinite(losses["loss"]) and "score" in losses
+
+
+def test_user_errors():
+    model = build_lady("tiny", backbone="gla")
+    with pytest.raises(ValueError, match="batch\\['camera'\\] must have shape"):
+        model(make_batch("navsim", b=1, t=1))
+    with pytest.raises(ValueError, match="unknown model size"):
+        build_lady("huge")
+    with pytest.raises(ValueError, match="unknown cross-attention"):
+        build_lady("tiny", cross="sparse")
+    with pytest.raises(FileNotFoundError, match="anchor file"):
+        build_lady("tiny", anchors="/nonexistent/anchors.npy")
+    with pytest.raises(ValueError, match="select"):
+        build_lady("tiny", select="best")
+    out, _ = model(make_batch(b=2, t=2))
+    with pytest.raises(ValueError, match="rows"):
+        model.loss(out, make_batch(b=2, t=2, route_len=3))
+
+
+def test_paper_parameter_count():
+    model = build_lady("paper", backbone="rwkv7", cross="lica")
+    n = sum(p.numel() for p in model.parameters())
+    # DiffusionDrive is 60M; LADY swaps the GPT fusion for mixer stacks at d_model=256.
+    assert 55e6 < n < 70e6, n
+    assert model.decoder.anchors.shape == (100, NUM_POSES, 2)
+    assert "decoder.anchors" in model.state_dict() and "decoder.anchors" not in dict(model.named_parameters())
+
+
+def _leaves(state):
+    from lady.model.state import state_tensors
+
+    return state_tensors(state.fusion)

@@ -1,0 +1,113 @@
+"""Losses: every term finite and reaching the parameters it should; a tiny batch is overfit."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lady.model import build_lady
+from lady.model.losses import hungarian_match, nearest_anchor, sigmoid_focal_loss
+
+from .conftest import make_batch
+
+# term -> (module prefixes it must reach, prefixes it must not reach)
+REACH = {
+    "trajectory_cls": (
+        ["decoder.layers.1.confidence", "decoder.point_encoder", "encoder.fusions.0"],
+        ["bev_head"],
+    ),
+    "trajectory_l1": (["decoder.layers.0.regression", "queries", "context.status_proj"], ["agent_head"]),
+    "agent_box": (["agent_head.box", "queries", "encoder.lidar_branch"], ["decoder", "bev_head"]),
+    "agent_class": (["agent_head.logit", "queries"], ["decoder", "agent_head.box"]),
+    "bev_semantic": (["bev_head", "encoder.fpn", "encoder.camera_branch"], ["decoder", "queries"]),
+    "score": (
+        ["decoder.layers.0.scores", "decoder.layers.1.scores"],
+        ["decoder.layers.1.regression", "bev_head"],
+    ),
+    "map": (["decoder.layers.1.map"], ["decoder.layers.1.confidence", "agent_head"]),
+}
+
+
+def grads_of(model, loss):
+    model.zero_grad(set_to_none=True)
+    loss.backward(retain_graph=True)
+    return {n: p.grad is not None and p.grad.abs().sum() > 0 for n, p in model.named_parameters()}
+
+
+def test_every_term_finite_and_reaches_its_parameters(scorer):
+    torch.manual_seed(0)
+    model = build_lady("tiny", backbone="gla", cross="lica", fused_dropout=0.0, status_dropout=0.0)
+    batch = make_batch(b=2, t=2)
+    batch["metric"] = {"drivable_area": torch.zeros(2, 4, 4)}
+    out, _ = model(batch, generator=torch.Generator().manual_seed(0))
+    losses = model.loss(out, batch, scorer)
+    assert set(REACH) | {"loss", "trajectory_l2"} == set(losses)
+    for k, v in losses.items():
+        assert torch.isfinite(v) and v.ndim == 0, k
+    for term, (reach, avoid) in REACH.items():
+        g = grads_of(model, losses[term])
+        for prefix in reach:
+            assert any(ok for n, ok in g.items() if n.startswith(prefix)), f"{term} does not reach {prefix}"
+        for prefix in avoid:
+            assert not any(ok for n, ok in g.items() if n.startswith(prefix)), f"{term} reaches {prefix}"
+    # The total reaches every parameter (no dead weights), given a batch with metric data.
+    g = grads_of(model, losses["loss"])
+    dead = [n for n, p in model.named_parameters() if p.grad is None]
+    assert not dead, dead
+    assert sum(g.values()) > 0.9 * len(g)
+
+
+def test_no_scorer_no_distillation_terms():
+    model = build_lady("tiny", backbone="gla", cross="softmax")
+    batch = make_batch(b=2, t=1)
+    out, _ = model(batch)
+    losses = model.loss(out, batch)
+    assert "score" not in losses and "map" not in losses and torch.isfinite(losses["loss"])
+
+
+def test_focal_and_matching_numbers():
+    # focal loss of a confident correct prediction is ~0, of a confident wrong one is large
+    logits = torch.tensor([[8.0, -8.0]])
+    assert sigmoid_focal_loss(logits, torch.tensor([[1.0, 0.0]])) < 1e-6
+    assert sigmoid_focal_loss(logits, torch.tensor([[0.0, 1.0]])) > 1.0
+    anchors = torch.stack([torch.zeros(8, 2), torch.ones(8, 2) * 5])
+    assert nearest_anchor(anchors, torch.ones(1, 8, 3) * 4).tolist() == [1]
+    # predictions are a permutation of the GT boxes: the matching recovers it
+    gt = torch.tensor([[[1.0, 2, 0, 4, 2], [10, -3, 0, 4, 2], [-5, 7, 0, 4, 2]]])
+    perm = torch.tensor([2, 0, 1])
+    idx = hungarian_match(gt[:, perm], torch.full((1, 3), 5.0), gt, torch.ones(1, 3, dtype=torch.bool), 10, 1)
+    assert torch.equal(gt[0, perm][idx[0]], gt[0])
+
+
+def _overfit(steps: int, lr: float = 2e-3):
+    torch.manual_seed(0)
+    model = build_lady(
+        "tiny", backbone="gla", cross="softmax", fused_dropout=0.0, status_dropout=0.0, select="confidence"
+    )
+    batch = make_batch(b=2, t=2, seed=5)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr)
+    first = None
+    for _ in range(steps):
+        out, _ = model(batch)
+        losses = model.loss(out, batch)
+        opt.zero_grad()
+        losses["loss"].backward()
+        opt.step()
+        first = first if first is not None else float(losses["loss"])
+    model.eval()
+    with torch.no_grad():
+        out, _ = model(batch, generator=torch.Generator().manual_seed(0))
+        final = model.loss(out, batch)
+    return first, final
+
+
+def test_overfit_short():
+    first, final = _overfit(40)
+    assert float(final["loss"]) < first / 3
+
+
+@pytest.mark.slow
+def test_overfit_tiny_batch():
+    first, final = _overfit(300)
+    assert float(final["loss"]) < first / 10
+    assert float(final["trajectory_l2"]) < 0.5  # metres, mean over the 8 waypoints

@@ -1,0 +1,84 @@
+"""Building blocks: cross-attention registry, diffusion decoder, backbones, state helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lady.model import build_cross_attention, default_anchors, load_anchors
+from lady.model.backbone import build_backbone
+from lady.model.diffusion import TruncatedDiffusionDecoder, denormalize_xy, normalize_xy, sine_embed_xy
+
+from .conftest import wake_zero_inits
+
+
+@pytest.mark.parametrize("name", ["lica", "softmax"])
+def test_cross_attention_interface(name):
+    torch.manual_seed(0)
+    block = wake_zero_inits(build_cross_attention(name, 32, 2, mixer="gla"))
+    q, ctx = torch.randn(2, 5, 32), torch.randn(2, 7, 32)
+    out = block(q, ctx)
+    assert out.shape == (2, 5, 32)
+    other = block(q, ctx + torch.randn_like(ctx))
+    assert (other - out).abs().max() > 1e-4  # the queries read the context
+    if name == "lica":  # causal over the queries: the first query ignores the later ones
+        q2 = q.clone()
+        q2[:, -1] += 1.0
+        out2 = block(q2, ctx)
+        assert torch.allclose(out2[:, 0], out[:, 0], atol=1e-6) and not torch.allclose(
+            out2[:, -1], out[:, -1]
+        )
+
+
+def test_normalisation_round_trip_and_range():
+    xy = torch.tensor([[-1.2, -20.0], [55.7, 26.0], [10.0, 3.0]])
+    n = normalize_xy(xy)
+    assert torch.allclose(n[0], torch.tensor([-1.0, -1.0])) and torch.allclose(n[1], torch.tensor([1.0, 1.0]))
+    assert torch.allclose(denormalize_xy(n), xy, atol=1e-5)
+    assert sine_embed_xy(torch.zeros(3, 8, 2), 16).shape == (3, 8, 32)
+
+
+def test_anchor_loading(tmp_path):
+    a = default_anchors(20)
+    assert a.shape == (20, 8, 2) and torch.isfinite(a).all()
+    assert (a[:, -1, 0] > a[:, 0, 0]).all()  # all drive forward
+    path = tmp_path / "anchors.npy"
+    np.save(path, a.numpy())
+    assert torch.equal(load_anchors(path), a) and torch.equal(load_anchors(a.numpy()), a)
+    with pytest.raises(ValueError, match="shape"):
+        load_anchors(torch.zeros(20, 6, 2))
+
+
+def test_decoder_noise_is_truncated_and_fixed_by_generator():
+    torch.manual_seed(0)
+    dec = TruncatedDiffusionDecoder(default_anchors(12), 32, 2, cross="softmax")
+    ctx = torch.randn(3, 9, 32)
+    dec.eval()
+    with torch.no_grad():
+        a = dec(ctx, torch.Generator().manual_seed(1))
+        b = dec(ctx, torch.Generator().manual_seed(1))
+        c = dec(ctx, torch.Generator().manual_seed(2))
+    assert torch.equal(a[-1]["candidates"], b[-1]["candidates"])
+    assert not torch.equal(a[-1]["candidates"], c[-1]["candidates"])
+    # Training noise stays near the anchors: t < 50 keeps the std below 0.1 in normalised units.
+    x0 = normalize_xy(dec.anchors)
+    alpha = dec.scheduler.alphas_cumprod[dec.train_t_max - 1]
+    assert (1 - alpha).sqrt() < 0.1
+    noisy = dec.scheduler.add_noise(x0, torch.randn_like(x0), torch.tensor([dec.train_t_max - 1]))
+    assert (noisy - x0).abs().mean() < 0.1
+    assert [p for n, p in dec.named_parameters() if "anchors" in n] == []
+
+
+def test_tiny_backbone_shapes():
+    net = build_backbone("tiny_cnn", 1, (8, 16, 24, 32))
+    x = net.stem(torch.zeros(1, 1, 64, 64))
+    shapes = []
+    for stage in net.stages:
+        x = stage(x)
+        shapes.append(tuple(x.shape[1:]))
+    assert shapes == [(8, 32, 32), (16, 16, 16), (24, 8, 8), (32, 4, 4)]
+    with pytest.raises(ValueError, match="unknown image backbone"):
+        build_backbone("vit", 3)
+    with pytest.raises(FileNotFoundError, match="weights file"):
+        build_backbone("resnet34", 3, weights_path="/nonexistent.pth")
