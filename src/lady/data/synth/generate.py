@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import io
 import json
 import multiprocessing as mp
 import os
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from lady.data import cache
 from lady.data.schema import (
@@ -109,6 +111,32 @@ def log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
     return man
 
 
+class _StablePickler(pickle.Pickler):
+    """Pickles tensors as ``pickle.dumps`` does, with one change: torch's legacy storage format keys each
+    storage by its memory address; the key is replaced by ``"0"`` so equal tensors give equal bytes."""
+
+    def reducer_override(self, obj):
+        if isinstance(obj, torch.storage.TypedStorage):
+            buf = io.BytesIO()
+            torch.save(obj, buf, _use_new_zipfile_serialization=False)
+            key = str(obj._cdata).encode()
+            old = b"X" + len(key).to_bytes(4, "little") + key  # BINUNICODE, protocol 2
+            raw = buf.getvalue()
+            if raw.count(old) != 2:  # the persistent id and the key list
+                raise RuntimeError("unexpected torch storage layout; cannot write deterministic bytes")
+            return torch.storage._load_from_bytes, (
+                raw.replace(old, b"X" + (1).to_bytes(4, "little") + b"0"),
+            )
+        return NotImplemented
+
+
+def stable_dumps(data: dict) -> bytes:
+    """``pickle.dumps(data)`` with process-independent bytes (see :class:`_StablePickler`)."""
+    buf = io.BytesIO()
+    _StablePickler(buf, protocol=pickle.DEFAULT_PROTOCOL).dump(data)
+    return buf.getvalue()
+
+
 def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict]) -> None:
     """Write a token's builder files as ``cache.write_token`` does (gzip level 1, mtime 0, temp file then
     rename) but without an fsync per file: the log's manifest is written only after ``os.sync`` has
@@ -118,7 +146,7 @@ def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict])
         path = cache.builder_path(out, log, token, builder)
         path.parent.mkdir(parents=True, exist_ok=True)
         payload = gzip.compress(
-            pickle.dumps({k: v.contiguous() for k, v in data.items()}), compresslevel=1, mtime=0
+            stable_dumps({k: v.contiguous() for k, v in data.items()}), compresslevel=1, mtime=0
         )
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:

@@ -1,0 +1,95 @@
+"""The synthetic cache: schema, determinism, resumption, scenario families."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lady.data import cache
+from lady.data.schema import METRIC_BUILDER, REQUIRED_BUILDERS, SCENARIO_FAMILIES, get_profile
+from lady.data.synth.__main__ import parse
+from lady.data.synth.generate import LOG_MANIFEST, generate
+
+BUILDERS = REQUIRED_BUILDERS + (METRIC_BUILDER,)
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def small_cache(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("synth")
+    generate(out, logs=7, profile="tiny", seed=3, frames_per_log=4, progress=False)
+    return out
+
+
+def test_cache_follows_the_schema(small_cache):
+    index = json.loads((small_cache / "index.json").read_text())
+    meta = json.loads((small_cache / "meta.json").read_text())
+    assert meta["profile"] == "tiny" and meta["camera_hw"] == [64, 256]
+    prof = get_profile("tiny")
+    assert len(index["logs"]) == 7
+    for log, entry in index["logs"].items():
+        assert len(entry["tokens"]) == 4 == len(entry["scenario"])
+        assert np.all(np.diff(entry["timestamps_us"]) == 500_000)
+        for tok in entry["tokens"]:
+            for b in BUILDERS:
+                data = cache.read_builder(cache.builder_path(small_cache, log, tok, b))
+                cache.check_builder(data, b, prof)
+            feat = cache.read_builder(cache.builder_path(small_cache, log, tok, "transfuser_feature"))
+            assert float(feat["camera_feature"].min()) >= 0.0 and float(feat["camera_feature"].max()) <= 1.0
+            assert float(feat["status_feature"][:4].sum()) == 1.0
+            tgt = cache.read_builder(cache.builder_path(small_cache, log, tok, "transfuser_target"))
+            traj = tgt["trajectory"].numpy()
+            # DiffusionDrive's normalisation range, and no driving backwards
+            assert (traj[:, 0] > -1.2).all() and (traj[:, 0] < 55.7).all() and (np.abs(traj[:, 1]) < 20).all()
+            assert set(np.unique(tgt["bev_semantic_map"].numpy())) <= set(range(7))
+
+
+def test_every_family_appears(small_cache):
+    index = json.loads((small_cache / "index.json").read_text())
+    tags = [t for e in index["logs"].values() for t in e["scenario"]]
+    assert set(tags) == set(SCENARIO_FAMILIES)
+
+
+def test_same_seed_same_bytes(small_cache, tmp_path):
+    generate(tmp_path, logs=7, profile="tiny", seed=3, frames_per_log=4, progress=False, workers=2)
+    assert _files(tmp_path) == _files(small_cache)
+
+
+def test_other_seed_other_data(tmp_path):
+    generate(tmp_path / "a", logs=1, profile="tiny", seed=1, frames_per_log=2, progress=False, metric=False)
+    generate(tmp_path / "b", logs=1, profile="tiny", seed=2, frames_per_log=2, progress=False, metric=False)
+    assert _files(tmp_path / "a") != _files(tmp_path / "b")
+
+
+def test_resume_skips_done_logs_and_redoes_partial_ones(tmp_path):
+    generate(tmp_path, logs=2, profile="tiny", seed=5, frames_per_log=3, progress=False)
+    before = _files(tmp_path)
+    index = json.loads((tmp_path / "index.json").read_text())
+    done_log, partial_log = sorted(index["logs"])
+    # an interrupted run: one log lost its manifest and a token file, the index is gone
+    (tmp_path / partial_log / LOG_MANIFEST).unlink()
+    tok = index["logs"][partial_log]["tokens"][1]
+    cache.builder_path(tmp_path, partial_log, tok, "transfuser_target").unlink()
+    (tmp_path / "index.json").unlink()
+    done_file = cache.builder_path(
+        tmp_path, done_log, index["logs"][done_log]["tokens"][0], "transfuser_feature"
+    )
+    mtime = done_file.stat().st_mtime_ns
+    generate(tmp_path, logs=2, profile="tiny", seed=5, frames_per_log=3, progress=False)
+    assert done_file.stat().st_mtime_ns == mtime  # skipped, not rewritten
+    assert _files(tmp_path) == before
+
+
+def test_cli_arguments():
+    args = parse(["out=x", "logs=3", "profile=navsim", "workers=2"])
+    assert args["out"] == "x" and args["logs"] == 3 and args["profile"] == "navsim" and args["metric"] is True
+    with pytest.raises(SystemExit, match="frames_per_log"):
+        parse(["out=x", "frame=3"])
+    with pytest.raises(SystemExit, match="missing out"):
+        parse(["logs=3"])
+    with pytest.raises(ValueError, match="unknown resolution profile"):
+        generate("unused", logs=1, profile="huge")
