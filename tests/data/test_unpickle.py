@@ -92,3 +92,28 @@ def test_persistent_ids_are_refused() -> None:
     _Persisting(buf).dump({"x": "x"})
     with pytest.raises(UnsafePickleError, match="persistent id"):
         restricted_loads(buf.getvalue())
+
+
+class _EvilStorage:
+    """Pickles as torch.storage._load_from_bytes(<bytes of a pickle that calls os.system>)."""
+
+    def __init__(self, inner: bytes):
+        self.inner = inner
+
+    def __reduce__(self):
+        return (torch.storage._load_from_bytes, (self.inner,))
+
+
+def test_malicious_storage_bytes_are_refused(tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+    inner = pickle.dumps(_System(marker), protocol=2)
+    with pytest.raises(UnsafePickleError, match="system"):
+        restricted_loads(pickle.dumps({"x": _EvilStorage(inner)}))
+    assert not marker.exists()
+
+
+def test_zip_format_storage_bytes_fall_back_to_weights_only_load() -> None:
+    buf = io.BytesIO()
+    torch.save(torch.arange(4.0).untyped_storage(), buf)  # zip format, not what pickle.dumps makes
+    got = restricted_loads(pickle.dumps({"x": _EvilStorage(buf.getvalue())}))
+    assert torch.equal(torch.empty(0, dtype=torch.uint8).set_(got["x"]).view(torch.float32), torch.arange(4.0))

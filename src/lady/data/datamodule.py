@@ -291,6 +291,7 @@ def _main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--batches", type=int, default=20)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 2])
     args = ap.parse_args(argv)
+    torch.set_num_threads(1)  # the machine is shared; DataLoader workers run single-threaded too
     with tempfile.TemporaryDirectory() as tmp:
         cache = args.cache
         if cache is None:
