@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from lady.data.schema import ObjectType
-from lady.sim.controller import Control, EgoState, KinematicBicycle
+from lady.sim.controller import Control, EgoState, KinematicBicycle, TrajectoryTracker
 from lady.sim.interface import Box, StepInfo
 
 EGO_LENGTH, EGO_WIDTH, EGO_REAR_TO_CENTER = 4.9, 2.0, 1.4
@@ -38,6 +38,7 @@ class ToyWorld:
         self.cruise = cruise
         self._ego = EgoState(0.0, 0.0, 0.0, ego_speed)
         self._bike = KinematicBicycle()
+        self._autopilot = TrajectoryTracker()  # drives the ego on step(None)
         self._t = 0.0
         self.traffic = None if traffic_speed is None else [5.0, 3.5, traffic_speed]  # x, y, speed
         self.obstacle_x = obstacle_x
@@ -90,8 +91,12 @@ class ToyWorld:
                 out.append((1, int(ObjectType.VEHICLE)))
         return out
 
-    def step(self, control: Control) -> StepInfo:
+    def step(self, control: Control | None) -> StepInfo:
         front_before = self._front()
+        if control is None:
+            if round(self._t / self.dt) % 5 == 0:
+                self._autopilot.set_plan(self.expert_plan(), self._ego)
+            control = self._autopilot.control(self._ego, self.dt)
         self._ego = self._bike.step(self._ego, control, self.dt)
         self._t += self.dt
         if self.traffic is not None:
@@ -107,8 +112,7 @@ class ToyWorld:
             lateral_offset_m=self._ego.y,
             off_road=abs(self._ego.y) > 3.0,
             contacts=self._contacts(),
-            red_light=red,
-            red_light_id=0,
+            red_lights=[0] if red else [],
             traffic_speed=self.traffic[2] if near else float("nan"),
         )
 

@@ -24,8 +24,7 @@ class StepInfo:
     lateral_offset_m: float  # signed distance of the ego from the route centerline
     off_road: bool  # ego footprint left the drivable area
     contacts: list[tuple[int, int]] = field(default_factory=list)  # (actor id, ObjectType) touching the ego
-    red_light: bool = False  # ego entered a junction against a red light during this tick
-    red_light_id: int = -1  # which light (so one violation is counted once)
+    red_lights: list[int] = field(default_factory=list)  # lights whose stop line the ego crossed at red
     traffic_speed: float = float("nan")  # mean speed of surrounding vehicles, NaN if none
 
 
@@ -38,7 +37,8 @@ class Box:
     heading: float
     length: float
     width: float
-    kind: int  # ObjectType, or -1 for the ego
+    kind: int  # ObjectType, -1 for the ego, -2 for scenery (traffic-light heads)
+    color: tuple[int, int, int] | None = None  # RGB for scenery; actors are coloured by kind
 
 
 @runtime_checkable
@@ -61,8 +61,9 @@ class SimWorld(Protocol):
         """(8, 3) the privileged expert's plan from the current state, ego frame."""
         ...
 
-    def step(self, control: Control) -> StepInfo:
-        """Advance one tick with the ego following ``control``; other actors react (IDM)."""
+    def step(self, control: Control | None) -> StepInfo:
+        """Advance one tick with the ego following ``control`` (``None``: the world's own expert
+        drives); other actors react (IDM)."""
         ...
 
     def boxes(self) -> list[Box]:
@@ -78,6 +79,8 @@ class Planner(Protocol):
     """A closed-loop planner: one plan per 0.5 s frame."""
 
     name: str
+    uses_sensors: bool  # False: plan() ignores ``frame`` and the runner passes {} (privileged planners)
+    drives_itself: bool  # True: the world's own expert drives the ego; plans are only recorded
 
     def reset(self) -> None:
         """Forget everything: a new route begins."""

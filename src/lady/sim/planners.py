@@ -14,9 +14,18 @@ from lady.sim.interface import SimWorld
 
 
 class ExpertPlanner:
-    """The world's privileged expert: the upper bound of the closed-loop table."""
+    """The world's privileged expert: the upper bound of the closed-loop table.
 
-    name = "expert"
+    By default the expert drives the ego with the world's own policy (``drives_itself``), like a
+    simulator's autopilot; ``tracked=True`` instead sends its 2 Hz plans through the same tracking
+    controller as every other planner, which measures what tracking costs.
+    """
+
+    uses_sensors = False
+
+    def __init__(self, tracked: bool = False) -> None:
+        self.drives_itself = not tracked
+        self.name = "expert_tracked" if tracked else "expert"
 
     def reset(self) -> None:
         pass
@@ -29,6 +38,8 @@ class ConstantVelocityPlanner:
     """Keep the current velocity vector for 4 s (the status feature's vx, vy), heading unchanged."""
 
     name = "constant_velocity"
+    uses_sensors = True
+    drives_itself = False
 
     def reset(self) -> None:
         pass
@@ -44,6 +55,8 @@ class StandStillPlanner:
     """Never moves: the lower bound of route completion."""
 
     name = "stand_still"
+    uses_sensors = False
+    drives_itself = False
 
     def reset(self) -> None:
         pass

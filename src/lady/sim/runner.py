@@ -36,7 +36,7 @@ class RunConfig:
     """Termination rules and loop timing."""
 
     plan_every: int = 5  # ticks between plans: 10 Hz world, 2 Hz planner
-    blocked_s: float = 30.0  # standing still this long ends the route (ActorBlockedTest)
+    blocked_s: float = 60.0  # standing still this long ends the route (ActorBlockedTest)
     blocked_speed: float = 0.1  # m/s
     deviation_m: float = 15.0  # this far from the centerline ends the route (InRouteTest)
     min_route_speed: float = 2.0  # time budget: route length / this speed ...
@@ -67,7 +67,7 @@ def drive_route(
 ) -> tuple[RouteOutcome, RouteTrace]:
     """Drive one route closed loop and score it with Bench2Drive's rules."""
     cfg = config or RunConfig()
-    tracker = tracker or TrajectoryTracker()
+    tracker = tracker or TrajectoryTracker(wheelbase=getattr(world, "wheelbase", TrajectoryTracker.wheelbase))
     tracker.reset()
     planner.reset()
     trace = RouteTrace(centerline=world.centerline() if cfg.record else None)
@@ -79,12 +79,15 @@ def drive_route(
     lights_run: set[int] = set()
     best_progress, off_road_m, driven_m = 0.0, 0.0, 0.0
     still, status, tick = 0, TIMED_OUT, 0
+    # The privileged expert drives the world's own ego policy: an upper bound free of tracking error.
+    autopilot = bool(getattr(planner, "drives_itself", False))
     for tick in range(max_ticks):
-        if tick % cfg.plan_every == 0:
-            frame = world.observe()
+        if tick % cfg.plan_every == 0 and (not autopilot or cfg.record):
+            # Privileged planners skip the (costly) sensor rendering.
+            frame = world.observe() if getattr(planner, "uses_sensors", True) else {}
             tracker.set_plan(planner.plan(frame, world), world.ego)
         before = world.ego
-        info = world.step(tracker.control(before, world.dt))
+        info = world.step(None if autopilot else tracker.control(before, world.dt))
         ego = world.ego
         step_m = float(np.hypot(ego.x - before.x, ego.y - before.y))
         driven_m += step_m
@@ -96,9 +99,10 @@ def drive_route(
             if actor not in touching:
                 infractions.append(Infraction(collision_kind(kind), tick, f"actor {actor}"))
         touching = now
-        if info.red_light and info.red_light_id not in lights_run:
-            lights_run.add(info.red_light_id)
-            infractions.append(Infraction("red_light", tick, f"light {info.red_light_id}"))
+        for light in info.red_lights:
+            if light not in lights_run:
+                lights_run.add(light)
+                infractions.append(Infraction("red_light", tick, f"light {light}"))
 
         best_progress = max(best_progress, info.progress_m)
         trace.speed.append(ego.speed)
