@@ -111,3 +111,29 @@ def test_overfit_tiny_batch():
     first, final = _overfit(300)
     assert float(final["loss"]) < first / 10
     assert float(final["trajectory_l2"]) < 0.5  # metres, mean over the 8 waypoints
+
+
+def test_distillation_with_the_pdm_scorer():
+    """The real scorer as teacher: a drivable, empty straight road, metric record as the cache holds it."""
+    pdm = pytest.importorskip("lady.metrics.pdm")
+    from lady.data.schema import CENTERLINE_POINTS, CENTERLINE_START_M, get_profile
+
+    p, b = get_profile("tiny"), 2
+    s = CENTERLINE_START_M + torch.arange(CENTERLINE_POINTS, dtype=torch.float32)
+    metric = {
+        "drivable_area": torch.ones(b, *p.drivable_hw, dtype=torch.bool),
+        "drivable_origin_res": torch.tensor([*p.drivable_origin_m, p.drivable_resolution_m]).expand(b, 3),
+        "centerline": torch.stack([s, torch.zeros_like(s), torch.zeros_like(s)], -1).expand(b, -1, -1),
+        "objects": torch.zeros(b, 64, 41, 5),
+        "objects_valid": torch.zeros(b, 64, 41, dtype=torch.bool),
+        "objects_type": torch.zeros(b, 64, dtype=torch.long),
+        "expert_progress": torch.full((b,), 20.0),
+        "ego_dynamics": torch.tensor([5.0, 0.0, 0.0, 0.0]).expand(b, 4),
+    }
+    torch.manual_seed(0)
+    model = build_lady("tiny", backbone="gla", cross="softmax")
+    batch = make_batch(b=b, t=1)
+    batch["metric"] = metric
+    out, _ = model(batch)
+    losses = model.loss(out, batch, pdm.PDMScorer())
+    assert torch.isfinite(losses["score"]) and torch.isfinite(losses["map"]) and losses["score"] > 0
