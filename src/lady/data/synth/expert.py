@@ -147,9 +147,12 @@ class Expert:
             elif self._lane_free(home_d, self.s + 10, s_o, d_o, v_along, static, boxes):
                 self.d_target = home_d
                 self.bypass = None
-        elif self.bypass is None and abs(self.d_target - home_d) > 0.1:
-            if self._lane_free(home_d, self.s + 10, s_o, d_o, v_along, static, boxes):
-                self.d_target = home_d
+        elif (
+            self.bypass is None
+            and abs(self.d_target - home_d) > 0.1
+            and self._lane_free(home_d, self.s + 10, s_o, d_o, v_along, static, boxes)
+        ):
+            self.d_target = home_d
 
         # objects in the corridor of where the ego is and where it is going
         corr = ahead & ((np.abs(d_o - self.d) < half) | (np.abs(d_o - self.d_target) < half))
