@@ -6,8 +6,8 @@ planner's outputs for every frame are produced by the rule of :mod:`lady.eval.hi
 * ``inf``: the sequence is streamed from ``init_state`` in chunks of ``stream_chunk`` frames
   (``all_frames=True`` returns the output of every frame; the fusion is causal, so that is the same
   as one frame per call);
-* sliding ``N``: frames with ``t >= N - 1`` get a parallel call over their ``N``-frame window from
-  ``init_state`` (Contract 1: equal to streaming it); frames with ``t < N - 1`` see the whole
+* sliding ``N``: frames with ``t >= N`` get a parallel call over their ``N``-frame window from
+  ``init_state`` (Contract 1: equal to streaming it); frames with ``t <= N - 1`` see the whole
   sequence so far, which is exactly the ``inf`` input, and take the ``inf`` outputs;
 * padded ``N``: one parallel call over the zero-filled ``T_train`` window from the empty state.
 
@@ -166,13 +166,17 @@ class HistoryEvaluator:
     def outputs_for(self, seq: FrameSequence) -> dict[str, dict[str, torch.Tensor]]:
         """label -> outputs with one row per frame of ``seq``, for every history length."""
         length = len(seq)
+        if not getattr(self.planner, "uses_history", True):
+            # A history-free baseline gives the same plan at every history length.
+            single = self.padded(seq, 1)
+            return {h.label: single for h in self.lengths}
         modes = {h.label: h.mode(self.train_frames) for h in self.lengths}
         need_stream = 0
         for h in self.lengths:
             if modes[h.label] == "log":
                 need_stream = length
             elif modes[h.label] == "sliding":
-                need_stream = max(need_stream, min(length, h.frames - 1))
+                need_stream = max(need_stream, min(length, h.frames))
         streamed = self.stream(seq, need_stream) if need_stream else None
         result = {}
         for h in self.lengths:
@@ -182,7 +186,7 @@ class HistoryEvaluator:
             elif mode == "padded":
                 result[h.label] = self.padded(seq, h.frames)
             else:
-                head = min(length, h.frames - 1)  # frames whose window reaches the sequence start
+                head = min(length, h.frames)  # frames t <= N - 1: their window starts at the sequence start
                 parts = [_rows(streamed, slice(0, head))] if head else []
                 if head < length:
                     parts.append(self.sliding(seq, h.frames, list(range(head, length))))

@@ -1,0 +1,102 @@
+"""Planners the evaluation can score: a trained LADY checkpoint, or a baseline with the same call.
+
+Every planner is called as ``outputs, state = planner(batch, state, all_frames=..., generator=...)``
+with ``batch`` camera (B, T, 3, H, W), lidar (B, T, 1, H, W), status (B, T, 8), and has
+``history_frames`` (its training window T_train) and ``init_state(batch_size, device)``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from lady.utils.pylogger import RankedLogger
+
+log = RankedLogger(__name__)
+
+
+def _checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"checkpoint {str(path)!r} does not exist; pass ckpt_path=<run dir>/checkpoints/last.ckpt "
+            "of a `python -m lady.train` run"
+        )
+    # Lightning checkpoints pickle the hyper-parameters (partial optimisers), so they are not
+    # weights-only files; load only checkpoints you trust.
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def load_lady(ckpt_path: str | os.PathLike, device: torch.device | str = "cpu") -> nn.Module:
+    """The planner (``LadyModule.net``) of a training checkpoint, in eval mode on ``device``.
+
+    The net is rebuilt from the model config stored in the checkpoint (``lady_model_config``: the
+    ``build_lady`` arguments) and its weights are the ``net.*`` entries of the state dict.
+    """
+    from hydra.utils import instantiate
+
+    ckpt = _checkpoint(ckpt_path)
+    config = ckpt.get("lady_model_config")
+    if config is None:
+        raise KeyError(
+            f"checkpoint {ckpt_path} has no 'lady_model_config' (the net's build arguments); it was not "
+            "written by lady.train / LadyModule. Re-train, or build the net yourself and load its state dict"
+        )
+    config = dict(config)
+    # The decoder's anchors are a buffer of the state dict: the anchor file is not needed to rebuild.
+    if "anchors" in config and isinstance(config["anchors"], str) and not Path(config["anchors"]).is_file():
+        config["anchors"] = None
+    net = instantiate(config)
+    state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+    missing, unexpected = net.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise RuntimeError(
+            f"checkpoint {ckpt_path} does not match the net it describes: missing {missing[:5]}, "
+            f"unexpected {unexpected[:5]}"
+        )
+    return net.to(device).eval()
+
+
+def checkpoint_run_config(ckpt_path: str | os.PathLike) -> Path | None:
+    """``<run>/.hydra/config.yaml`` of the training run that wrote ``<run>/checkpoints/<x>.ckpt``."""
+    path = Path(ckpt_path).resolve().parent.parent / ".hydra" / "config.yaml"
+    return path if path.is_file() else None
+
+
+class OutputsPlanner(nn.Module):
+    """A history-free baseline (``outputs(batch) -> dict``, reading the last frame) behind the planner call.
+
+    ``uses_history`` is False, so the evaluator scores it once per frame for all history lengths.
+    """
+
+    uses_history = False
+    history_frames = 1
+
+    def __init__(self, baseline: Any):
+        super().__init__()
+        self.baseline = baseline
+        if isinstance(baseline, nn.Module):
+            self.add_module("net", baseline)
+
+    def init_state(self, batch_size: int = 1, device: Any = None) -> None:
+        return None
+
+    def forward(
+        self,
+        batch: dict[str, torch.Tensor],
+        state: Any = None,
+        *,
+        all_frames: bool = False,
+        generator: Any = None,
+    ) -> tuple[dict[str, Any], None]:
+        if all_frames:
+            # Every frame becomes its own one-frame row: (B, T, ...) -> (B*T, 1, ...).
+            batch = {k: v.flatten(0, 1)[:, None] for k, v in batch.items()}
+        outputs = dict(self.baseline.outputs(batch))
+        if "candidates" not in outputs:
+            outputs["candidates"] = outputs["trajectory"][:, None]  # (N, 1, 8, 3): Best-of-1
+        return outputs, None

@@ -1,0 +1,104 @@
+"""The evaluation's result files: metrics.json, metrics.csv, metrics.md and pdms_vs_history.png.
+
+``metrics.csv`` has one row per history length (``frames`` = ``1 ... inf``, ``mode`` = padded /
+sliding / log) and one column per metric name of the metric's ``compute()`` (nested names joined by
+``/``, e.g. ``scenario/merging/pdms``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from lady.eval.history import HistoryLength
+from lady.eval.writers import atomic_write_text, markdown_table, save_figure, write_csv, write_json
+
+# Columns of the main markdown table, in this order, where the metric provides them.
+HEADLINE = (
+    "pdms", "nc", "dac", "ttc", "ep", "c", "best_of_n/pdms", "best_of_n_pdms", "pdms_best_of_n",
+    "ade", "fde", "l2",
+)  # fmt: skip
+PDMS_KEY = "pdms"
+
+
+def _best_of_n_key(names: Sequence[str]) -> str | None:
+    for key in ("best_of_n/pdms", "best_of_n_pdms", "pdms_best_of_n", "bon_pdms", "oracle_pdms"):
+        if key in names:
+            return key
+    return None
+
+
+def result_rows(
+    metrics: Mapping[str, Mapping[str, float]], lengths: Sequence[HistoryLength], train_frames: int
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """CSV rows (one per history length, in ``lengths`` order) and their columns."""
+    names = sorted({k for m in metrics.values() for k in m})
+    head = [k for k in HEADLINE if k in names]
+    columns = ["frames", "mode", *head, *[k for k in names if k not in head]]
+    rows = [
+        {"frames": h.label, "mode": h.mode(train_frames), **metrics[h.label]}
+        for h in lengths
+    ]  # fmt: skip
+    return rows, columns
+
+
+def plot_pdms(rows: Sequence[Mapping[str, Any]], title: str):
+    """PDMS (and the Best-of-N oracle when present) against history length; ``inf`` at the right end."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    finite = [int(r["frames"]) for r in rows if r["frames"] != "inf"]
+    inf_x = (max(finite) if finite else 1) * 1.5
+    xs = [inf_x if r["frames"] == "inf" else int(r["frames"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    bon = _best_of_n_key(list(rows[0])) if rows else None
+    for key, label in ((PDMS_KEY, "PDMS"), (bon, "Best-of-N PDMS")):
+        if key is None or any(key not in r for r in rows):
+            continue
+        ax.plot(xs, [float(r[key]) for r in rows], marker="o", label=label)
+    ax.set_xscale("log")
+    ax.set_xticks(xs)
+    ax.set_xticklabels([str(r["frames"]) for r in rows])
+    ax.minorticks_off()
+    ax.set(xlabel="inference history (frames)", ylabel="score", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def write_results(
+    out_dir: str | os.PathLike,
+    metrics: Mapping[str, Mapping[str, float]],
+    lengths: Sequence[HistoryLength],
+    train_frames: int,
+    info: Mapping[str, Any],
+) -> dict[str, Path]:
+    """Write the four result files atomically into ``out_dir``; returns their paths."""
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    rows, columns = result_rows(metrics, lengths, train_frames)
+    head = [c for c in columns if c in ("frames", "mode") or c in HEADLINE]
+    scen = [c for c in columns if c.startswith(("scenario/", "per_scenario/")) and c.endswith("pdms")]
+    md = [f"# Open-loop evaluation: {info.get('planner', 'planner')}", ""]
+    md += [f"- {k}: {v}" for k, v in info.items() if not isinstance(v, (dict, list))]
+    md += ["", markdown_table(rows, head)]
+    if scen:
+        md += ["## PDMS per scenario family", "", markdown_table(rows, ["frames", *scen])]
+    paths = {
+        "json": write_json(
+            out / "metrics.json",
+            {**info, "train_frames": train_frames, "frames": [h.label for h in lengths], "results": metrics},
+        ),
+        "csv": write_csv(out / "metrics.csv", rows, columns),
+        "md": atomic_write_text(out / "metrics.md", "\n".join(md)),
+    }
+    fig = plot_pdms(rows, f"{info.get('planner', '')} (trained on {train_frames} frames)")
+    paths["png"] = save_figure(fig, out / "pdms_vs_history.png")
+    plt.close(fig)
+    return paths

@@ -1,0 +1,146 @@
+"""Open-loop evaluation by inference history length: ``python -m lady.evaluate [overrides]``.
+
+    python -m lady.evaluate ckpt_path=outputs/train/runs/<stamp>/checkpoints/last.ckpt
+    python -m lady.evaluate ckpt_path=... eval.frames=[1,4,6,8,10,12,15,20,inf]
+    python -m lady.evaluate ckpt_path=... data=navsim data.cache_dir=/data/navsim_cache
+    python -m lady.evaluate planner=constant_velocity
+
+Every frame of every test log is scored at each history length N (rule in ``lady.eval.history``:
+zero-padded up to the training window, a streamed sliding window beyond it, the whole log for
+``inf``) with the project's metrics (PDMS and sub-scores, Best-of-N oracle, ADE/FDE, per scenario
+family). The Hydra run dir receives ``metrics.json``, ``metrics.csv`` (one row per N),
+``metrics.md`` and ``pdms_vs_history.png``.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from lady.eval.engine import HistoryEvaluator
+from lady.eval.history import parse_history_lengths
+from lady.eval.planners import OutputsPlanner, checkpoint_run_config, load_lady
+from lady.eval.report import write_results
+from lady.eval.sequences import contiguous_pieces, iter_sequences
+from lady.utils.config import register_resolvers
+from lady.utils.pylogger import RankedLogger
+
+log = RankedLogger(__name__)
+register_resolvers()
+
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+_DATA_OVERRIDE = re.compile(r"^[+~]*data([.@=]|$)")
+
+
+def data_overridden(overrides: list[str]) -> bool:
+    """Whether the command line chose the data (``data=...`` or any ``data.*`` key)."""
+    return any(_DATA_OVERRIDE.match(o) for o in overrides)
+
+
+def data_config(cfg: DictConfig, overrides: list[str]) -> tuple[dict[str, Any], str]:
+    """The data config to evaluate on, and where it came from.
+
+    The checkpoint's training run config is used unless the command line overrides ``data``.
+    """
+    ckpt = cfg.get("ckpt_path")
+    run_cfg = checkpoint_run_config(ckpt) if ckpt and not data_overridden(overrides) else None
+    if run_cfg is not None:
+        train_cfg = OmegaConf.load(run_cfg)
+        # Resolve inside the training config so its own ${paths...} / ${seed} are used.
+        return OmegaConf.to_container(train_cfg.data, resolve=True), str(run_cfg)
+    return OmegaConf.to_container(cfg.data, resolve=True), "eval config"
+
+
+def build_planner(cfg: DictConfig, device: torch.device) -> tuple[torch.nn.Module, dict[str, Any]]:
+    name = str(cfg.planner.name)
+    if name == "lady":
+        if not cfg.get("ckpt_path"):
+            raise ValueError(
+                "planner=lady needs ckpt_path=<run dir>/checkpoints/last.ckpt (a lady.train checkpoint); "
+                "or evaluate a baseline with planner=constant_velocity"
+            )
+        net = load_lady(cfg.ckpt_path, device)
+        info = {"backbone": net.backbone, "cross": net.cross, "ckpt_path": str(cfg.ckpt_path)}
+        return net, info
+    if cfg.planner.get("baseline") is None:
+        raise ValueError(f"planner={name} has no 'baseline' to instantiate; see conf/planner/")
+    baseline = hydra.utils.instantiate(cfg.planner.baseline)
+    if isinstance(baseline, torch.nn.Module):
+        baseline = baseline.to(device).eval()
+    return OutputsPlanner(baseline), {}
+
+
+def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None = None) -> dict[str, Any]:
+    """Score the planner at every ``eval.frames`` history length and write the result files."""
+    start = time.monotonic()
+    device = torch.device(cfg.device)
+    lengths = parse_history_lengths(OmegaConf.to_container(cfg.eval.frames, resolve=True))
+    planner, planner_info = build_planner(cfg, device)
+
+    data_cfg, data_source = data_config(cfg, overrides or [])
+    datamodule = hydra.utils.instantiate(data_cfg)
+    datamodule.prepare_data()
+    datamodule.setup("test")
+    split = str(cfg.eval.split)
+    if split not in datamodule.split_logs:
+        raise ValueError(
+            f"eval.split={split!r} is not a split; expected one of {sorted(datamodule.split_logs)}"
+        )
+    logs = list(datamodule.split_logs[split])
+    if cfg.eval.get("max_logs"):
+        logs = logs[: int(cfg.eval.max_logs)]
+    if not logs:
+        raise ValueError(
+            f"the {split} split of {datamodule.cache_dir} has no logs; check data.split / test_logs"
+        )
+    n_pieces = sum(len(contiguous_pieces(datamodule.index, lg)) for lg in logs)
+
+    metric_factory = hydra.utils.instantiate(cfg.metrics)
+    evaluator = HistoryEvaluator(
+        planner,
+        lengths,
+        metric_factory,
+        device=device,
+        batch_size=int(cfg.eval.batch_size),
+        stream_chunk=int(cfg.eval.stream_chunk),
+        seed=int(cfg.eval.seed),
+    )
+    log.info(
+        f"evaluating {cfg.planner.name} (trained on {evaluator.train_frames} frames) on {len(logs)} "
+        f"{split} logs of {datamodule.cache_dir} at N = {[h.label for h in lengths]}"
+    )
+    result = evaluator.run(iter_sequences(datamodule.reader, datamodule.index, logs), total=n_pieces)
+    info = {
+        "planner": str(cfg.planner.name),
+        **planner_info,
+        "cache_dir": str(datamodule.cache_dir),
+        "data_config_from": data_source,
+        "split": split,
+        "logs": len(logs),
+        "sequences": n_pieces,
+        "frames_scored": sum(len(datamodule.index.logs[lg]) for lg in logs),
+        "modes": {h.label: h.mode(evaluator.train_frames) for h in lengths},
+        "time_s": round(time.monotonic() - start, 2),
+    }
+    paths = write_results(out_dir, result.metrics, lengths, evaluator.train_frames, info)
+    log.info("\n" + Path(paths["md"]).read_text())
+    return {"info": info, "metrics": result.metrics, "paths": {k: str(v) for k, v in paths.items()}}
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
+def main(cfg: DictConfig) -> None:
+    hc = HydraConfig.get()
+    evaluate(cfg, hc.runtime.output_dir, list(hc.overrides.task))
+
+
+__all__ = ["evaluate", "data_config", "data_overridden", "main"]
+
+if __name__ == "__main__":
+    main()
