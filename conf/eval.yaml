@@ -34,6 +34,10 @@ eval:
   seed: 0
 
 # The scorer's metric collection: PDMS and sub-scores, Best-of-N, ADE/FDE, per scenario family.
+# The scorer is the training default (no LQR tracker; see docs/metrics.md).
 metrics:
   _target_: lady.metrics.DrivingMetrics
   _partial_: true
+  scorer:
+    _target_: lady.metrics.PDMScorer
+    tracker: none

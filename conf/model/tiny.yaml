@@ -26,9 +26,14 @@ scheduler_interval: step
 # image encoder is the camera branch.
 image_encoder_lr_mult: 0.5
 image_encoder_key: encoder.camera_branch
+# The rule-based PDM scorer: teacher of the score head in training.
 scorer:
-  _target_: lady.metrics.pdm.PDMScorer
+  _target_: lady.metrics.PDMScorer
+  tracker: none
+# Validation / test metrics (PDMS and sub-scores, Best-of-N, ADE/FDE, per scenario), one instance
+# per loop; scored by the same scorer.
 metrics:
   _target_: lady.metrics.DrivingMetrics
   _partial_: true
+  scorer: ${model.scorer}
 compile: false

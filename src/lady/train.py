@@ -141,13 +141,13 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     if cfg.get("test"):
         ckpt = _test_checkpoint(cfg, trainer)
         log.info(f"testing {ckpt or 'the current weights'}")
-        trainer.test(model=model, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
+        trainer.test(model=model, datamodule=datamodule, ckpt_path=ckpt, weights_only=True, verbose=False)
         metrics.update({k: v for k, v in _floats(trainer.callback_metrics).items() if k.startswith("test/")})
 
     baseline: dict[str, float] = {}
     if cfg.get("baseline") and trainer.is_global_zero and model.val_metrics is not None:
         for split in ("val", "test"):
-            baseline.update(score_baseline(datamodule, split, hydra.utils.instantiate(cfg.model.metrics)))
+            baseline.update(score_baseline(datamodule, split, hydra.utils.instantiate(cfg.model.metrics)()))
     metrics.update({f"baseline/{k}": v for k, v in baseline.items()})
     metrics["time/total_s"] = time.monotonic() - start
 

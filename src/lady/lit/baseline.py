@@ -23,6 +23,7 @@ def score_baseline(datamodule: L.LightningDataModule, split: str, metrics: Any) 
     planner = ConstantVelocityPlanner()
     loader = datamodule.val_dataloader() if split == "val" else datamodule.test_dataloader()
     for batch in tqdm(loader, desc=f"constant velocity ({split})", unit="batch", leave=False):
-        update_metrics(metrics, planner.outputs(batch), batch)
+        plan = planner(batch["status"][:, -1])  # (B, 8, 3) from the current frame's ego status
+        update_metrics(metrics, {"trajectory": plan}, batch)
     values = flatten_metrics(metrics.compute())
     return {f"{split}/{k}": float(v) for k, v in values.items()}

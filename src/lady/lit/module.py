@@ -75,7 +75,8 @@ class LadyModule(L.LightningModule):
             raise ValueError(f"scheduler_interval must be 'step' or 'epoch', got {scheduler_interval!r}")
         if image_encoder_lr_mult < 0:
             raise ValueError(f"image_encoder_lr_mult must be >= 0, got {image_encoder_lr_mult}")
-        self.save_hyperparameters(logger=False, ignore=["net", "scorer", "metrics"])
+        # Only plain values: checkpoints must load with weights_only=True (no pickled callables).
+        self.save_hyperparameters(logger=False, ignore=["net", "scorer", "metrics", "optimizer", "scheduler"])
         self.net = net
         self.scorer = scorer
         self.optimizer_factory = optimizer
@@ -106,31 +107,39 @@ class LadyModule(L.LightningModule):
             return fresh
         return reset_rows(detach_state(carried), fresh, first)
 
-    def _run(self, batch: Mapping[str, Any], loop: str) -> dict:
+    def _run(self, batch: Mapping[str, Any], loop: str) -> tuple[dict, Mapping[str, Any]]:
+        """Forward one batch; returns the outputs and the batch their rows correspond to.
+
+        Route chunks are run with ``all_frames=True`` and flattened to B*L rows; padding frames
+        (``valid`` False, after a route's end) are dropped from both, so losses and metrics see
+        real frames only.
+        """
+        if _ROUTE_FLAG not in batch:
+            outputs, _ = self.net(batch)
+            return outputs, batch
         state = self._state_for(batch, loop)
-        outputs, new_state = self.net(batch, state=state)
-        if _ROUTE_FLAG in batch:
-            # Truncated BPTT: the next chunk sees the values of this chunk's state, not its graph.
-            self._states[loop] = detach_state(new_state)
-        return outputs
+        outputs, new_state = self.net(batch, state=state, all_frames=True)
+        # Truncated BPTT: the next chunk sees the values of this chunk's state, not its graph.
+        self._states[loop] = detach_state(new_state)
+        return flatten_route_rows(outputs, batch)
 
     # ------------------------------------------------------------------ steps
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor:
-        outputs = self._run(batch, "train")
-        terms = self.net.loss(outputs, batch, scorer=self.scorer)
+        outputs, targets = self._run(batch, "train")
+        terms = self.net.loss(outputs, targets, scorer=self.scorer)
         if "loss" not in terms:
             raise KeyError(f"net.loss must return a dict with a 'loss' entry, got keys {sorted(terms)}")
-        b = batch_size_of(batch)
+        b = batch_size_of(targets)
         self.log("train/loss", terms["loss"], on_step=True, on_epoch=True, prog_bar=True, batch_size=b)
         others = {f"train/{k}": v.detach() for k, v in terms.items() if k != "loss"}
         self.log_dict(others, on_step=True, on_epoch=True, batch_size=b)
         return terms["loss"]
 
     def _eval_step(self, batch: Mapping[str, Any], loop: str, metrics: Any) -> dict:
-        outputs = self._run(batch, loop)
+        outputs, targets = self._run(batch, loop)
         if metrics is not None:
-            update_metrics(metrics, outputs, batch)
+            update_metrics(metrics, outputs, targets)
         return outputs
 
     def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
@@ -145,10 +154,11 @@ class LadyModule(L.LightningModule):
         values = metrics.compute()
         metrics.reset()
         flat = {f"{prefix}/{k}": v for k, v in flatten_metrics(values).items()}
+        main = f"{prefix}/pdms"
         # sync_dist=False: torchmetrics already reduced across processes in compute().
-        self.log_dict(flat, prog_bar=False, sync_dist=False)
-        if f"{prefix}/pdms" in flat:
-            self.log(f"{prefix}/pdms", flat[f"{prefix}/pdms"], prog_bar=True, sync_dist=False)
+        self.log_dict({k: v for k, v in flat.items() if k != main}, sync_dist=False)
+        if main in flat:
+            self.log(main, flat[main], prog_bar=True, sync_dist=False)
         return {k: float(v) for k, v in flat.items()}
 
     def on_train_epoch_start(self) -> None:
@@ -218,9 +228,68 @@ def _to_device(state: Any, device: torch.device) -> Any:
     return map_state(state, lambda t: t.to(device))
 
 
+# Per-frame batch entries of a route chunk, (B, L, ...) -> (B*L, ...) rows.
+_ROUTE_TARGETS = ("trajectory", "agent_states", "agent_labels", "bev_semantic_map", "status")
+
+
+def _select_rows(tree: Any, idx: torch.Tensor, n: int) -> Any:
+    """Index every tensor with ``n`` leading rows in a nested outputs dict/list by ``idx``."""
+    if isinstance(tree, torch.Tensor):
+        return tree[idx] if tree.dim() > 0 and tree.shape[0] == n else tree
+    if isinstance(tree, Mapping):
+        return {k: _select_rows(v, idx, n) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(_select_rows(v, idx, n) for v in tree)
+    return tree
+
+
+def flatten_route_rows(outputs: dict, batch: Mapping[str, Any]) -> tuple[dict, dict]:
+    """Route-chunk outputs (B*L rows) and targets (B, L, ...) as window-shaped rows of real frames.
+
+    Returns (outputs, targets) with N' = number of valid frames rows each; the targets carry the
+    per-frame keys flattened (``trajectory`` (N', 8, 3), ``metric[k]`` (N', ...), ``token``, ``log``).
+    """
+    b, l = batch["trajectory"].shape[:2]
+    n = b * l
+    valid = batch["valid"].reshape(n).bool() if "valid" in batch else torch.ones(n, dtype=torch.bool)
+    idx = torch.nonzero(valid.to(batch["trajectory"].device)).flatten()  # (N',)
+    targets: dict[str, Any] = {}
+    for key in _ROUTE_TARGETS:
+        if key in batch:
+            targets[key] = batch[key].flatten(0, 1)[idx]
+    if batch.get("metric") is not None:
+        targets["metric"] = {
+            k: v.flatten(0, 1)[idx] if torch.is_tensor(v) else v for k, v in batch["metric"].items()
+        }
+    keep = valid.tolist()
+    for key in ("token", "scenario"):
+        if key in batch:
+            flat = [x for row in batch[key] for x in (row if isinstance(row, list | tuple) else [row] * l)]
+            targets[key] = [x for x, k in zip(flat, keep, strict=True) if k]
+    if "log" in batch:
+        targets["log"] = [lg for lg in batch["log"] for _ in range(l)]
+        targets["log"] = [x for x, k in zip(targets["log"], keep, strict=True) if k]
+    return _select_rows(outputs, idx, n), targets
+
+
 def update_metrics(metrics: Any, outputs: Mapping[str, Any], batch: Mapping[str, Any]) -> None:
-    """Feed one batch of planner outputs to a driving-metric collection."""
-    metrics.update(outputs, batch)
+    """Feed one batch of planner outputs to a ``lady.metrics.DrivingMetrics``.
+
+    outputs: trajectory (B, 8, 3) and optionally candidates (B, M, 8, 3); batch: trajectory (B, 8, 3),
+    metric (the scorer's record) and optionally scenario tags.
+    """
+    if batch.get("metric") is None:
+        raise KeyError(
+            "validation and test score plans with the PDM scorer, which needs the metric record "
+            "(lady_metric.gz per token); use a cache that has it, or set data.load_metric=true"
+        )
+    metrics.update(
+        outputs["trajectory"],
+        outputs.get("candidates"),
+        batch["trajectory"],
+        batch["metric"],
+        batch.get("scenario"),
+    )
 
 
 def flatten_metrics(values: Any, prefix: str = "") -> dict[str, torch.Tensor]:
