@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from lady.eval.engine import HistoryEvaluator
 from lady.eval.history import parse_history_lengths
-from lady.eval.planners import OutputsPlanner, checkpoint_run_config, load_lady
+from lady.eval.planners import OutputsPlanner, checkpoint_run_config, fit_ego_mlp, load_lady
 from lady.eval.report import write_results
 from lady.eval.sequences import contiguous_pieces, iter_sequences
 from lady.utils.config import register_resolvers
@@ -58,7 +58,9 @@ def data_config(cfg: DictConfig, overrides: list[str]) -> tuple[dict[str, Any], 
     return OmegaConf.to_container(cfg.data, resolve=True), "eval config"
 
 
-def build_planner(cfg: DictConfig, device: torch.device) -> tuple[torch.nn.Module, dict[str, Any]]:
+def build_planner(
+    cfg: DictConfig, device: torch.device, datamodule: Any
+) -> tuple[torch.nn.Module, dict[str, Any]]:
     name = str(cfg.planner.name)
     if name == "lady":
         if not cfg.get("ckpt_path"):
@@ -72,9 +74,11 @@ def build_planner(cfg: DictConfig, device: torch.device) -> tuple[torch.nn.Modul
     if cfg.planner.get("baseline") is None:
         raise ValueError(f"planner={name} has no 'baseline' to instantiate; see conf/planner/")
     baseline = hydra.utils.instantiate(cfg.planner.baseline)
-    if isinstance(baseline, torch.nn.Module):
-        baseline = baseline.to(device).eval()
-    return OutputsPlanner(baseline), {}
+    info: dict[str, Any] = {}
+    if cfg.planner.get("fit") is not None:
+        losses = fit_ego_mlp(baseline, datamodule, **OmegaConf.to_container(cfg.planner.fit, resolve=True))
+        info["fit_final_l1"] = round(float(losses[-1]), 5)
+    return OutputsPlanner(baseline.to(device).eval()), info
 
 
 def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None = None) -> dict[str, Any]:
@@ -82,12 +86,11 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
     start = time.monotonic()
     device = torch.device(cfg.device)
     lengths = parse_history_lengths(OmegaConf.to_container(cfg.eval.frames, resolve=True))
-    planner, planner_info = build_planner(cfg, device)
-
     data_cfg, data_source = data_config(cfg, overrides or [])
     datamodule = hydra.utils.instantiate(data_cfg)
     datamodule.prepare_data()
     datamodule.setup("test")
+    planner, planner_info = build_planner(cfg, device, datamodule)
     split = str(cfg.eval.split)
     if split not in datamodule.split_logs:
         raise ValueError(
@@ -102,6 +105,8 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         )
     n_pieces = sum(len(contiguous_pieces(datamodule.index, lg)) for lg in logs)
 
+    from lady.lit.module import update_metrics
+
     metric_factory = hydra.utils.instantiate(cfg.metrics)
     evaluator = HistoryEvaluator(
         planner,
@@ -111,6 +116,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         batch_size=int(cfg.eval.batch_size),
         stream_chunk=int(cfg.eval.stream_chunk),
         seed=int(cfg.eval.seed),
+        update_fn=update_metrics,
     )
     log.info(
         f"evaluating {cfg.planner.name} (trained on {evaluator.train_frames} frames) on {len(logs)} "

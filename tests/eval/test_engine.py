@@ -117,11 +117,11 @@ class _CV:
     def __init__(self):
         self.calls = 0
 
-    def outputs(self, batch):
+    def __call__(self, status):
         self.calls += 1
-        n = batch["status"].shape[0]
+        n = status.shape[0]
         x = torch.arange(1, 9, dtype=torch.float32)
-        return {"trajectory": torch.stack([x, torch.zeros(8), torch.zeros(8)], -1).expand(n, 8, 3).clone()}
+        return torch.stack([x, torch.zeros(8), torch.zeros(8)], -1).expand(n, 8, 3).clone()
 
 
 def test_history_free_baseline_gives_identical_rows(eval_reader):

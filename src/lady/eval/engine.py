@@ -80,7 +80,8 @@ def _generator(device: torch.device, seed: int) -> torch.Generator:
 class HistoryEvaluator:
     """Scores ``planner`` at ``lengths`` on frame sequences with one metric object per length.
 
-    metric_factory: returns a fresh metric with ``update(outputs, batch)`` and ``compute() -> dict``.
+    metric_factory: returns a fresh metric with ``compute() -> dict``; ``update_fn(metric, outputs,
+    batch)`` feeds it (default: ``metric.update(outputs, batch)``).
     batch_size: windows per parallel call. stream_chunk: frames per streaming call.
     """
 
@@ -95,6 +96,7 @@ class HistoryEvaluator:
         stream_chunk: int = 16,
         seed: int = 0,
         keep_trajectories: bool = False,
+        update_fn: Callable[[Any, dict[str, torch.Tensor], dict[str, Any]], None] | None = None,
     ):
         if batch_size < 1 or stream_chunk < 1:
             raise ValueError(f"batch_size ({batch_size}) and stream_chunk ({stream_chunk}) must be >= 1")
@@ -106,6 +108,7 @@ class HistoryEvaluator:
         self.stream_chunk = stream_chunk
         self.seed = seed
         self.keep_trajectories = keep_trajectories
+        self.update_fn = update_fn or (lambda metric, outputs, batch: metric.update(outputs, batch))
         self.metrics = {h.label: metric_factory() for h in self.lengths}
         for m in self.metrics.values():
             if hasattr(m, "to"):
@@ -201,7 +204,7 @@ class HistoryEvaluator:
             for s in range(0, len(seq), self.batch_size):
                 rows = list(range(s, min(len(seq), s + self.batch_size)))
                 target = _to_device(seq.target_batch(rows), self.device)
-                self.metrics[label].update(_rows(outputs, slice(rows[0], rows[-1] + 1)), target)
+                self.update_fn(self.metrics[label], _rows(outputs, slice(rows[0], rows[-1] + 1)), target)
             if self.keep_trajectories:
                 self.trajectories[label].append(outputs["trajectory"].cpu())
 

@@ -47,11 +47,12 @@ def load_lady(ckpt_path: str | os.PathLike, device: torch.device | str = "cpu") 
             "written by lady.train / LadyModule. Re-train, or build the net yourself and load its state dict"
         )
     config = dict(config)
-    # The decoder's anchors are a buffer of the state dict: the anchor file is not needed to rebuild.
-    if "anchors" in config and isinstance(config["anchors"], str) and not Path(config["anchors"]).is_file():
-        config["anchors"] = None
-    net = instantiate(config)
     state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+    # The decoder's anchors are a buffer of the state dict, so the anchor file need not exist here:
+    # build with placeholder anchors of the stored count and let load_state_dict fill them in.
+    if "decoder.anchors" in state and isinstance(config.get("anchors"), str):
+        config["anchors"] = int(state["decoder.anchors"].shape[0])
+    net = instantiate(config)
     missing, unexpected = net.load_state_dict(state, strict=False)
     if missing or unexpected:
         raise RuntimeError(
@@ -68,7 +69,8 @@ def checkpoint_run_config(ckpt_path: str | os.PathLike) -> Path | None:
 
 
 class OutputsPlanner(nn.Module):
-    """A history-free baseline (``outputs(batch) -> dict``, reading the last frame) behind the planner call.
+    """A history-free baseline behind the planner call: ``baseline(status (B, 8)) -> (B, 8, 3)``, fed the
+    current frame's ego status (``lady.metrics.ConstantVelocityPlanner`` / ``EgoStatusMLP``).
 
     ``uses_history`` is False, so the evaluator scores it once per frame for all history lengths.
     """
@@ -96,7 +98,28 @@ class OutputsPlanner(nn.Module):
         if all_frames:
             # Every frame becomes its own one-frame row: (B, T, ...) -> (B*T, 1, ...).
             batch = {k: v.flatten(0, 1)[:, None] for k, v in batch.items()}
-        outputs = dict(self.baseline.outputs(batch))
-        if "candidates" not in outputs:
-            outputs["candidates"] = outputs["trajectory"][:, None]  # (N, 1, 8, 3): Best-of-1
-        return outputs, None
+        trajectory = self.baseline(batch["status"][:, -1])  # (N, 8, 3)
+        # One candidate: its Best-of-N is Best-of-1, the plan itself.
+        return {"trajectory": trajectory, "candidates": trajectory[:, None]}, None
+
+
+def train_split_status(datamodule: Any, split: str = "train") -> tuple[torch.Tensor, torch.Tensor]:
+    """Current ego status (N, 8) and logged trajectory (N, 8, 3) of every token of ``split``."""
+    from tqdm import tqdm
+
+    reader, index = datamodule.reader, datamodule.index
+    pairs = [(lg, tok) for lg in datamodule.split_logs[split] for tok in index.logs[lg].tokens]
+    if not pairs:
+        raise ValueError(f"the {split} split is empty; the ego-status MLP has nothing to fit")
+    status, trajectory = [], []
+    for lg, tok in tqdm(pairs, desc=f"ego status ({split})", unit="token", leave=False):
+        status.append(reader.features(lg, tok)["status"])
+        trajectory.append(reader.targets(lg, tok)["trajectory"])
+    return torch.stack(status), torch.stack(trajectory)
+
+
+def fit_ego_mlp(mlp: nn.Module, datamodule: Any, **fit_kwargs: Any) -> list[float]:
+    """Fit NAVSIM's ego-status MLP on the train split (it has no checkpoint of its own)."""
+    status, trajectory = train_split_status(datamodule, "train")
+    log.info(f"fitting the ego-status MLP on {len(status)} train tokens")
+    return mlp.fit(status, trajectory, **fit_kwargs)

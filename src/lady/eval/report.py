@@ -2,7 +2,7 @@
 
 ``metrics.csv`` has one row per history length (``frames`` = ``1 ... inf``, ``mode`` = padded /
 sliding / log) and one column per metric name of the metric's ``compute()`` (nested names joined by
-``/``, e.g. ``scenario/merging/pdms``).
+``/``: ``pdms/merging`` is the PDMS of the merging family).
 """
 
 from __future__ import annotations
@@ -16,15 +16,12 @@ from lady.eval.history import HistoryLength
 from lady.eval.writers import atomic_write_text, markdown_table, save_figure, write_csv, write_json
 
 # Columns of the main markdown table, in this order, where the metric provides them.
-HEADLINE = (
-    "pdms", "nc", "dac", "ttc", "ep", "c", "best_of_n/pdms", "best_of_n_pdms", "pdms_best_of_n",
-    "ade", "fde", "l2",
-)  # fmt: skip
+HEADLINE = ("pdms", "nc", "dac", "ttc", "ep", "c", "bon_pdms", "collision", "ade", "fde", "l2_2s")
 PDMS_KEY = "pdms"
 
 
 def _best_of_n_key(names: Sequence[str]) -> str | None:
-    for key in ("best_of_n/pdms", "best_of_n_pdms", "pdms_best_of_n", "bon_pdms", "oracle_pdms"):
+    for key in ("bon_pdms", "best_of_n/pdms"):
         if key in names:
             return key
     return None
@@ -84,7 +81,8 @@ def write_results(
     out = Path(out_dir)
     rows, columns = result_rows(metrics, lengths, train_frames)
     head = [c for c in columns if c in ("frames", "mode") or c in HEADLINE]
-    scen = [c for c in columns if c.startswith(("scenario/", "per_scenario/")) and c.endswith("pdms")]
+    # DrivingMetrics names per-family means "<key>/<family>".
+    scen = [c for c in columns if c.startswith("pdms/")]
     md = [f"# Open-loop evaluation: {info.get('planner', 'planner')}", ""]
     md += [f"- {k}: {v}" for k, v in info.items() if not isinstance(v, (dict, list))]
     md += ["", markdown_table(rows, head)]
