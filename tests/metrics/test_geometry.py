@@ -15,7 +15,7 @@ from lady.metrics.geometry import (
 
 
 def _convex_intersect(a: np.ndarray, b: np.ndarray) -> bool:
-    """Reference: two convex polygons (4, 2) intersect iff an edge pair crosses or one holds a vertex of the other."""
+    """Reference: convex polygons (4, 2) meet iff two edges cross or one holds a vertex of the other."""
 
     def inside(p, poly):
         signs = [np.cross(poly[(i + 1) % 4] - poly[i], p - poly[i]) for i in range(4)]

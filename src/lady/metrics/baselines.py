@@ -95,7 +95,7 @@ class EgoStatusMLP(nn.Module):
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
-                total += float(loss) * len(idx)
+                total += loss.item() * len(idx)
             history.append(total / len(order))
         self.eval()
         return history

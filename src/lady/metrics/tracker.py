@@ -155,8 +155,6 @@ def bicycle_rollout(
     ref_xy = ref[..., :2]
     seg = torch.linalg.vector_norm(torch.diff(ref_xy, dim=1), dim=-1)  # (N, T-1)
     arc = torch.cat([ref.new_zeros(n, 1), torch.cumsum(seg, dim=1)], dim=1)  # (N, T)
-    # Make the arc strictly increasing so searchsorted is well defined on stationary stretches.
-    arc = arc + torch.arange(t, device=ref.device, dtype=ref.dtype) * 1e-6
     ref_speed = torch.cat([seg, seg[:, -1:]], dim=1) / STATE_DT  # (N, T): speed over (k, k+1)
     dyn = ego_dynamics.repeat_interleave(m, dim=0)  # (N, 4)
 
