@@ -15,9 +15,9 @@ def _dense_contacts(center, heading, speed, objects, valid):
     for k, off in enumerate(OFFSETS):
         ego = (center + direction * (speed * off * 0.1).unsqueeze(-1))[:, :, : t - off]  # (B, M, T', 2)
         obj = objects[:, :, off:]  # (B, N, T', 5)
+        ego_heading = heading[:, :, None, : t - off]
         hit = oriented_boxes_intersect(
-            ego[:, :, None], heading[:, :, None, : t - off], half, obj[:, None, ..., :2], obj[:, None, ..., 2],
-            obj[:, None, ..., 3:5] / 2,
+            ego[:, :, None], ego_heading, half, obj[:, None, ..., :2], obj[:, None, ..., 2], obj[:, None, ..., 3:5] / 2
         ) & valid[:, None, :, off:]  # fmt: skip
         found |= {(*idx, k) for idx in hit.nonzero().tolist()}
     return found
