@@ -115,18 +115,26 @@ class _StablePickler(pickle.Pickler):
     """Pickles tensors as ``pickle.dumps`` does, with one change: torch's legacy storage format keys each
     storage by its memory address; the key is replaced by ``"0"`` so equal tensors give equal bytes."""
 
+    _prefix: dict[tuple, bytes] = {}  # (dtype, numel) -> the storage file up to its raw data
+
     def reducer_override(self, obj):
         if isinstance(obj, torch.storage.TypedStorage):
-            buf = io.BytesIO()
-            torch.save(obj, buf, _use_new_zipfile_serialization=False)
-            key = str(obj._cdata).encode()
-            old = b"X" + len(key).to_bytes(4, "little") + key  # BINUNICODE, protocol 2
-            raw = buf.getvalue()
-            if raw.count(old) != 2:  # the persistent id and the key list
-                raise RuntimeError("unexpected torch storage layout; cannot write deterministic bytes")
-            return torch.storage._load_from_bytes, (
-                raw.replace(old, b"X" + (1).to_bytes(4, "little") + b"0"),
-            )
+            raw_storage = obj._untyped_storage
+            nbytes = raw_storage.nbytes()
+            data = torch.empty(0, dtype=torch.uint8).set_(raw_storage).numpy().tobytes() if nbytes else b""
+            key = (obj.dtype, nbytes)
+            prefix = self._prefix.get(key)
+            if prefix is None:
+                buf = io.BytesIO()
+                torch.save(obj, buf, _use_new_zipfile_serialization=False)
+                cdata = str(obj._cdata).encode()
+                old = b"X" + len(cdata).to_bytes(4, "little") + cdata  # BINUNICODE, protocol 2
+                raw = buf.getvalue()
+                if raw.count(old) != 2 or not raw.endswith(data):  # the persistent id and the key list
+                    raise RuntimeError("unexpected torch storage layout; cannot write deterministic bytes")
+                raw = raw.replace(old, b"X" + (1).to_bytes(4, "little") + b"0")
+                prefix = self._prefix[key] = raw[: len(raw) - nbytes]
+            return torch.storage._load_from_bytes, (prefix + data,)
         return NotImplemented
 
 
