@@ -16,9 +16,11 @@ def _dense_contacts(center, heading, speed, objects, valid):
         ego = (center + direction * (speed * off * 0.1).unsqueeze(-1))[:, :, : t - off]  # (B, M, T', 2)
         obj = objects[:, :, off:]  # (B, N, T', 5)
         ego_heading = heading[:, :, None, : t - off]
+        obj = obj[:, None]  # (B, 1, N, T', 5)
         hit = oriented_boxes_intersect(
-            ego[:, :, None], ego_heading, half, obj[:, None, ..., :2], obj[:, None, ..., 2], obj[:, None, ..., 3:5] / 2
-        ) & valid[:, None, :, off:]  # fmt: skip
+            ego[:, :, None], ego_heading, half, obj[..., :2], obj[..., 2], obj[..., 3:5] / 2
+        )
+        hit = hit & valid[:, None, :, off:]
         found |= {(*idx, k) for idx in hit.nonzero().tolist()}
     return found
 
