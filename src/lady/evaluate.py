@@ -122,6 +122,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         f"evaluating {cfg.planner.name} (trained on {evaluator.train_frames} frames) on {len(logs)} "
         f"{split} logs of {datamodule.cache_dir} at N = {[h.label for h in lengths]}"
     )
+    uses_history = bool(getattr(planner, "uses_history", True))
     result = evaluator.run(iter_sequences(datamodule.reader, datamodule.index, logs), total=n_pieces)
     info = {
         "planner": str(cfg.planner.name),
@@ -132,10 +133,10 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         "logs": len(logs),
         "sequences": n_pieces,
         "frames_scored": sum(len(datamodule.index.logs[lg]) for lg in logs),
-        "modes": {h.label: h.mode(evaluator.train_frames) for h in lengths},
+        "modes": {h.label: h.mode(evaluator.train_frames) if uses_history else "none" for h in lengths},
         "time_s": round(time.monotonic() - start, 2),
     }
-    paths = write_results(out_dir, result.metrics, lengths, evaluator.train_frames, info)
+    paths = write_results(out_dir, result.metrics, lengths, evaluator.train_frames, info, uses_history)
     log.info("\n" + Path(paths["md"]).read_text())
     return {"info": info, "metrics": result.metrics, "paths": {k: str(v) for k, v in paths.items()}}
 

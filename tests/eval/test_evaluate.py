@@ -109,6 +109,7 @@ def test_baselines_use_the_same_command(planner, eval_cache, tmp_path):
     rows = _read_csv(tmp_path / "metrics.csv")
     assert [r["frames"] for r in rows] == LABELS
     assert len({r["pdms"] for r in rows}) == 1  # no history: the same plan at every length
+    assert {r["mode"] for r in rows} == {"none"}
     assert result["info"]["planner"] == planner
 
 

@@ -154,11 +154,26 @@ def write_benchmark(
 
 
 def run_benchmark(cfg: DictConfig, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
-    """Build every variant, time every case at every N, write the files; returns the CSV rows."""
-    if cfg.get("kernels"):
-        os.environ["LADY_KERNELS"] = str(cfg.kernels)
-    if cfg.get("threads"):
-        torch.set_num_threads(int(cfg.threads))
+    """Build every variant, time every case at every N, write the files; returns the CSV rows.
+
+    ``threads`` and ``kernels`` apply for the duration of the run and are restored afterwards.
+    """
+    threads_before, kernels_before = torch.get_num_threads(), os.environ.get("LADY_KERNELS")
+    try:
+        if cfg.get("kernels"):
+            os.environ["LADY_KERNELS"] = str(cfg.kernels)
+        if cfg.get("threads"):
+            torch.set_num_threads(int(cfg.threads))
+        return _run(cfg, out_dir)
+    finally:
+        torch.set_num_threads(threads_before)
+        if kernels_before is None:
+            os.environ.pop("LADY_KERNELS", None)
+        else:
+            os.environ["LADY_KERNELS"] = kernels_before
+
+
+def _run(cfg: DictConfig, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     if cfg.dtype not in DTYPES:
         raise ValueError(f"benchmark dtype {cfg.dtype!r} is unknown; expected one of {sorted(DTYPES)}")
     device = torch.device(cfg.device)

@@ -28,14 +28,20 @@ def _best_of_n_key(names: Sequence[str]) -> str | None:
 
 
 def result_rows(
-    metrics: Mapping[str, Mapping[str, float]], lengths: Sequence[HistoryLength], train_frames: int
+    metrics: Mapping[str, Mapping[str, float]],
+    lengths: Sequence[HistoryLength],
+    train_frames: int,
+    uses_history: bool = True,
 ) -> tuple[list[dict[str, Any]], list[str]]:
-    """CSV rows (one per history length, in ``lengths`` order) and their columns."""
+    """CSV rows (one per history length, in ``lengths`` order) and their columns.
+
+    ``mode`` is the history rule applied (padded / sliding / log), ``none`` for a history-free planner.
+    """
     names = sorted({k for m in metrics.values() for k in m})
     head = [k for k in HEADLINE if k in names]
     columns = ["frames", "mode", *head, *[k for k in names if k not in head]]
     rows = [
-        {"frames": h.label, "mode": h.mode(train_frames), **metrics[h.label]}
+        {"frames": h.label, "mode": h.mode(train_frames) if uses_history else "none", **metrics[h.label]}
         for h in lengths
     ]  # fmt: skip
     return rows, columns
@@ -74,12 +80,13 @@ def write_results(
     lengths: Sequence[HistoryLength],
     train_frames: int,
     info: Mapping[str, Any],
+    uses_history: bool = True,
 ) -> dict[str, Path]:
     """Write the four result files atomically into ``out_dir``; returns their paths."""
     import matplotlib.pyplot as plt
 
     out = Path(out_dir)
-    rows, columns = result_rows(metrics, lengths, train_frames)
+    rows, columns = result_rows(metrics, lengths, train_frames, uses_history)
     head = [c for c in columns if c in ("frames", "mode") or c in HEADLINE]
     # DrivingMetrics names per-family means "<key>/<family>".
     scen = [c for c in columns if c.startswith("pdms/")]
