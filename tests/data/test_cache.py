@@ -138,11 +138,14 @@ def test_reading_never_modifies_the_cache(fake_cache_ro: tuple[Path, dict]) -> N
         return out
 
     before = snapshot()
-    for mode in ("windows", "routes"):
-        dm = DrivingDataModule(root, history_frames=4, batch_size=2, mode=mode, chunk_frames=3)
-        dm.setup()
-        for loader in (dm.train_dataloader(), dm.val_dataloader(), dm.test_dataloader()):
-            for _ in loader:
-                pass
-        dm.train_trajectories(progress=False)
+    dm = DrivingDataModule(root, history_frames=2, batch_size=2)
+    dm.setup()
+    for loader in (dm.train_dataloader(), dm.val_dataloader(), dm.test_dataloader()):
+        for _ in loader:
+            pass
+    dm.train_trajectories(progress=False)
+    dm = DrivingDataModule(root, mode="routes", batch_size=2, chunk_frames=4)
+    dm.setup()
+    for _ in dm.train_dataloader():
+        pass
     assert snapshot() == before

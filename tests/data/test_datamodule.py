@@ -117,3 +117,34 @@ def test_explicit_logs_and_train_trajectories(fake_cache_ro) -> None:
         DrivingDataModule(cache, train_logs=["log_001"], val_logs=["log_001"]).setup()
     with pytest.raises(ValueError, match="log_999"):
         DrivingDataModule(cache, train_logs=["log_999"]).setup()
+
+
+@pytest.mark.parametrize("mode", ["windows", "routes"])
+def test_feeds_a_lightning_trainer(fake_cache_ro, mode: str) -> None:
+    import lightning as L
+
+    cache, _ = fake_cache_ro
+
+    class Probe(L.LightningModule):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.zeros(1))
+            self.seen: list[tuple[int, ...]] = []
+
+        def training_step(self, batch, _):
+            self.seen.append(tuple(batch["camera"].shape))
+            valid = batch["valid"].float()  # (B, T) or (B, L)
+            return (self.w * valid.mean()).sum()
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+    dm = DrivingDataModule(
+        cache, mode=mode, history_frames=3, chunk_frames=3, batch_size=2, load_metric=False
+    )
+    probe = Probe()
+    trainer = L.Trainer(
+        fast_dev_run=2, accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False
+    )
+    trainer.fit(probe, datamodule=dm)
+    assert probe.seen == [(2, 3, 3, 64, 256)] * 2

@@ -82,3 +82,20 @@ def test_ranks_get_disjoint_routes_and_equal_lengths(fake_cache_ro) -> None:
     routes = [{(c[0].log, c[0].start) for batch in p for c in batch if c is not None} for p in plans]
     assert routes[0].isdisjoint(routes[1])
     assert len(routes[0] | routes[1]) == len(per_rank[0].routes) == 6
+
+
+def test_datamodule_route_loader_reshuffles_each_pass(fake_cache_ro) -> None:
+    from lady.data.datamodule import DrivingDataModule
+
+    cache, _ = fake_cache_ro
+    dm = DrivingDataModule(
+        cache, mode="routes", batch_size=1, chunk_frames=12, split=(1, 0, 0), load_metric=False
+    )
+    dm.setup()
+    loader = dm.train_dataloader()
+    ds = dm.datasets["train"]
+    expected = [cell[0].log for (cell,) in ds.plan()]  # epoch 0; every route fits one chunk
+    first = [b["log"][0] for b in loader]
+    assert ds.epoch == 0 and first == expected
+    second = [b["log"][0] for b in loader]
+    assert ds.epoch == 1 and sorted(first) == sorted(second) and first != second

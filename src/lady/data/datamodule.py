@@ -64,6 +64,26 @@ def split_logs(logs: Sequence[str], fractions: Sequence[float], seed: int) -> di
     return {"train": train, "val": val, "test": test}
 
 
+class _EpochDataLoader(DataLoader):
+    """A DataLoader that tells its route dataset the epoch before each pass.
+
+    Lightning sets the epoch only on samplers, which an IterableDataset has none of; the epoch is
+    taken from ``epoch_fn`` (the trainer's epoch) or else counted, and reaches worker processes
+    because they copy the dataset at the start of each pass.
+    """
+
+    def __init__(self, *args: Any, epoch_fn: Callable[[], int | None], **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self._epoch_fn = epoch_fn
+        self._passes = 0
+
+    def __iter__(self):
+        epoch = self._epoch_fn()
+        self.dataset.set_epoch(self._passes if epoch is None else epoch)
+        self._passes += 1
+        return super().__iter__()
+
+
 class DrivingDataModule(L.LightningDataModule):
     """History windows (``mode="windows"``) or route chunks (``mode="routes"``) from ``cache_dir``.
 
@@ -194,7 +214,9 @@ class DrivingDataModule(L.LightningDataModule):
         if self.num_workers > 0:
             common["persistent_workers"] = False
         if self.mode == "routes":
-            return DataLoader(ds, batch_size=None, **common)
+            if split != "train":
+                return DataLoader(ds, batch_size=None, **common)
+            return _EpochDataLoader(ds, batch_size=None, epoch_fn=self._trainer_epoch, **common)
         train = split == "train"
         return DataLoader(
             ds,
@@ -205,6 +227,10 @@ class DrivingDataModule(L.LightningDataModule):
             generator=torch.Generator().manual_seed(self.seed) if train else None,
             **common,
         )
+
+    def _trainer_epoch(self) -> int | None:
+        trainer = getattr(self, "trainer", None)
+        return None if trainer is None else int(trainer.current_epoch)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train")
@@ -254,8 +280,12 @@ def measure_read_throughput(
     *,
     batch_size: int = 4,
     max_batches: int = 20,
-) -> float:
-    """Samples/s of the train window loader of ``cache_dir`` (first batch excluded: worker start-up)."""
+) -> dict[str, float]:
+    """Read speed of the train window loader of ``cache_dir``, first batch excluded (worker start-up).
+
+    Returns ``samples_per_s`` (wall clock) and ``cpu_ms_per_sample`` (this process's CPU time per
+    sample: the decoding cost itself with 0 workers, the collation overhead with workers).
+    """
     dm = DrivingDataModule(
         cache_dir,
         history_frames=history_frames,
@@ -264,17 +294,20 @@ def measure_read_throughput(
         split=(1, 0, 0),
     )
     dm.setup()
-    n, t0 = 0, None
+    n, t0, c0 = 0, None, 0.0
     for i, batch in enumerate(dm.train_dataloader()):
         if i == 0:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             continue
         n += len(batch["token"])
         if i >= max_batches:
             break
     if t0 is None or n == 0:
         raise ValueError(f"{cache_dir} has too few samples to measure; write more tokens")
-    return n / (time.perf_counter() - t0)
+    return {
+        "samples_per_s": n / (time.perf_counter() - t0),
+        "cpu_ms_per_sample": 1e3 * (time.process_time() - c0) / n,
+    }
 
 
 def _main(argv: Sequence[str] | None = None) -> None:
@@ -298,10 +331,13 @@ def _main(argv: Sequence[str] | None = None) -> None:
             cache = Path(tmp) / "cache"
             write_random_cache(cache, args.profile, n_logs=2, frames_per_log=args.tokens // 2, metric=True)
         for w in args.workers:
-            sps = measure_read_throughput(
+            r = measure_read_throughput(
                 cache, args.history_frames, w, batch_size=args.batch_size, max_batches=args.batches
             )
-            print(f"profile={args.profile} T={args.history_frames} workers={w}: {sps:.1f} samples/s")
+            print(
+                f"profile={args.profile} T={args.history_frames} workers={w}: "
+                f"{r['samples_per_s']:.1f} samples/s, main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
+            )
 
 
 if __name__ == "__main__":
