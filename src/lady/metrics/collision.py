@@ -111,36 +111,37 @@ def find_contacts(
     mi, lin = lin % m, lin // m
     ti, bi = lin % t, lin // t
 
-    # ---- narrow phase per offset on the near pairs; 1-D index_select gathers (much faster on CPU than
-    # multi-dimensional advanced indexing).
-    def pick(values: Tensor, index: Tensor) -> Tensor:
-        return values.reshape(-1).index_select(0, index)
-
-    ego_idx = (bi * m + mi) * t + ti  # into (B, M, T)
-    obj_base = (bi * n + ni) * t + ti  # into (B, N, T)
-    ex, ey = pick(center[..., 0], ego_idx), pick(center[..., 1], ego_idx)
-    sx, sy = pick(step[..., 0], ego_idx), pick(step[..., 1], ego_idx)
-    eh = pick(heading, ego_idx)
+    # ---- narrow phase per offset on the near pairs. Row gathers with index_select (much faster on CPU
+    # than multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
+    # needs no bounds check; padded and invalid states carry a negative squared reach that nothing passes.
+    span = t + horizon
+    reach2 = torch.where(
+        valid, (torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius) ** 2, -1.0
+    )
+    pad = (0, 0, 0, horizon)
+    near_table = torch.nn.functional.pad(
+        torch.stack([objects[..., 0], objects[..., 1], reach2], -1), pad, value=-1.0
+    )
+    box_table = torch.nn.functional.pad(objects[..., 2:5], pad).reshape(-1, 3)  # heading, length, width
+    near_table = near_table.reshape(-1, 3)  # (B*N*(T+H), 3): x, y, squared reach
+    ego_table = torch.cat([center, step, heading.unsqueeze(-1)], -1).reshape(-1, 5)  # x, y, step x, step y, h
+    ego = ego_table.index_select(0, (bi * m + mi) * t + ti)  # (P, 5)
+    obj_base = (bi * n + ni) * span + ti
     ego_half = torch.tensor([vehicle.length / 2, vehicle.width / 2], device=device, dtype=dtype)
-    obj_fields = objects.unbind(-1)  # x, y, heading, length, width; each (B, N, T)
-    obj_radius = torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius
     found = []
     for k, offset in enumerate(offsets):
-        in_time = ti + offset < t
-        obj_idx = torch.where(in_time, obj_base + offset, obj_base)
-        ox, oy = pick(obj_fields[0], obj_idx), pick(obj_fields[1], obj_idx)
-        dx, dy = ex + offset * sx - ox, ey + offset * sy - oy
-        close = in_time & pick(valid, obj_idx) & (dx * dx + dy * dy <= pick(obj_radius, obj_idx) ** 2)
-        sel = close.nonzero().squeeze(-1)
+        obj_idx = obj_base + offset
+        rows = near_table.index_select(0, obj_idx)  # (P, 3)
+        dx = (ego[:, 0] - rows[:, 0]).add_(ego[:, 2], alpha=offset)
+        dy = (ego[:, 1] - rows[:, 1]).add_(ego[:, 3], alpha=offset)
+        sel = (dx.mul_(dx).addcmul_(dy, dy) <= rows[:, 2]).nonzero().squeeze(-1)
         if sel.numel() == 0:
             continue
-        o_sel = obj_idx.index_select(0, sel)
-        ego_xy = torch.stack([ex.index_select(0, sel), ey.index_select(0, sel)], dim=-1)
-        ego_xy = ego_xy + offset * torch.stack([sx.index_select(0, sel), sy.index_select(0, sel)], dim=-1)
-        obj_xy = torch.stack([ox.index_select(0, sel), oy.index_select(0, sel)], dim=-1)
-        obj_half = torch.stack([pick(obj_fields[3], o_sel), pick(obj_fields[4], o_sel)], dim=-1) / 2
+        e_sel, o_sel = ego.index_select(0, sel), obj_idx.index_select(0, sel)
+        box = box_table.index_select(0, o_sel)
+        obj_xy = near_table.index_select(0, o_sel)[:, :2]
         hit = oriented_boxes_intersect(
-            ego_xy, eh.index_select(0, sel), ego_half, obj_xy, pick(obj_fields[2], o_sel), obj_half
+            e_sel[:, :2] + offset * e_sel[:, 2:4], e_sel[:, 4], ego_half, obj_xy, box[:, 0], box[:, 1:3] / 2
         )
         sel = sel.masked_select(hit)
         found.append(tuple(v.index_select(0, sel) for v in (bi, mi, ni, ti)) + (torch.full_like(sel, k),))
