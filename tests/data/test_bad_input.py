@@ -196,3 +196,35 @@ def test_profile_mismatch(fake_cache) -> None:
     dm.setup()
     with pytest.raises(SchemaMismatchError, match=r"shape \(32, 64\), expected \(128, 256\)"):
         next(iter(dm.train_dataloader()))
+
+
+def test_check_cache_lists_every_bad_token(fake_cache, capsys) -> None:
+    from lady.data.index import main as index_main
+
+    cache, logs = fake_cache
+    assert index_main(["--cache", str(cache), "--check"]) == 0
+    (log_a, tok_a), (log_b, tok_b) = _first(logs, "log_000", 1), _first(logs, "log_002", 2)
+    p = builder_path(cache, log_a, tok_a, "lady_metric")
+    p.write_bytes(p.read_bytes()[:100])
+    builder_path(cache, log_b, tok_b, "transfuser_feature").unlink()
+    capsys.readouterr()
+    assert index_main(["--cache", str(cache), "--check"]) == 1
+    out = capsys.readouterr().out
+    assert f"checked {sum(len(e['tokens']) for e in logs.values())} tokens: 2 bad" in out
+    assert tok_a in out and "lady_metric.gz" in out and f"{log_b}/{tok_b}" in out
+
+
+def test_routes_turn_a_bad_frame_into_an_invalid_one(fake_cache) -> None:
+    cache, logs = fake_cache
+    log, tok = _first(logs, "log_002", 1)
+    builder_path(cache, log, tok, "transfuser_target").write_bytes(b"not gzip")
+    kw = dict(mode="routes", batch_size=1, chunk_frames=3, train_logs=[log], load_metric=False)
+    dm = DrivingDataModule(cache, **kw)
+    dm.setup()
+    with pytest.raises(CorruptFileError, match=tok):
+        next(iter(dm.train_dataloader()))
+    dm = DrivingDataModule(cache, skip_bad_samples=True, **kw)
+    dm.setup()
+    (batch,) = list(dm.train_dataloader())
+    assert batch["valid"].tolist() == [[True, False, True]] and batch["token"][0][1] == ""
+    assert dm.num_skipped == 1

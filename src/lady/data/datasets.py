@@ -16,7 +16,7 @@ from lady.data.cache import builder_path, check_builder, read_builder
 from lady.data.errors import CacheError
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, METRIC_DTYPES, TARGET_BUILDER, Profile
 
-__all__ = ["TokenReader", "SkipCounter", "FEATURE_KEYS", "TARGET_KEYS"]
+__all__ = ["TokenReader", "SkipCounter", "check_cache", "FEATURE_KEYS", "TARGET_KEYS"]
 
 log = logging.getLogger(__name__)
 
@@ -101,3 +101,36 @@ class TokenReader:
             k: torch.zeros(shape, dtype=getattr(torch, METRIC_DTYPES[k]))
             for k, shape in self.profile.metric_shapes().items()
         }
+
+
+def check_cache(
+    cache_dir: str | os.PathLike, expected_profile: str | None = None, *, progress: bool = True
+) -> tuple[int, list[str]]:
+    """Read and check every indexed token (tqdm); returns (tokens checked, one message per bad token).
+
+    Run it before a long training run: the DataModule's ``skip_bad_samples`` would skip the same tokens.
+    """
+    from tqdm import tqdm
+
+    from lady.data.index import profile_from_meta, read_index, read_meta
+
+    cache_dir = Path(cache_dir)
+    profile = profile_from_meta(read_meta(cache_dir), expected_profile, path=cache_dir / "meta.json")
+    index = read_index(cache_dir, skip_missing=True)
+    bad = [f"{log}/{tok}: builder files missing" for log, tok in index.dropped_tokens]
+    first_log, first = next(iter(index.logs.items()))
+    reader = TokenReader(
+        cache_dir,
+        profile,
+        has_metric=builder_path(cache_dir, first_log, first.tokens[0], METRIC_BUILDER).is_file(),
+    )
+    pairs = [(log, tok) for log, e in index.logs.items() for tok in e.tokens]
+    for log, tok in tqdm(pairs, desc="check cache", unit="tok", disable=not progress):
+        try:
+            reader.features(log, tok)
+            reader.targets(log, tok)
+            if reader.has_metric:
+                reader.metric(log, tok)
+        except CacheError as e:
+            bad.append(str(e))
+    return len(pairs) + len(index.dropped_tokens), bad

@@ -7,6 +7,7 @@ cache root. For an existing NAVSIM / DiffusionDrive cache build it from the Open
 
     python -m lady.data.index --cache $NAVSIM_EXP_ROOT/training_cache \
         --logs $OPENSCENE_DATA_ROOT/navsim_logs/trainval [--profile navsim]
+    python -m lady.data.index --cache DIR --check      # read every token, list the bad ones
 
 Only ``index.json`` (and ``meta.json`` when absent) are written; token files are never touched.
 Tokens in the cache that no log pickle names are reported and left out of the index.
@@ -354,7 +355,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m lady.data.index", description="Build index.json for a NAVSIM-format cache."
     )
     ap.add_argument("--cache", required=True, type=Path, help="cache root: <cache>/<log>/<token>/*.gz")
-    ap.add_argument("--logs", required=True, nargs="+", help="navsim_logs/<split> dirs or <log>.pkl files")
+    ap.add_argument("--logs", nargs="+", help="navsim_logs/<split> dirs or <log>.pkl files")
+    ap.add_argument("--check", action="store_true", help="read every indexed token and report bad ones")
     ap.add_argument(
         "--profile", default="navsim", help="profile for meta.json if it is absent (default navsim)"
     )
@@ -367,6 +369,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not args.cache.is_dir():
         ap.error(f"--cache {args.cache} is not a directory")
+    if args.check:
+        from lady.data.datasets import check_cache
+
+        n, bad = check_cache(args.cache)
+        print(f"checked {n} tokens: {len(bad)} bad")
+        for msg in bad:
+            print("  " + msg)
+        return 1 if bad else 0
+    if not args.logs:
+        ap.error("--logs is required to build the index (or pass --check)")
     if (args.cache / INDEX_FILE).exists() and not args.force:
         ap.error(f"{args.cache / INDEX_FILE} exists; pass --force to rebuild it")
     logs, report = build_index(args.cache, args.logs, builders=args.builders)
