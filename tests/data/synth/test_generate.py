@@ -48,6 +48,19 @@ def test_cache_follows_the_schema(small_cache):
             assert set(np.unique(tgt["bev_semantic_map"].numpy())) <= set(range(7))
 
 
+def test_navsim_profile_has_navsim_shapes(tmp_path):
+    generate(tmp_path, logs=1, profile="navsim", seed=0, frames_per_log=1, progress=False)
+    index = json.loads((tmp_path / "index.json").read_text())
+    ((log, entry),) = index["logs"].items()
+    prof = get_profile("navsim")
+    data = {b: cache.read_builder(cache.builder_path(tmp_path, log, entry["tokens"][0], b)) for b in BUILDERS}
+    for b in BUILDERS:
+        cache.check_builder(data[b], b, prof)
+    assert tuple(data["transfuser_feature"]["camera_feature"].shape) == (3, 256, 1024)
+    assert tuple(data["transfuser_target"]["bev_semantic_map"].shape) == (128, 256)
+    assert json.loads((tmp_path / "meta.json").read_text())["lidar_pixels_per_meter"] == 4.0
+
+
 def test_every_family_appears(small_cache):
     index = json.loads((small_cache / "index.json").read_text())
     tags = [t for e in index["logs"].values() for t in e["scenario"]]

@@ -101,17 +101,19 @@ class Expert:
         w = self.world
         j = w.route.junctions[ji]
         tr = w.traffic
-        for k in range(len(tr)):
-            lane = w.route.lanes[tr.lane[k]]
-            if lane.kind != "cross" or lane.junction != ji or (axis is not None and lane.axis != axis):
-                continue
-            to_centre = ARM_LENGTH_M + j.half - tr.s[k]
-            if -j.half - 3 < to_centre < j.half + 3:
-                return True
-            ttc = (to_centre - j.half) / max(tr.v[k], 0.1)
-            if to_centre > j.half and ttc < 5.0 and tr.v[k] > 1.0:
-                return True
-        return False
+        if len(tr) == 0:
+            return False
+        lane_junction, lane_axis = w.lane_junction, w.lane_axis  # -1 for lanes that are not cross lanes
+        mine = lane_junction[tr.lane] == ji
+        if axis is not None:
+            mine &= lane_axis[tr.lane] == axis
+        if not mine.any():
+            return False
+        to_centre = ARM_LENGTH_M + j.half - tr.s[mine]
+        v = tr.v[mine]
+        inside = (-j.half - 3 < to_centre) & (to_centre < j.half + 3)
+        arriving = (to_centre > j.half) & ((to_centre - j.half) / np.maximum(v, 0.1) < 5.0) & (v > 1.0)
+        return bool((inside | arriving).any())
 
     # ------------------------------------------------------------------ the policy
     def drive(self, ids: np.ndarray, types: np.ndarray, boxes: np.ndarray, vels: np.ndarray) -> None:

@@ -138,8 +138,10 @@ class Polyline:
         return np.concatenate([p, h[..., None]], -1)
 
     def curvature(self) -> np.ndarray:
-        """(N,) signed curvature, 1/m."""
-        return np.gradient(self.heading, self.ds)
+        """(N,) signed curvature, 1/m (computed once)."""
+        if getattr(self, "_curvature", None) is None:
+            self._curvature = np.gradient(self.heading, self.ds)
+        return self._curvature
 
     def project(
         self, xy: np.ndarray, s_hint: float | None = None, window: float = 30.0

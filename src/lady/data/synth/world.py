@@ -112,6 +112,8 @@ class World:
         self.route = Route(plan.pieces, plan.n_lanes)
         self.ground = GroundMap(self.route)
         self.traffic = Traffic(self.route)
+        self.lane_junction = np.array([l.junction if l.kind == "cross" else -1 for l in self.route.lanes])
+        self.lane_axis = np.array([l.axis for l in self.route.lanes])
         self.statics: list[StaticObject] = []
         self.peds: list[Pedestrian] = []
         self.t = 0.0
