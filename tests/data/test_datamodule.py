@@ -117,6 +117,10 @@ def test_explicit_logs_and_train_trajectories(fake_cache_ro) -> None:
         DrivingDataModule(cache, train_logs=["log_001"], val_logs=["log_001"]).setup()
     with pytest.raises(ValueError, match="log_999"):
         DrivingDataModule(cache, train_logs=["log_999"]).setup()
+    dm = DrivingDataModule(cache, split=(1, 0, 0), scenarios=["give_way"])
+    dm.setup()
+    with pytest.raises(ValueError, match="train split .* is empty"):
+        dm.train_dataloader()
 
 
 @pytest.mark.parametrize("mode", ["windows", "routes"])

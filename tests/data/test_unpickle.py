@@ -116,4 +116,6 @@ def test_zip_format_storage_bytes_fall_back_to_weights_only_load() -> None:
     buf = io.BytesIO()
     torch.save(torch.arange(4.0).untyped_storage(), buf)  # zip format, not what pickle.dumps makes
     got = restricted_loads(pickle.dumps({"x": _EvilStorage(buf.getvalue())}))
-    assert torch.equal(torch.empty(0, dtype=torch.uint8).set_(got["x"]).view(torch.float32), torch.arange(4.0))
+    assert torch.equal(
+        torch.empty(0, dtype=torch.uint8).set_(got["x"]).view(torch.float32), torch.arange(4.0)
+    )

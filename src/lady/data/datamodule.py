@@ -210,9 +210,13 @@ class DrivingDataModule(L.LightningDataModule):
         if not self.datasets:
             self.setup()
         ds = self.datasets[split]
-        common = dict(num_workers=self.num_workers, pin_memory=self.pin_memory)
-        if self.num_workers > 0:
-            common["persistent_workers"] = False
+        if split == "train" and len(ds) == 0:
+            raise ValueError(
+                f"the train split of {self.cache_dir} is empty (logs {self.split_logs['train'][:5]}, "
+                f"scenarios {self.scenarios}); widen the split or the scenario filter"
+            )
+        # workers are not persistent: each pass re-copies the dataset, which carries the route epoch
+        common = dict(num_workers=self.num_workers, pin_memory=self.pin_memory, persistent_workers=False)
         if self.mode == "routes":
             if split != "train":
                 return DataLoader(ds, batch_size=None, **common)
