@@ -81,6 +81,29 @@ def build_planner(
     return OutputsPlanner(baseline.to(device).eval()), info
 
 
+def metrics_for(cfg: DictConfig, has_metric: bool) -> tuple[Any, Any]:
+    """The metric factory and its update function.
+
+    Without metric records (``lady_metric.gz``, e.g. a plain NAVSIM cache) nothing can be scored by
+    the PDM scorer: displacement metrics (ADE / FDE / L2, per family) are reported instead.
+    """
+    if has_metric:
+        from lady.lit.module import update_metrics
+
+        return hydra.utils.instantiate(cfg.metrics), update_metrics
+    from lady.metrics import DisplacementMetric
+
+    log.warning(
+        "the cache has no lady_metric.gz records: PDMS cannot be computed, reporting ADE / FDE / L2 only "
+        "(the PDM scorer needs a lady_metric.gz record per token, DESIGN Contract 3)"
+    )
+
+    def update(metric: Any, outputs: dict, batch: dict) -> None:
+        metric.update(outputs["trajectory"], batch["trajectory"], batch.get("scenario"))
+
+    return DisplacementMetric, update
+
+
 def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None = None) -> dict[str, Any]:
     """Score the planner at every ``eval.frames`` history length and write the result files."""
     start = time.monotonic()
@@ -105,9 +128,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         )
     n_pieces = sum(len(contiguous_pieces(datamodule.index, lg)) for lg in logs)
 
-    from lady.lit.module import update_metrics
-
-    metric_factory = hydra.utils.instantiate(cfg.metrics)
+    metric_factory, update_fn = metrics_for(cfg, has_metric=bool(datamodule.reader.has_metric))
     evaluator = HistoryEvaluator(
         planner,
         lengths,
@@ -116,7 +137,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         batch_size=int(cfg.eval.batch_size),
         stream_chunk=int(cfg.eval.stream_chunk),
         seed=int(cfg.eval.seed),
-        update_fn=update_metrics,
+        update_fn=update_fn,
     )
     log.info(
         f"evaluating {cfg.planner.name} (trained on {evaluator.train_frames} frames) on {len(logs)} "

@@ -129,6 +129,19 @@ def test_data_comes_from_the_checkpoint_run_unless_overridden(tmp_path):
     assert not data_overridden(["database=1", "eval.frames=[1]"])
 
 
+def test_a_cache_without_metric_records_reports_displacement_only(tmp_path):
+    from lady.data.cache import write_random_cache
+
+    cache = tmp_path / "cache"
+    write_random_cache(cache, "tiny", n_logs=3, frames_per_log=4, metric=False, seed=5)
+    overrides = ["planner=constant_velocity", "eval.frames=[1,inf]", *_data_overrides(cache)]
+    evaluate(_compose(overrides), tmp_path / "out", overrides)
+    rows = _read_csv(tmp_path / "out" / "metrics.csv")
+    assert [r["frames"] for r in rows] == ["1", "inf"]
+    assert "ade" in rows[0] and "pdms" not in rows[0]
+    assert float(rows[0]["ade"]) > 0
+
+
 def test_lady_without_a_checkpoint_is_a_clear_error(tmp_path, eval_cache):
     with pytest.raises(ValueError, match="ckpt_path"):
         evaluate(_compose(_data_overrides(eval_cache)), tmp_path, [])

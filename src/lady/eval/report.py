@@ -48,7 +48,7 @@ def result_rows(
 
 
 def plot_pdms(rows: Sequence[Mapping[str, Any]], title: str):
-    """PDMS (and the Best-of-N oracle when present) against history length; ``inf`` at the right end."""
+    """PDMS (and the Best-of-N oracle when present; else ADE) against history length, ``inf`` at the right."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -59,7 +59,13 @@ def plot_pdms(rows: Sequence[Mapping[str, Any]], title: str):
     xs = [inf_x if r["frames"] == "inf" else int(r["frames"]) for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
     bon = _best_of_n_key(list(rows[0])) if rows else None
-    for key, label in ((PDMS_KEY, "PDMS"), (bon, "Best-of-N PDMS")):
+    # Without metric records there is no PDMS; ADE is the curve then.
+    series = (
+        ((PDMS_KEY, "PDMS"), (bon, "Best-of-N PDMS"))
+        if rows and PDMS_KEY in rows[0]
+        else (("ade", "ADE (m)"),)
+    )
+    for key, label in series:
         if key is None or any(key not in r for r in rows):
             continue
         ax.plot(xs, [float(r[key]) for r in rows], marker="o", label=label)
