@@ -16,7 +16,9 @@ what a metric record carries (a drivable raster and one route centerline instead
 - agent velocities (for "track stopped") are finite differences of the 10 Hz boxes; static objects are
   always stopped, as nuPlan's ``is_track_stopped`` says for non-agents;
 - tracker="none" scores the interpolated poses; "bicycle" tracks them with pure pursuit (tracker.py)
-  instead of NAVSIM's LQR.
+  instead of NAVSIM's LQR. With "none" the dynamics are finite differences of the 10 Hz poses, so a
+  first pose inconsistent with the measured speed shows up as an acceleration spike (comfort);
+- comfort's lateral acceleration is the centripetal v * yaw rate of the states.
 """
 
 from __future__ import annotations
@@ -87,7 +89,7 @@ def _compact_objects(metric: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]
     )
     valid = torch.gather(valid, 1, order[:, :, None].expand(-1, -1, valid.shape[-1]))
     types = torch.gather(metric["objects_type"], 1, order)
-    return objects, valid, types
+    return objects.float(), valid, types
 
 
 def _object_speed(objects: Tensor, valid: Tensor, dt: float) -> Tensor:
