@@ -26,11 +26,16 @@ class _System:
 
 
 class _Print:
+    def __reduce__(self):
+        return (print, ("owned",))
+
+
+class _OpenForWrite:
     def __init__(self, marker: Path):
         self.marker = marker
 
     def __reduce__(self):
-        return (print, ("owned", open, str(self.marker)))
+        return (open, (str(self.marker), "w"))
 
 
 class _Eval:
@@ -52,13 +57,14 @@ def test_os_system_pickle_is_refused_and_not_run(tmp_path: Path) -> None:
     assert str(path) in msg and "tok" in msg and ("posix.system" in msg or "os.system" in msg)
 
 
-@pytest.mark.parametrize("payload", ["print", "eval"])
-def test_builtin_callables_are_refused(tmp_path: Path, payload: str) -> None:
-    marker = tmp_path / "printed"
-    obj = _Print(marker) if payload == "print" else _Eval()
-    with pytest.raises(UnsafePickleError, match=f"builtins.{payload}"):
+@pytest.mark.parametrize("payload", ["print", "open", "eval"])
+def test_builtin_callables_are_refused(tmp_path: Path, payload: str, capsys) -> None:
+    marker = tmp_path / "written"
+    obj = {"print": _Print(), "open": _OpenForWrite(marker), "eval": _Eval()}[payload]
+    # plain pickle would print / create the file / evaluate; the restricted one refuses first
+    with pytest.raises(UnsafePickleError, match=rf"(builtins|io)\.{payload}"):
         restricted_loads(pickle.dumps({"x": obj}), source="evil.pkl")
-    assert not marker.exists()
+    assert not marker.exists() and "owned" not in capsys.readouterr().out
 
 
 def test_admits_tensors_arrays_and_containers() -> None:
