@@ -18,6 +18,7 @@ frames in ``recompute``.
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -25,7 +26,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from lady.bench.timing import MB, compact, measure_latency, peak_memory_bytes, state_bytes
+from lady.bench.timing import MB, compact, measure_latency, peak_memory_bytes, percentile, state_bytes
 
 MODES = ("streaming", "kv_cache", "recompute")
 CSV_COLUMNS = ("model", "mode", "frames", "latency_ms_median", "latency_ms_p90", "peak_mem_mb", "state_mb")
@@ -65,19 +66,28 @@ def absorb(model: torch.nn.Module, batch: Mapping[str, torch.Tensor], chunk: int
     return state
 
 
+@dataclass
+class PreparedCase:
+    """A case ready to time: ``call()`` plans one frame; ``alive`` is what it holds before starting."""
+
+    case: Case
+    frames: int
+    call: Callable[[], Any]
+    alive: Any
+    kept_bytes: int
+
+
 @torch.inference_mode()
-def measure_case(
+def prepare_case(
     model: torch.nn.Module,
     case: Case,
     frames: int,
     make_batch: BatchFactory,
     *,
     device: torch.device,
-    warmup: int,
-    repeats: int,
     absorb_chunk: int = 10,
-) -> dict[str, Any]:
-    """Time and measure one new frame of ``case`` with ``frames`` frames of history (current included)."""
+) -> PreparedCase:
+    """Build the inputs (and absorb the history into a state) for one new frame with ``frames`` frames."""
     if frames < 1:
         raise ValueError(f"history length {frames} must be >= 1")
     if case.mode == "recompute":
@@ -105,19 +115,40 @@ def measure_case(
 
         # With no history yet, what is kept after this frame is the state it produces.
         kept_bytes = state_bytes(state_in if state_in is not None else call()[1])
-    latency = measure_latency(call, device=device, warmup=warmup, repeats=repeats)
-    peak = peak_memory_bytes(call, alive=(model, inputs, state_in), device=device)
+    return PreparedCase(case, frames, call, (model, inputs, state_in), kept_bytes)
+
+
+def _row(p: PreparedCase, samples_ms: list[float], peak_bytes: int) -> dict[str, Any]:
     return {
-        "model": case.model,
-        "mode": case.mode,
-        "frames": frames,
-        "latency_ms_median": latency.median_ms,
-        "latency_ms_p90": latency.p90_ms,
-        "peak_mem_mb": peak / MB,
-        "state_mb": kept_bytes / MB,
+        "model": p.case.model,
+        "mode": p.case.mode,
+        "frames": p.frames,
+        "latency_ms_median": statistics.median(samples_ms),
+        "latency_ms_p90": percentile(samples_ms, 90.0),
+        "peak_mem_mb": peak_bytes / MB,
+        "state_mb": p.kept_bytes / MB,
     }
 
 
+@torch.inference_mode()
+def measure_case(
+    model: torch.nn.Module,
+    case: Case,
+    frames: int,
+    make_batch: BatchFactory,
+    *,
+    device: torch.device,
+    warmup: int,
+    repeats: int,
+    absorb_chunk: int = 10,
+) -> dict[str, Any]:
+    """Time and measure one new frame of ``case`` with ``frames`` frames of history (current included)."""
+    p = prepare_case(model, case, frames, make_batch, device=device, absorb_chunk=absorb_chunk)
+    latency = measure_latency(p.call, device=device, warmup=warmup, repeats=repeats)
+    return _row(p, list(latency.samples_ms), peak_memory_bytes(p.call, alive=p.alive, device=device))
+
+
+@torch.inference_mode()
 def run_cases(
     models: Mapping[str, torch.nn.Module],
     cases: list[Case],
@@ -130,24 +161,28 @@ def run_cases(
     absorb_chunk: int = 10,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Every case at every history length, in one process; rows ordered by case, then frames."""
+    """Every case at every history length, in one process; rows ordered by case, then frames.
+
+    All cases are prepared first; then each round times one call of every case, so a change of
+    machine load during the run shifts all cases alike instead of biasing the ones timed last.
+    """
     for case in cases:
         if case.model not in models:
             raise KeyError(f"benchmark case {case} names model {case.model!r}, not among {sorted(models)}")
     jobs = [(c, n) for c in cases for n in frames]
-    rows = []
-    for case, n in tqdm(jobs, desc="benchmark", disable=not progress):
-        model = models[case.model]
-        rows.append(
-            measure_case(
-                model,
-                case,
-                n,
-                batch_factories[case.model],
-                device=device,
-                warmup=warmup,
-                repeats=repeats,
-                absorb_chunk=absorb_chunk,
-            )
+    prepared = [
+        prepare_case(
+            models[c.model], c, n, batch_factories[c.model], device=device, absorb_chunk=absorb_chunk
         )
+        for c, n in tqdm(jobs, desc="benchmark: prepare", disable=not progress)
+    ]
+    for p in tqdm(prepared, desc="benchmark: warm-up", disable=not progress):
+        measure_latency(p.call, device=device, warmup=max(warmup - 1, 0), repeats=1)
+    samples: list[list[float]] = [[] for _ in prepared]
+    for _ in tqdm(range(repeats), desc="benchmark: timed rounds", disable=not progress):
+        for i, p in enumerate(prepared):
+            samples[i].append(measure_latency(p.call, device=device, warmup=0, repeats=1).samples_ms[0])
+    rows = []
+    for p, ms in zip(prepared, samples):
+        rows.append(_row(p, ms, peak_memory_bytes(p.call, alive=p.alive, device=device)))
     return rows
