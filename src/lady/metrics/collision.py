@@ -3,11 +3,11 @@
 Testing every (candidate, track, state, TTC offset) with the exact box test costs ~40 element-ops per
 pair and would dominate the scorer. Instead:
 
-1. broad phase, once for all TTC offsets: at each state t the ego's projected boxes lie in a circle
-   around the middle of its constant-speed sweep, and the track's boxes over t ... t + horizon in a
-   circle around its middle position. One batched matrix product per sample gives, for all
-   candidates x tracks x states, |a - b|^2 - (r_a + r_b)^2 (the positions, radii and validity folded into
-   5-vectors), so the broad phase is one GEMM, one comparison and one ``nonzero``;
+1. broad phase, once for all TTC offsets, in relative motion: over t ... t + horizon the ego's projection
+   moves linearly and each track is a line plus a radius, so a contact needs the gap at the window's
+   middle to be within that radius plus half the relative displacement. A sufficient quadratic form of
+   that test is one batched matrix product per (sample, state) over all candidates x tracks (positions,
+   displacements, radii and validity folded into 6-vectors): one GEMM, one comparison, one ``nonzero``;
 2. narrow phase on the surviving pairs: per offset a bounding-circle test, then the separating-axis test
    on the few pairs that remain.
 
@@ -48,24 +48,30 @@ class Contacts:
         return int(self.b.numel())
 
 
-def _sweep_circles(objects: Tensor, valid: Tensor, horizon: int) -> tuple[Tensor, Tensor, Tensor]:
-    """Circle around each track's boxes over states t ... t + horizon.
+def _track_lines(objects: Tensor, valid: Tensor, horizon: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Each track over states t ... t + horizon as a line a + (k / horizon) A plus a radius that covers
+    its boxes and their deviation from the line.
 
-    objects (B, N, T, 5), valid (B, N, T) -> centre (B, N, T, 2), radius (B, N, T), any_valid (B, N, T).
+    objects (B, N, T, 5), valid (B, N, T) -> a (B, N, T, 2), A (B, N, T, 2), radius (B, N, T),
+    any_valid (B, N, T). Where the window's first or last state is missing, A = 0 and a is the window's
+    middle (or current) position, so the radius is the plain spread.
     """
     mid = horizon // 2
     # Windows t ... t + horizon by unfolding; states past the end are padded as invalid.
     padded = torch.nn.functional.pad(objects, (0, 0, 0, horizon))  # (B, N, T + H, 5)
     ok = torch.nn.functional.pad(valid, (0, horizon)).unfold(2, horizon + 1, 1)  # (B, N, T, H + 1)
     xy = padded[..., :2].unfold(2, horizon + 1, 1)  # (B, N, T, 2, H + 1)
-    centre = objects[..., :2]
-    centre = torch.where(ok[..., mid : mid + 1], xy[..., mid], centre)  # middle state, else the current one
-    spread = torch.where(ok, torch.linalg.vector_norm(xy - centre.unsqueeze(-1), dim=-2), 0.0).amax(-1)
+    ends = (ok[..., 0] & ok[..., horizon]).unsqueeze(-1)  # (B, N, T, 1)
+    fallback = torch.where(ok[..., mid : mid + 1], xy[..., mid], objects[..., :2])
+    anchor = torch.where(ends, xy[..., 0], fallback)
+    motion = torch.where(ends, xy[..., horizon] - xy[..., 0], 0.0)
+    frac = torch.arange(horizon + 1, device=objects.device, dtype=objects.dtype) / horizon  # (H + 1,)
+    line = anchor.unsqueeze(-1) + motion.unsqueeze(-1) * frac  # (B, N, T, 2, H + 1)
+    deviation = torch.where(ok, torch.linalg.vector_norm(xy - line, dim=-2), 0.0).amax(-1)
     box_radius = torch.where(
         ok, torch.linalg.vector_norm(padded[..., 3:5], dim=-1).unfold(2, horizon + 1, 1) / 2, 0.0
     )
-    box_radius = box_radius.amax(-1)
-    return centre, spread + box_radius, ok.any(-1)
+    return anchor, motion, deviation + box_radius.amax(-1), ok.any(-1)
 
 
 def find_contacts(
@@ -89,19 +95,27 @@ def find_contacts(
     horizon = max(offsets)
     step = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1) * (speed * dt).unsqueeze(-1)
 
-    # ---- broad phase: ego sweep circle (B, M, T) against track sweep circle (B, N, T) via one GEMM.
-    e_xy = center + step * (horizon / 2)
-    e_r = vehicle.bounding_radius + speed * dt * (horizon / 2) + BROAD_MARGIN
-    o_xy, o_r, o_ok = _sweep_circles(objects, valid, horizon)
-    # |a - b|^2 - (ra + rb)^2 = [ax, ay, |a|^2 - ra^2, 1, -2 ra] . [-2 bx, -2 by, 1, |b|^2 - rb^2, rb]
-    e_vec = torch.cat([e_xy, ((e_xy**2).sum(-1) - e_r**2).unsqueeze(-1), torch.ones_like(e_r).unsqueeze(-1),
-                       -2 * e_r.unsqueeze(-1)], dim=-1)  # fmt: skip
-    o_const = torch.where(o_ok, (o_xy**2).sum(-1) - o_r**2, torch.finfo(dtype).max / 4)
-    o_vec = torch.cat(
-        [-2 * o_xy, torch.ones_like(o_r).unsqueeze(-1), o_const.unsqueeze(-1), o_r.unsqueeze(-1)], dim=-1
-    )
-    e_vec = e_vec.transpose(1, 2).reshape(b * t, m, 5)  # (B*T, M, 5)
-    o_vec = o_vec.permute(0, 2, 3, 1).reshape(b * t, 5, n)  # (B*T, 5, N)
+    # ---- broad phase in relative motion. Over the offsets k = 0 ... H the gap between track and ego is
+    # d_k = d_mid + (k / H - 1/2) D + e_k with D the relative displacement over H steps and |e_k| within
+    # the track's radius R, so a contact needs |d_mid| <= R + |D| / 2. (x + y)^2 <= (1 + l) x^2 +
+    # (1 + 1/l) y^2 turns it into a quadratic form, one GEMM: |d_mid|^2 - c |D|^2 - (1 + l) R^2 <= 0 with
+    # l = 1/2, c = (1 + 1/l) / 4. Traffic moving with the ego then needs only ~1.2 R of reach, not the
+    # sweep of both vehicles' travel.
+    lam = 0.5
+    c = (1 + 1 / lam) / 4
+    anchor, motion, o_r, o_ok = _track_lines(objects, valid, horizon)
+    reach = o_r + vehicle.bounding_radius + BROAD_MARGIN  # (B, N, T)
+    p_mid = anchor + motion / 2  # track at the middle of the window
+    q_mid = center + step * (horizon / 2)  # ego projection at the middle
+    e_move = step * horizon
+    # [Q, 2c B, |Q|^2 - c |B|^2, 1] . [-2 P, A, 1, |P|^2 - c |A|^2 - (1 + l) R^2]
+    e_const = (q_mid**2).sum(-1) - c * (e_move**2).sum(-1)
+    e_vec = torch.cat([q_mid, 2 * c * e_move, e_const[..., None], torch.ones_like(speed)[..., None]], dim=-1)
+    o_const = (p_mid**2).sum(-1) - c * (motion**2).sum(-1) - (1 + lam) * reach**2
+    o_const = torch.where(o_ok, o_const, torch.finfo(dtype).max / 4)
+    o_vec = torch.cat([-2 * p_mid, motion, torch.ones_like(o_r)[..., None], o_const[..., None]], dim=-1)
+    e_vec = e_vec.transpose(1, 2).reshape(b * t, m, 6)  # (B*T, M, 6)
+    o_vec = o_vec.permute(0, 2, 3, 1).reshape(b * t, 6, n)  # (B*T, 6, N)
     near = (torch.bmm(e_vec, o_vec) <= 0).flatten()  # (B*T*M*N,), index ((b * T + t) * M + m) * N + n
     lin = near.nonzero().squeeze(-1)
     empty = torch.zeros(0, dtype=torch.long, device=device)
