@@ -65,3 +65,26 @@ def test_single_frame_windows_and_scenario_filter(fake_cache_ro) -> None:
     assert len(ds) == n_merging and all(ds[i]["scenario"] == "merging" for i in range(len(ds)))
     # filtering keeps history: the earlier frames of a merging token are read whatever their tag
     assert any(ds[i]["valid"].sum() == 3 for i in range(len(ds)))
+
+
+class _CountingReader(TokenReader):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.reads: list[str] = []
+
+    def _read(self, log, token, builder):
+        self.reads.append(builder)
+        return super()._read(log, token, builder)
+
+
+def test_frame_cache_decodes_each_frame_once_in_order(fake_cache_ro) -> None:
+    cache, _ = fake_cache_ro
+    index = read_index(cache)
+    counts = {}
+    for size in (0, 8):
+        reader = _CountingReader(cache, get_profile("tiny"), has_metric=False, frame_cache=size)
+        ds = HistoryWindowDataset(reader, index, ["log_004"], 4)
+        samples = [ds[i] for i in range(len(ds))]
+        counts[size] = reader.reads.count("transfuser_feature")
+        assert [int(s["valid"].sum()) for s in samples] == [1, 2, 3] + [4] * 9
+    assert counts == {0: 1 + 2 + 3 + 4 * 9, 8: 12}

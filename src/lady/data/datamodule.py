@@ -162,7 +162,11 @@ class DrivingDataModule(L.LightningDataModule):
         if self.load_metric:
             first = next(iter(self.index.logs.items()))
             has_metric = (self.cache_dir / first[0] / first[1].tokens[0] / f"{METRIC_BUILDER}.gz").is_file()
-        self.reader = TokenReader(self.cache_dir, self.profile, has_metric=has_metric)
+        # neighbouring windows share T - 1 frames: an LRU of 2T decoded frames serves in-order reads
+        cache_frames = 2 * self.history_frames if self.mode == "windows" else 0
+        self.reader = TokenReader(
+            self.cache_dir, self.profile, has_metric=has_metric, frame_cache=cache_frames
+        )
         for s in SPLITS:
             self.datasets[s] = self._dataset(s)
 
@@ -284,9 +288,11 @@ def measure_read_throughput(
     *,
     batch_size: int = 4,
     max_batches: int = 20,
+    shuffle: bool = True,
 ) -> dict[str, float]:
     """Read speed of the train window loader of ``cache_dir``, first batch excluded (worker start-up).
 
+    shuffle: random order as in training; False reads in order as validation does.
     Returns ``samples_per_s`` (wall clock) and ``cpu_ms_per_sample`` (this process's CPU time per
     sample: the decoding cost itself with 0 workers, the collation overhead with workers).
     """
@@ -299,7 +305,15 @@ def measure_read_throughput(
     )
     dm.setup()
     n, t0, c0 = 0, None, 0.0
-    for i, batch in enumerate(dm.train_dataloader()):
+    loader = DataLoader(
+        dm.datasets["train"],
+        batch_size=batch_size,
+        shuffle=shuffle,
+        collate_fn=collate_windows,
+        num_workers=num_workers,
+        generator=torch.Generator().manual_seed(0),
+    )
+    for i, batch in enumerate(loader):
         if i == 0:
             t0, c0 = time.perf_counter(), time.process_time()
             continue
@@ -334,12 +348,17 @@ def _main(argv: Sequence[str] | None = None) -> None:
         if cache is None:
             cache = Path(tmp) / "cache"
             write_random_cache(cache, args.profile, n_logs=2, frames_per_log=args.tokens // 2, metric=True)
-        for w in args.workers:
+        for order, w in [(o, w) for o in ("shuffled", "in-order") for w in args.workers]:
             r = measure_read_throughput(
-                cache, args.history_frames, w, batch_size=args.batch_size, max_batches=args.batches
+                cache,
+                args.history_frames,
+                w,
+                batch_size=args.batch_size,
+                max_batches=args.batches,
+                shuffle=order == "shuffled",
             )
             print(
-                f"profile={args.profile} T={args.history_frames} workers={w}: "
+                f"profile={args.profile} T={args.history_frames} {order} workers={w}: "
                 f"{r['samples_per_s']:.1f} samples/s, main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
             )
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import OrderedDict
 from pathlib import Path
 
 import torch
@@ -43,15 +44,26 @@ class TokenReader:
     """Reads and checks the builder files of one token at ``profile``.
 
     has_metric: whether ``lady_metric.gz`` is read (a token without it then raises).
+    frame_cache: how many decoded feature dicts to keep (LRU, per process). Windows of neighbouring
+        tokens share T - 1 frames, so in-order reading (validation, evaluation) decodes each frame
+        about once instead of T times; shuffled training gains little and pays only the memory.
     """
 
     def __init__(
-        self, cache_dir: str | os.PathLike, profile: Profile, *, has_metric: bool, check: bool = True
+        self,
+        cache_dir: str | os.PathLike,
+        profile: Profile,
+        *,
+        has_metric: bool,
+        check: bool = True,
+        frame_cache: int = 0,
     ):
         self.cache_dir = Path(cache_dir)
         self.profile = profile
         self.has_metric = has_metric
         self.check = check
+        self.frame_cache = frame_cache
+        self._features: OrderedDict[tuple[str, str], dict[str, torch.Tensor]] = OrderedDict()
 
     def _read(self, log: str, token: str, builder: str) -> dict[str, torch.Tensor]:
         path = builder_path(self.cache_dir, log, token, builder)
@@ -61,9 +73,18 @@ class TokenReader:
         return data
 
     def features(self, log: str, token: str) -> dict[str, torch.Tensor]:
-        """camera (3, H, W), lidar (1, H, W), status (8,), float32."""
+        """camera (3, H, W), lidar (1, H, W), status (8,), float32 (shared with the LRU: do not modify)."""
+        key = (log, token)
+        if key in self._features:
+            self._features.move_to_end(key)
+            return self._features[key]
         d = self._read(log, token, FEATURE_BUILDER)
-        return {new: d[old].float() for old, new in FEATURE_KEYS.items()}
+        out = {new: d[old].float() for old, new in FEATURE_KEYS.items()}
+        if self.frame_cache > 0:
+            self._features[key] = out
+            if len(self._features) > self.frame_cache:
+                self._features.popitem(last=False)
+        return out
 
     def targets(self, log: str, token: str) -> dict[str, torch.Tensor]:
         """trajectory (8, 3) f32, agent_states (30, 5) f32, agent_labels (30,) bool, bev_semantic_map long."""
