@@ -176,10 +176,13 @@ def test_index_naming_missing_tokens(fake_cache) -> None:
     assert dm.index.dropped_tokens == (("log_000", "0123456789abcdef"),)
 
 
-def test_corrupt_index_json(fake_cache) -> None:
+def test_corrupt_or_empty_index_json(fake_cache) -> None:
     cache, _ = fake_cache
     (cache / "index.json").write_text('{"logs": {"a": ')
     with pytest.raises(CorruptFileError, match="not valid JSON"):
+        _dm(cache).setup()
+    (cache / "index.json").write_text('{"version": 1, "logs": {}}')
+    with pytest.raises(IndexInvalidError, match="no readable token"):
         _dm(cache).setup()
 
 

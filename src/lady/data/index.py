@@ -166,6 +166,8 @@ def read_index(
             path=builder_path(cache_dir, log, tok, b),
             token=tok,
         )
+    if not logs:
+        raise IndexInvalidError("index.json lists no readable token; expected at least one log", path=path)
     return CacheIndex(
         cache_dir=cache_dir, frame_interval_s=interval, logs=logs, dropped_tokens=tuple(dropped)
     )
