@@ -1,0 +1,110 @@
+"""The config tree composes for every group option, fails clearly on bad input, and instantiates."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+import pytest
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from omegaconf import OmegaConf
+
+from conftest import CONF_DIR, compose_train
+from lady.utils.config import check_config
+
+BACKBONES = ["rwkv7", "gla", "mamba2", "deltanet", "transformer"]
+CROSS = ["lica", "softmax"]
+EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
+SWEEPS = sorted(p.stem for p in (Path(CONF_DIR) / "sweep").glob("*.yaml"))
+
+
+def test_groups_have_the_documented_options():
+    root = Path(CONF_DIR)
+    assert sorted(p.stem for p in (root / "backbone").glob("*.yaml")) == sorted(BACKBONES)
+    assert sorted(p.stem for p in (root / "cross").glob("*.yaml")) == sorted(CROSS)
+    assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_paper"]
+    assert SWEEPS == ["backbones", "cross", "fsd", "train_frames"]
+    # conf/sweep is the repository's sweeps/ folder.
+    assert (root / "sweep").resolve() == (root.parent / "sweeps").resolve()
+
+
+def test_default_is_the_demo(tmp_path):
+    cfg = compose_train([], tmp_path)
+    assert cfg.tags == ["demo"] and cfg.model.net.size == "tiny" and cfg.trainer.accelerator == "cpu"
+    assert cfg.model.net.backbone == "rwkv7" and cfg.model.net.cross == "lica"
+    assert Path(cfg.data.cache_dir).parent == Path(cfg.paths.data_dir)
+    assert cfg.callbacks.model_checkpoint.monitor == "val/pdms"
+    assert cfg.callbacks.model_checkpoint.dirpath == str(tmp_path / "checkpoints")
+    assert cfg.logger.tensorboard.save_dir == str(tmp_path / "tensorboard")
+
+
+@pytest.mark.parametrize("backbone", BACKBONES)
+@pytest.mark.parametrize("cross", CROSS)
+def test_every_backbone_and_cross_composes(backbone, cross, tmp_path):
+    cfg = compose_train([f"backbone={backbone}", f"cross={cross}"], tmp_path)
+    assert (cfg.model.net.backbone, cfg.model.net.cross) == (backbone, cross)
+
+
+def test_paper_experiment_is_the_paper_setting(tmp_path):
+    cfg = compose_train(["experiment=navsim_paper", "data.cache_dir=/data/navsim"], tmp_path)
+    assert cfg.data.history_frames == 10 and cfg.anchors.k == 100 and cfg.model.net.size == "paper"
+    assert cfg.data.batch_size == 64 and cfg.trainer.devices == 8 and cfg.trainer.strategy == "ddp"
+    assert cfg.model.optimizer.lr == pytest.approx(
+        6e-4
+    ) and cfg.model.optimizer.weight_decay == pytest.approx(1e-4)
+    assert cfg.model.scheduler.warmup == 3 and cfg.model.scheduler_interval == "epoch"
+    assert cfg.trainer.max_epochs == 100 and cfg.model.image_encoder_lr_mult == pytest.approx(0.5)
+
+
+def test_b2d_experiment_streams_routes(tmp_path):
+    cfg = compose_train(["experiment=b2d_paper"], tmp_path)
+    assert cfg.data.mode == "routes" and cfg.data.expected_profile == "navsim"
+
+
+@pytest.mark.parametrize("sweep, key, values", [
+    ("train_frames", "data.history_frames", "1,4,10"),
+    ("cross", "cross", "lica,softmax"),
+    ("backbones", "backbone", "rwkv7,gla,mamba2,deltanet,transformer"),
+    ("fsd", "fsd", "enabled,disabled"),
+])  # fmt: skip
+def test_sweeps_define_their_params(sweep, key, values, tmp_path):
+    cfg = compose_train([f"sweep={sweep}"], tmp_path)
+    assert OmegaConf.to_container(cfg.hydra.sweeper.params) == {key: values}
+    assert str(cfg.hydra.mode) == "RunMode.MULTIRUN"
+
+
+def test_unknown_option_lists_the_choices(tmp_path):
+    with pytest.raises(MissingConfigException) as err:
+        compose_train(["backbone=rwkv8"], tmp_path)
+    for name in BACKBONES:
+        assert name in str(err.value)
+
+
+def test_unknown_key_fails(tmp_path):
+    with pytest.raises(ConfigCompositionException, match="trainer.max_epoch"):
+        compose_train(["trainer.max_epoch=3"], tmp_path)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("data.history_frames=0", "data.history_frames"),
+    ("data.batch_size=-2", "data.batch_size"),
+    ("model.optimizer.lr=-0.1", "model.optimizer.lr"),
+    ("model.scheduler_interval=batch", "model.scheduler_interval"),
+    ("trainer.precision=17", "trainer.precision"),
+    ("trainer.max_epochs=0", "trainer.max_epochs"),
+])  # fmt: skip
+def test_bad_values_fail_with_the_key_and_expectation(override, key, tmp_path):
+    cfg = compose_train([override], tmp_path)
+    with pytest.raises(ValueError, match="expected") as err:
+        check_config(cfg)
+    assert key in str(err.value)
+
+
+def test_default_config_passes_checks_and_instantiates(cfg_train):
+    check_config(cfg_train)
+    dm = hydra.utils.instantiate(cfg_train.data)
+    assert dm.history_frames == 2 and dm.batch_size == 2
+    module = hydra.utils.instantiate(cfg_train.model)
+    assert module.net.history_frames == 2 and module.val_metrics is not module.test_metrics
+    trainer = hydra.utils.instantiate(cfg_train.trainer, logger=False)
+    assert trainer.max_epochs == 1

@@ -1,0 +1,172 @@
+"""End-to-end runs of the train entry point on the tiny synthetic cache."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import open_dict
+
+from conftest import ci_overrides, compose_train
+from lady.train import train
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run(cfg):
+    HydraConfig().set_config(cfg)
+    return train(cfg)
+
+
+def _scalars(tb_dir: Path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(tb_dir), size_guidance={"scalars": 0, "images": 0, "tensors": 0})
+    acc.Reload()
+    return acc
+
+
+def _plugins(tb_dir: Path) -> set[str]:
+    """Names of the TensorBoard plugins whose summaries the event files hold."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    names = set()
+    for f in tb_dir.glob("events.out.tfevents.*"):
+        for event in EventFileLoader(str(f)).Load():
+            for value in event.summary.value:
+                names.add(value.metadata.plugin_data.plugin_name)
+    return names
+
+
+def test_fast_dev_run(cfg_train):
+    with open_dict(cfg_train):
+        cfg_train.trainer.fast_dev_run = True
+    metrics, objects = _run(cfg_train)
+    assert objects["trainer"].global_step == 1
+    for key in ("val/pdms", "test/pdms", "test/nc", "test/ep", "train/loss"):
+        assert key in metrics and metrics[key] == metrics[key]  # present and not NaN
+    assert 0.0 <= metrics["test/pdms"] <= 1.0
+
+
+def test_outputs_checkpoints_and_tensorboard(cfg_train, tmp_path):
+    with open_dict(cfg_train):
+        cfg_train.baseline = True
+    metrics, _ = _run(cfg_train)
+    assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
+    assert (tmp_path / "checkpoints" / "best.ckpt").is_file()
+    payload = json.loads((tmp_path / "metrics.json").read_text())
+    assert payload["metrics"]["val/pdms"] == pytest.approx(metrics["val/pdms"])
+    assert payload["backbone"] == "rwkv7" and payload["history_frames"] == 2
+    # The constant-velocity baseline is scored on the same val / test logs.
+    assert 0.0 <= metrics["baseline/val/pdms"] <= 1.0 and "baseline/test/pdms" in metrics
+    acc = _scalars(tmp_path / "tensorboard")
+    tags = acc.Tags()
+    scalars = set(tags["scalars"])
+    for tag in ("train/loss_step", "train/trajectory_l1_step", "train/bev_semantic_step", "train/score_step",
+                "lr-AdamW/main", "lr-AdamW/encoder.camera_branch", "val/pdms", "val/nc", "val/dac",
+                "val/ttc", "val/ep", "val/c", "val/ade", "val/bon_pdms", "test/pdms"):  # fmt: skip
+        assert tag in scalars, tag
+    assert "val/bev/0" in tags["images"]
+    image = acc.Images("val/bev/0")[-1]
+    assert image.width > 100 and image.height > 100
+    # hparams with the final metrics (TensorBoard's HPARAMS tab).
+    assert "hparams" in _plugins(tmp_path / "tensorboard")
+    assert "hparams/test/pdms" in scalars
+    # checkpoints load with torch's safe loader.
+    ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
+    assert ckpt["lady_model_config"]["backbone"] == "rwkv7" and "rng_states" in ckpt
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backbone", ["rwkv7", "gla", "mamba2", "deltanet", "transformer"])
+@pytest.mark.parametrize("cross", ["lica", "softmax"])
+def test_fast_dev_run_every_backbone_and_cross(backbone, cross, tiny_cache, tiny_anchors, tmp_path):
+    cfg = compose_train(
+        ci_overrides(tiny_cache, tiny_anchors)
+        + [f"backbone={backbone}", f"cross={cross}", "+trainer.fast_dev_run=true"],
+        tmp_path,
+    )
+    metrics, _ = _run(cfg)
+    assert 0.0 <= metrics["test/pdms"] <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", ["demo", "navsim_paper", "b2d_paper"])
+def test_fast_dev_run_every_experiment(experiment, tiny_cache, tiny_routes, tiny_anchors, tmp_path):
+    cache = tiny_routes if experiment == "b2d_paper" else tiny_cache
+    overrides = [f"experiment={experiment}"] + ci_overrides(cache, tiny_anchors) + [
+        # The paper experiments on the tiny world: the tiny network and one CPU process.
+        "data.expected_profile=tiny", "model.net.size=tiny", "trainer=cpu", "+trainer.fast_dev_run=true",
+        "data.num_workers=0", "data.pin_memory=false",
+    ]  # fmt: skip
+    cfg = compose_train(overrides, tmp_path)
+    metrics, _ = _run(cfg)
+    assert 0.0 <= metrics["test/pdms"] <= 1.0
+
+
+@pytest.mark.slow
+def test_resume_equals_uninterrupted_training(tiny_cache, tiny_anchors, tmp_path):
+    base = ci_overrides(tiny_cache, tiny_anchors) + ["~callbacks.bev_images", "test=false"]
+    straight, _ = _run(compose_train(base + ["trainer.max_epochs=2"], tmp_path / "straight"))
+    _run(compose_train(base + ["trainer.max_epochs=1"], tmp_path / "first"))
+    ckpt = tmp_path / "first" / "checkpoints" / "last.ckpt"
+    resumed, objects = _run(
+        compose_train(base + ["trainer.max_epochs=2", f"ckpt_path={ckpt}"], tmp_path / "resumed")
+    )
+    assert objects["trainer"].global_step == 4 and objects["trainer"].current_epoch == 2
+    for key in ("val/pdms", "val/ade", "train/loss_epoch", "train/trajectory_l1_epoch"):
+        assert resumed[key] == pytest.approx(straight[key], rel=1e-5, abs=1e-6), key
+    a = torch.load(tmp_path / "straight" / "checkpoints" / "last.ckpt", weights_only=True)
+    b = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", weights_only=True)
+    for name, tensor in a["state_dict"].items():
+        torch.testing.assert_close(b["state_dict"][name], tensor, msg=name)
+    assert a["lr_schedulers"][0]["last_epoch"] == b["lr_schedulers"][0]["last_epoch"]
+
+
+def _cli(args: list[str], cwd: Path, timeout: int = 900) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "HYDRA_FULL_ERROR": "1"}
+    proc = subprocess.run([sys.executable, "-m", "lady.train", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=timeout)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
+    return proc
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_write_one_run_dir(tiny_cache, tiny_anchors, tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = ci_overrides(tiny_cache, tiny_anchors) + [
+        "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.precision=32-true",
+        "trainer.sync_batchnorm=false", f"hydra.run.dir={run_dir}", f"paths.log_dir={tmp_path}",
+    ]  # fmt: skip
+    _cli(overrides, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no second run dir from rank 1
+    assert (run_dir / "metrics.json").is_file() and (run_dir / "checkpoints" / "last.ckpt").is_file()
+    assert (run_dir / ".hydra" / "config.yaml").is_file()
+    metrics = json.loads((run_dir / "metrics.json").read_text())["metrics"]
+    assert 0.0 <= metrics["test/pdms"] <= 1.0
+
+
+@pytest.mark.slow
+def test_sweep_with_two_values_makes_two_runs_that_report_reads(tiny_cache, tiny_anchors, tmp_path):
+    from lady.report import report
+
+    sweep_dir = tmp_path / "sweep"
+    overrides = ci_overrides(tiny_cache, tiny_anchors) + [
+        "--multirun", "data.history_frames=1,2", f"hydra.sweep.dir={sweep_dir}", f"paths.log_dir={tmp_path}",
+        "~callbacks.bev_images",
+    ]  # fmt: skip
+    _cli(overrides, tmp_path)
+    jobs = sorted(p.name for p in sweep_dir.iterdir() if p.is_dir())
+    assert jobs == ["0", "1"]
+    for job in jobs:
+        assert (sweep_dir / job / "metrics.json").is_file()
+    table, png = report(sweep_dir, metric="val/pdms")
+    lines = table.splitlines()
+    assert lines[0].startswith("| job | data.history_frames | val/pdms")
+    assert [line.split("|")[2].strip() for line in lines[2:]] == ["1", "2"] and png.is_file()
