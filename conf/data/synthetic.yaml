@@ -1,0 +1,23 @@
+# The built-in synthetic driving world (NAVSIM cache layout, `tiny` profile). The cache is generated
+# on first use by `prepare_cache` (lady.data.synth); its directory name carries the generator
+# settings, so changing them writes a new cache instead of reusing a stale one.
+_target_: lady.data.DrivingDataModule
+cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}
+expected_profile: tiny
+mode: windows
+history_frames: 4
+chunk_frames: 8
+batch_size: 16
+num_workers: 0
+pin_memory: false
+seed: ${seed}
+# (train, val, test) fractions of the logs; whole logs per split, so val/test logs are unseen.
+split: [0.8, 0.1, 0.1]
+prepare_cache:
+  _target_: lady.data.synth.generate
+  _partial_: true
+  logs: 70
+  frames_per_log: 30
+  profile: ${data.expected_profile}
+  seed: 0
+  workers: 2
