@@ -90,14 +90,15 @@ def synthetic_candidates(
 
 def measure(
     batch: int, candidates: int, tracker: str, device: str = "cpu", repeats: int = 3
-) -> tuple[float, float]:
+) -> tuple[float, float, float]:
     """Median candidates per wall-clock second and per process-CPU second of PDMScorer(tracker) over
     `repeats` runs after one warm-up. On a shared machine the CPU-second rate (with --threads 1) is the
-    one that does not depend on what else runs."""
+    one that does not depend on what else runs. Also returns the share of candidates with a collision
+    (NC < 1), since the cost grows with the number of contacts."""
     metric = synthetic_batch(batch, device=device)
     traj = synthetic_candidates(batch, candidates, metric["ego_dynamics"][:, 0], device=device)
     scorer = PDMScorer(tracker=tracker)
-    scorer(traj, metric)
+    collided = float((scorer(traj, metric)["nc"] < 1).float().mean())
     wall, cpu = [], []
     for _ in range(repeats):
         if device.startswith("cuda"):
@@ -109,7 +110,7 @@ def measure(
         wall.append(time.perf_counter() - start)
         cpu.append(time.process_time() - start_cpu)
     n = batch * candidates
-    return n / sorted(wall)[len(wall) // 2], n / sorted(cpu)[len(cpu) // 2]
+    return n / sorted(wall)[len(wall) // 2], n / sorted(cpu)[len(cpu) // 2], collided
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = []
     for tracker in args.trackers:
         for m in args.candidates:
-            rate, cpu_rate = measure(args.batch, m, tracker, args.device, args.repeats)
+            rate, cpu_rate, collided = measure(args.batch, m, tracker, args.device, args.repeats)
             row = {
                 "tracker": tracker,
                 "batch": args.batch,
@@ -136,6 +137,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 "agents": 30,
                 "cand_per_s": round(rate),
                 "cand_per_cpu_s": round(cpu_rate),
+                "collision_rate": round(collided, 3),
             }
             rows.append(row)
             print(json.dumps(row))

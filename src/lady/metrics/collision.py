@@ -121,30 +121,29 @@ def find_contacts(
     empty = torch.zeros(0, dtype=torch.long, device=device)
     if lin.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
-    ni, lin = lin % n, lin // n
-    mi, lin = lin % m, lin // m
-    ti, bi = lin % t, lin // t
+    # Tables are laid out time-major like the GEMM output, so the pair's ego row is lin // N and its
+    # track row follows with one more division; (b, m, t) are decoded for the hits only.
+    ego_row = lin // n  # (b * T + t) * M + m
+    ni = lin - ego_row * n
+    bt = ego_row // m  # b * T + t
+    bi = bt // t
 
     # ---- narrow phase per offset on the near pairs. Row gathers with index_select (much faster on CPU
     # than multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
     # needs no bounds check; padded and invalid states carry a negative squared reach that nothing passes.
-    span = t + horizon
-    reach2 = torch.where(
-        valid, (torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius) ** 2, -1.0
-    )
-    pad = (0, 0, 0, horizon)
-    near_table = torch.nn.functional.pad(
-        torch.stack([objects[..., 0], objects[..., 1], reach2], -1), pad, value=-1.0
-    )
-    box_table = torch.nn.functional.pad(objects[..., 2:5], pad).reshape(-1, 3)  # heading, length, width
-    near_table = near_table.reshape(-1, 3)  # (B*N*(T+H), 3): x, y, squared reach
-    ego_table = torch.cat([center, step, heading.unsqueeze(-1)], -1).reshape(-1, 5)  # x, y, step x, step y, h
-    ego = ego_table.index_select(0, (bi * m + mi) * t + ti)  # (P, 5)
-    obj_base = (bi * n + ni) * span + ti
+    radius = torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius
+    reach2 = torch.where(valid, radius**2, -1.0)
+    pad = (0, 0, 0, 0, 0, horizon)
+    fields = torch.stack([objects[..., 0], objects[..., 1], reach2], -1).transpose(1, 2)  # (B, T, N, 3)
+    near_table = torch.nn.functional.pad(fields, pad, value=-1.0).reshape(-1, 3)  # (B*(T+H)*N, 3)
+    box_table = torch.nn.functional.pad(objects[..., 2:5].transpose(1, 2), pad).reshape(-1, 3)  # h, l, w
+    ego_table = torch.cat([center, step, heading.unsqueeze(-1)], -1).transpose(1, 2).reshape(-1, 5)
+    ego = ego_table.index_select(0, ego_row)  # (P, 5): x, y, step x, step y, heading
+    obj_base = (bt + bi * horizon) * n + ni  # row of (b, t, n) in the padded (B, T+H, N) table
     ego_half = torch.tensor([vehicle.length / 2, vehicle.width / 2], device=device, dtype=dtype)
     found = []
     for k, offset in enumerate(offsets):
-        obj_idx = obj_base + offset
+        obj_idx = obj_base + offset * n
         rows = near_table.index_select(0, obj_idx)  # (P, 3)
         dx = (ego[:, 0] - rows[:, 0]).add_(ego[:, 2], alpha=offset)
         dy = (ego[:, 1] - rows[:, 1]).add_(ego[:, 3], alpha=offset)
@@ -158,7 +157,8 @@ def find_contacts(
             e_sel[:, :2] + offset * e_sel[:, 2:4], e_sel[:, 4], ego_half, obj_xy, box[:, 0], box[:, 1:3] / 2
         )
         sel = sel.masked_select(hit)
-        found.append(tuple(v.index_select(0, sel) for v in (bi, mi, ni, ti)) + (torch.full_like(sel, k),))
+        row, bt_hit = ego_row.index_select(0, sel), bt.index_select(0, sel)
+        found.append((bt_hit // t, row % m, ni.index_select(0, sel), bt_hit % t, torch.full_like(sel, k)))
     if not found:
         return Contacts(empty, empty, empty, empty, empty)
     return Contacts(*(torch.cat(parts) for parts in zip(*found)))
