@@ -142,6 +142,13 @@ class Expert:
                 closure = next(o.closure for o in w.statics if o.id == ids[k])
                 self.bypass = (int(ids[k]), s_end, closure)
                 self.d_target = d_c
+        elif (
+            self.bypass is not None
+            and abs(self.d - self.d_target) > LANE_WIDTH_M - 1.0
+            and not self._lane_free(self.d_target, self.bypass[1], s_o, d_o, v_along, static, boxes)
+        ):
+            self.d_target = home_d  # the gap closed before we moved over: wait again
+            self.bypass = None
         elif self.bypass is not None and self.s - 1.2 > self.bypass[1]:
             if self.bypass[2]:
                 self.home_lane = int(np.argmin(np.abs(route.lane_offsets - self.d_target)))
@@ -157,10 +164,15 @@ class Expert:
             self.d_target = home_d
 
         # objects in the corridor of where the ego is and where it is going
-        corr = ahead & ((np.abs(d_o - self.d) < half) | (np.abs(d_o - self.d_target) < half))
+        bypassed = self.bypass[0] if self.bypass is not None else -1
+        # the object being bypassed only needs to be cleared, not given the usual side margin
+        half_now = np.where(ids == bypassed, half - 0.35, half)
+        corr = ahead & ((np.abs(d_o - self.d) < half_now) | (np.abs(d_o - self.d_target) < half))
         corr &= types != int(ObjectType.PEDESTRIAN)
         for k in np.flatnonzero(corr):
-            gaps.append(s_o[k] - self.s - EGO_FRONT_M - boxes[k, 3] / 2)
+            # wait well behind a blocking static object, leaving room to swing out round it later
+            room = 5.0 if static[k] and ids[k] != bypassed else 0.0
+            gaps.append(s_o[k] - self.s - EGO_FRONT_M - boxes[k, 3] / 2 - room)
             speeds.append(max(v_along[k], 0.0))
         # pedestrians: privileged knowledge of where they will walk over the next 5 s
         if w.peds:
@@ -222,7 +234,8 @@ class Expert:
             acc = min(acc, 0.0) if self.v > 0 else 0.0
         # lateral: critically damped motion to the target offset, slower at low speed
         dd = LAT_OMEGA**2 * (self.d_target - self.d) - 2 * LAT_OMEGA * self.d_rate
-        self.d_rate = float(np.clip(self.d_rate + dd * DT, -0.25 * max(v, 0.5), 0.25 * max(v, 0.5)))
+        # sideways at most half the forward speed (~27 degrees), or creeping out of a standstill
+        self.d_rate = float(np.clip(self.d_rate + dd * DT, -0.5 * max(v, 0.6), 0.5 * max(v, 0.6)))
         self.d_rate = float(np.clip(self.d_rate, -1.2, 1.2))
         self.d += self.d_rate * DT
         kappa = float(np.interp(self.s, ref.s, ref.curvature()))
@@ -236,7 +249,7 @@ class Expert:
         if not in_lane.any():
             return True
         rel = s_o - self.s
-        t_pass = (s_end - self.s) / max(self.v, 3.0) + 3.0
+        t_pass = (s_end - self.s) / max(self.v, 6.0) + 2.0  # it speeds up to pass
         for k in np.flatnonzero(in_lane):
             if static[k]:
                 if -8 < rel[k] < s_end - self.s + 15:
@@ -244,8 +257,10 @@ class Expert:
             elif v_along[k] < -0.5:  # oncoming: must be beyond where it meets us while we pass
                 if rel[k] > -5 and rel[k] < (s_end - self.s) + 15 + (-v_along[k]) * t_pass:
                     return False
+            elif rel[k] < 0 and v_along[k] < 1.0:
+                continue  # it has stopped behind us: it is letting us in
             else:
-                behind_need = 8.0 + max(v_along[k] - self.v, 0.0) * 3.0
+                behind_need = 6.0 + max(v_along[k] - self.v, 0.0) * 1.5  # they brake a little for us
                 ahead_need = 6.0 + max(self.v - v_along[k], 0.0) * 2.0
                 if -behind_need - EGO_LENGTH_M < rel[k] < ahead_need + EGO_FRONT_M:
                     return False

@@ -134,6 +134,7 @@ class World:
         self._waves: dict[int, tuple[float, float, float]] = {}
         self._target_ids: set[int] = set()
         self._objects_cache: tuple | None = None
+        self._ego_wait = 0.0  # how long the ego has been standing still, s
         self._spawn()
 
     # ------------------------------------------------------------------ construction
@@ -240,6 +241,10 @@ class World:
         return out
 
     def _spawn_flows(self, ego_s: float) -> None:
+        # a waiting ego gets its gap: streams pause after it has stood still for a while (as drivers
+        # eventually let someone in), so no scenario can block the route for ever
+        self._ego_wait = self._ego_wait + DT if self.expert.v < 0.3 else 0.0
+        pause = self._ego_wait > 6.0
         for fi, flow in enumerate(self.plan.flows):
             if not (flow.start_s <= ego_s <= flow.end_s):
                 continue
@@ -259,6 +264,8 @@ class World:
                         while pos < lane.path.length - 5 and (lane.kind == "cross" or pos < s_new + 200):
                             self._add_flow_vehicle(li, pos, flow)
                             pos += float(self.rng.uniform(*flow.headway)) * float(np.mean(flow.speed))
+                if self.t >= self._flow_next[key] and pause:
+                    self._flow_next[key] = self.t + 8.0
                 if self.t >= self._flow_next[key]:
                     on = self.traffic.lane == li
                     if not np.any(on & (np.abs(self.traffic.s - s_new) < 12.0)):
