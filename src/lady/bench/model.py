@@ -75,15 +75,24 @@ def build_variants(
     return models, cases
 
 
+def cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo where available, else what ``platform`` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def environment(device: torch.device, dtype: str, threads: int | None) -> dict[str, Any]:
     """Device, library versions and kernel path recorded beside the numbers."""
     from lady.mixers.ops._dispatch import kernel_mode, kernel_path
 
     env: dict[str, Any] = {
         "device": str(device),
-        "device_name": torch.cuda.get_device_name(device)
-        if device.type == "cuda"
-        else platform.processor() or platform.machine(),
+        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name(),
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "threads_requested": threads,
