@@ -1,6 +1,7 @@
 """Throughput of the PDM scorer: candidates scored per second.
 
     python -m lady.metrics.bench                       # B = 32, M = 20 and 100, 30 agents, both trackers
+    python -m lady.metrics.bench --threads 1 --speed-spread 1.5 --lateral-spread 1   # plans mostly in lane
     python -m lady.metrics.bench --batch 8 --candidates 20 --threads 1 --device cpu
 
 Records are synthetic: a straight 3-lane road with 30 vehicles in lane-following traffic around the ego
@@ -75,13 +76,24 @@ def synthetic_batch(
 
 
 def synthetic_candidates(
-    batch: int, candidates: int, ego_speed: torch.Tensor, seed: int = 0, device: str = "cpu"
+    batch: int,
+    candidates: int,
+    ego_speed: torch.Tensor,
+    seed: int = 0,
+    device: str = "cpu",
+    speed_spread: float = 3.0,
+    lateral_spread: float = 4.0,
 ) -> torch.Tensor:
-    """(B, M, 8, 3) plans fanning out in speed (current +- 3 m/s) and end lateral offset (+-4 m)."""
+    """(B, M, 8, 3) plans fanning out in speed (current +- speed_spread m/s) and end lateral offset
+    (+- lateral_spread m). The defaults change lanes into traffic often (a contact-heavy stress case);
+    speed_spread=1.5, lateral_spread=1 keeps most plans in lane."""
     g = torch.Generator().manual_seed(seed + 1)
     t = torch.arange(1, 9) * 0.5
-    speed = ego_speed.cpu()[:, None, None] + (torch.rand(batch, candidates, 1, generator=g) - 0.5) * 6
-    lateral = (torch.rand(batch, candidates, 1, generator=g) - 0.5) * 8
+    speed = (
+        ego_speed.cpu()[:, None, None]
+        + (torch.rand(batch, candidates, 1, generator=g) - 0.5) * 2 * speed_spread
+    )
+    lateral = (torch.rand(batch, candidates, 1, generator=g) - 0.5) * 2 * lateral_spread
     x = speed * t
     y = lateral * (t / 4.0) ** 2
     heading = torch.atan2(lateral * 2 * t / 16.0, speed.clamp_min(0.1))
@@ -89,14 +101,23 @@ def synthetic_candidates(
 
 
 def measure(
-    batch: int, candidates: int, tracker: str, device: str = "cpu", repeats: int = 3
+    batch: int,
+    candidates: int,
+    tracker: str,
+    device: str = "cpu",
+    repeats: int = 3,
+    speed_spread: float = 3.0,
+    lateral_spread: float = 4.0,
 ) -> tuple[float, float, float]:
     """Median candidates per wall-clock second and per process-CPU second of PDMScorer(tracker) over
     `repeats` runs after one warm-up. On a shared machine the CPU-second rate (with --threads 1) is the
     one that does not depend on what else runs. Also returns the share of candidates with a collision
     (NC < 1), since the cost grows with the number of contacts."""
     metric = synthetic_batch(batch, device=device)
-    traj = synthetic_candidates(batch, candidates, metric["ego_dynamics"][:, 0], device=device)
+    traj = synthetic_candidates(
+        batch, candidates, metric["ego_dynamics"][:, 0], device=device, speed_spread=speed_spread,
+        lateral_spread=lateral_spread,
+    )  # fmt: skip
     scorer = PDMScorer(tracker=tracker)
     collided = float((scorer(traj, metric)["nc"] < 1).float().mean())
     wall, cpu = [], []
@@ -123,13 +144,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = leave as is)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--speed-spread", type=float, default=3.0, help="candidate speeds: current +- this, m/s"
+    )
+    parser.add_argument("--lateral-spread", type=float, default=4.0, help="candidate end offsets: +- this, m")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = []
     for tracker in args.trackers:
         for m in args.candidates:
-            rate, cpu_rate, collided = measure(args.batch, m, tracker, args.device, args.repeats)
+            rate, cpu_rate, collided = measure(
+                args.batch, m, tracker, args.device, args.repeats, args.speed_spread, args.lateral_spread
+            )
             row = {
                 "tracker": tracker,
                 "batch": args.batch,
