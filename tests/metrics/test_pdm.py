@@ -179,3 +179,20 @@ def test_cuda_matches_cpu(road):
     gpu = SCORER(plans.cuda(), {k: v.cuda() for k, v in batch.items()})
     for k in SCORE_KEYS:
         torch.testing.assert_close(gpu[k].cpu(), cpu[k], atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("tracker", ["none", "bicycle"])
+def test_smooth_human_like_drive_is_comfortable(road, tracker):
+    # Integrated finely (100 Hz) with gentle speed and yaw-rate oscillations, then sampled at 2 Hz.
+    x = y = h = 0.0
+    v, poses = 8.0, []
+    for i in range(1, 401):
+        t = i * 0.01
+        v += 1.5 * math.cos(t) * 0.01
+        h += 0.15 * math.sin(0.8 * t) * 0.01
+        x, y = x + v * math.cos(h) * 0.01, y + v * math.sin(h) * 0.01
+        if i % 50 == 0:
+            poses.append([x, y, h])
+    s = score(torch.tensor(poses), road.batch(speed=8.0, accel=1.5, expert_progress=35.0, half_width=20.0),
+              PDMScorer(tracker=tracker))  # fmt: skip
+    assert s["c"] == 1 and s["nc"] == 1 and s["dac"] == 1 and s["pdms"] > 0.95
