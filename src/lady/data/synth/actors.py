@@ -206,11 +206,17 @@ class Traffic:
         lx = d[..., 0] * c[:, None] + d[..., 1] * s[:, None]
         ly = -d[..., 0] * s[:, None] + d[..., 1] * c[:, None]
         along = vels[None, :, 0] * c[:, None] + vels[None, :, 1] * s[:, None]  # leader speed along heading
-        aligned = np.cos(boxes[None, :, 2] - pose[:, None, 2]) > 0.5
-        in_corr = (lx > 0) & (lx < 40) & (np.abs(ly) < CORRIDOR_HALF_M + boxes[None, :, 4] / 2 - 0.6)
+        dh = boxes[None, :, 2] - pose[:, None, 2]
+        cos_dh, sin_dh = np.abs(np.cos(dh)), np.abs(np.sin(dh))
+        aligned = np.cos(dh) > 0.5
+        # half extents of each box along and across the follower's heading: a box turned across the
+        # lane (the ego swinging out, a car entering from a junction) reaches further sideways
+        ext_x = boxes[None, :, 3] / 2 * cos_dh + boxes[None, :, 4] / 2 * sin_dh
+        ext_y = boxes[None, :, 3] / 2 * sin_dh + boxes[None, :, 4] / 2 * cos_dh
+        in_corr = (lx > 0) & (lx < 40) & (np.abs(ly) < CORRIDOR_HALF_M + ext_y - 0.6)
         in_corr &= aligned | lead_any[None]
         in_corr[np.arange(n), np.arange(n)] = False
-        gap = lx - self.length[:, None] / 2 - boxes[None, :, 3] / 2
+        gap = lx - self.length[:, None] / 2 - ext_x
         gap = np.where(in_corr, gap, np.inf)
         k = np.argmin(gap, 1)
         lead_gap = gap[np.arange(n), k]

@@ -96,8 +96,8 @@ class Expert:
         far = (k == 0) | (k == len(pts) - 1)
         return np.where(far, np.inf, ref.s[lo + k] + along), lat, hd[k]
 
-    def junction_conflict(self, ji: int, axis: int | None = None) -> bool:
-        """Whether cross traffic of junction ``ji`` is in it or will be within ~5 s."""
+    def junction_conflict(self, ji: int, axis: int | None = None, horizon_s: float = 5.0) -> bool:
+        """Whether cross traffic of junction ``ji`` is in it or will be within ``horizon_s``."""
         w = self.world
         j = w.route.junctions[ji]
         tr = w.traffic
@@ -112,7 +112,7 @@ class Expert:
         to_centre = ARM_LENGTH_M + j.half - tr.s[mine]
         v = tr.v[mine]
         inside = (-j.half - 3 < to_centre) & (to_centre < j.half + 3)
-        arriving = (to_centre > j.half) & ((to_centre - j.half) / np.maximum(v, 0.1) < 5.0) & (v > 1.0)
+        arriving = (to_centre > j.half) & ((to_centre - j.half) / np.maximum(v, 0.1) < horizon_s) & (v > 1.0)
         return bool((inside | arriving).any())
 
     # ------------------------------------------------------------------ the policy
@@ -193,13 +193,22 @@ class Expert:
             from lady.data.synth.actors import light_state
 
             st = light_state(route, ji, 0, w.t)
+            # cross traffic must stay clear until the ego is out of the square, and from a standstill
+            # that takes longer than the usual 5 s look-ahead
+            clear_m = gap + (j.s_exit - j.s_entry) + 2 * CROSSWALK_M + 6.0
+            horizon = max(5.0, self._time_to_cover(clear_m) + 1.5)
             stop = False
             if j.control == "signal":
                 stop = st == 2 or (st == 1 and gap > self.v**2 / 6.0)
                 if not stop and j.turn > 0:
-                    stop = self.junction_conflict(ji, axis=0)
+                    stop = self.junction_conflict(ji, axis=0, horizon_s=horizon)
             else:
-                stop = self.junction_conflict(ji)
+                stop = self.junction_conflict(ji, horizon_s=horizon)
+            # never stop inside the square: enter only when there is room beyond its exit
+            if not stop and gap > 0.5:
+                exit_s = j.s_exit + CROSSWALK_M
+                queued = corr & (s_o > j.s_entry) & (s_o < exit_s + EGO_LENGTH_M + 6.0) & (v_along < 3.0)
+                stop = bool(queued.any())
             if stop:
                 gaps.append(gap + 1.0)
                 speeds.append(0.0)
@@ -242,6 +251,14 @@ class Expert:
         self.s += 0.5 * (self.v + v) * DT / max(1.0 - kappa * self.d, 0.2)
         self.v = v
         self._set(self._frenet_pose(), v, acc)
+
+    def _time_to_cover(self, dist: float) -> float:
+        """Seconds to drive ``dist`` metres from the current speed at 1.5 m/s^2 up to 10 m/s."""
+        v, a, v_top = self.v, 1.5, 10.0
+        d_acc = max(v_top**2 - v**2, 0.0) / (2 * a)
+        if dist <= d_acc:
+            return (np.sqrt(v**2 + 2 * a * max(dist, 0.0)) - v) / a
+        return (v_top - v) / a + (dist - d_acc) / v_top if v < v_top else dist / max(v, 0.1)
 
     def _lane_free(self, d_c: float, s_end: float, s_o, d_o, v_along, static, boxes) -> bool:
         """No vehicle or obstacle near lane offset ``d_c`` between the ego and ``s_end`` (with margins)."""
