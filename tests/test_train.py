@@ -81,6 +81,12 @@ def test_outputs_checkpoints_and_tensorboard(cfg_train, tmp_path):
     # checkpoints load with torch's safe loader.
     ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
     assert ckpt["lady_model_config"]["backbone"] == "rwkv7" and "rng_states" in ckpt
+    # ... and rebuild the planner from the file alone.
+    from lady.lit import load_planner
+
+    net = load_planner(tmp_path / "checkpoints" / "last.ckpt")
+    assert not net.training and net.history_frames == 2
+    torch.testing.assert_close(net.decoder.anchors, ckpt["state_dict"]["net.decoder.anchors"])
 
 
 @pytest.mark.slow
@@ -112,7 +118,13 @@ def test_fast_dev_run_every_experiment(experiment, tiny_cache, tiny_routes, tiny
 
 @pytest.mark.slow
 def test_resume_equals_uninterrupted_training(tiny_cache, tiny_anchors, tmp_path):
-    base = ci_overrides(tiny_cache, tiny_anchors) + ["~callbacks.bev_images", "test=false"]
+    # The schedule length is fixed: inferred from max_epochs it would differ between the 1-epoch
+    # first leg and the 2-epoch runs (a resumed run keeps the schedule stored in its checkpoint).
+    base = ci_overrides(tiny_cache, tiny_anchors) + [
+        "~callbacks.bev_images",
+        "test=false",
+        "+model.scheduler.total=4",
+    ]
     straight, _ = _run(compose_train(base + ["trainer.max_epochs=2"], tmp_path / "straight"))
     _run(compose_train(base + ["trainer.max_epochs=1"], tmp_path / "first"))
     ckpt = tmp_path / "first" / "checkpoints" / "last.ckpt"
@@ -157,8 +169,8 @@ def test_sweep_with_two_values_makes_two_runs_that_report_reads(tiny_cache, tiny
     from lady.report import report
 
     sweep_dir = tmp_path / "sweep"
-    overrides = ci_overrides(tiny_cache, tiny_anchors) + [
-        "--multirun", "data.history_frames=1,2", f"hydra.sweep.dir={sweep_dir}", f"paths.log_dir={tmp_path}",
+    overrides = ["--multirun"] + ci_overrides(tiny_cache, tiny_anchors) + [
+        "data.history_frames=1,2", f"hydra.sweep.dir={sweep_dir}", f"paths.log_dir={tmp_path}",
         "~callbacks.bev_images",
     ]  # fmt: skip
     _cli(overrides, tmp_path)

@@ -1,7 +1,15 @@
 """Lightning side of LADY: the LightningModule, callbacks, schedules."""
 
 from lady.lit.callbacks import BEVImageLogger, RNGStateCheckpoint, render_bev
+from lady.lit.checkpoint import load_planner
 from lady.lit.module import LadyModule
 from lady.lit.schedules import WarmupCosineLR
 
-__all__ = ["BEVImageLogger", "LadyModule", "RNGStateCheckpoint", "WarmupCosineLR", "render_bev"]
+__all__ = [
+    "BEVImageLogger",
+    "LadyModule",
+    "RNGStateCheckpoint",
+    "WarmupCosineLR",
+    "load_planner",
+    "render_bev",
+]

@@ -57,9 +57,15 @@ class RNGStateCheckpoint(L.Callback):
             sampler = getattr(loader, "sampler", None)
             if isinstance(sampler, RandomSampler) and sampler.generator is not None:
                 gen = sampler.generator
+                seeded = {"epoch": None}
 
                 def set_epoch(epoch: int) -> None:
-                    gen.manual_seed(base * 1_000_003 + epoch)
+                    # Idempotent per epoch: a reseed after the loader's iterator drew its base seed
+                    # (Lightning calls set_epoch after building the first iterator) would shift the
+                    # draws and change the order.
+                    if seeded["epoch"] != epoch:
+                        gen.manual_seed(base * 1_000_003 + epoch)
+                        seeded["epoch"] = epoch
 
                 # Lightning calls sampler.set_epoch(epoch) at each epoch start; the loader may be built
                 # (and with workers, start drawing) before that, so seed for the current epoch now.
