@@ -11,8 +11,19 @@ LINEAR_BACKBONES = ("rwkv7", "gla", "mamba2", "deltanet")
 BACKBONES = (*LINEAR_BACKBONES, "transformer")
 
 
-def make_batch(profile: str = "tiny", b: int = 2, t: int = 4, seed: int = 0, route_len: int | None = None):
-    """A random batch with the collated shapes of Contract 3 (route targets get an L axis)."""
+def make_batch(
+    profile: str = "tiny",
+    b: int = 2,
+    t: int = 4,
+    seed: int = 0,
+    route_len: int | None = None,
+    distinct: bool = False,
+):
+    """A random batch with the collated shapes of Contract 3 (route targets get an L axis).
+
+    ``distinct``: rows drive at different speeds and curvatures and their BEV maps are blocky, as
+    real samples are (a batch that can be memorised without fitting per-pixel noise).
+    """
     g = torch.Generator().manual_seed(seed)
     p = get_profile(profile)
     lead = (b,) if route_len is None else (b, route_len)
@@ -30,6 +41,15 @@ def make_batch(profile: str = "tiny", b: int = 2, t: int = 4, seed: int = 0, rou
         [xs.expand(*lead, -1), torch.zeros(*lead, NUM_POSES), torch.zeros(*lead, NUM_POSES)], -1
     )
     traj = traj + torch.randn(*lead, NUM_POSES, 3, generator=g) * 0.3
+    bev = torch.randint(0, NUM_BEV_CLASSES, (*lead, *p.bev_hw), generator=g)
+    if distinct:
+        speed = torch.linspace(0.5, 1.5, b).view(b, *([1] * (len(lead) - 1)), 1)  # (B, [L,] 1)
+        curve = torch.linspace(-0.1, 0.1, b).view_as(speed)
+        traj = traj.clone()
+        traj[..., 0] = xs * speed
+        traj[..., 1] = curve * traj[..., 0] ** 2 / 4
+        traj[..., 2] = torch.atan(curve * traj[..., 0] / 2)
+        bev = bev[..., ::8, ::8].repeat_interleave(8, -2).repeat_interleave(8, -1)
     return {
         "camera": torch.rand(b, t, 3, *p.camera_hw, generator=g),
         "lidar": torch.rand(b, t, 1, *p.lidar_hw, generator=g),
@@ -38,7 +58,7 @@ def make_batch(profile: str = "tiny", b: int = 2, t: int = 4, seed: int = 0, rou
         "trajectory": traj,
         "agent_states": states * labels[..., None],
         "agent_labels": labels,
-        "bev_semantic_map": torch.randint(0, NUM_BEV_CLASSES, (*lead, *p.bev_hw), generator=g),
+        "bev_semantic_map": bev,
     }
 
 
