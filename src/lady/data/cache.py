@@ -70,16 +70,22 @@ def builder_path(cache_dir: str | os.PathLike, log: str, token: str, builder: st
 # ----------------------------------------------------------------------------- writing
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename.
+
+    ``fsync=False`` skips flushing the file to disk before the rename: the rename stays atomic, but after
+    a power loss the file may be empty. Writers of many files use it and flush once before writing the
+    manifest that declares them complete (``os.sync()``; the synthetic world does).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -91,10 +97,13 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
 
 
-def dump_builder(path: str | os.PathLike, data: dict[str, torch.Tensor]) -> None:
-    """Write one builder file exactly as NAVSIM's dataset caching does (gzip level 1 + pickle)."""
+def dump_builder(path: str | os.PathLike, data: dict[str, torch.Tensor], *, fsync: bool = True) -> None:
+    """Write one builder file exactly as NAVSIM's dataset caching does (gzip level 1 + pickle).
+
+    ``fsync``: see :func:`atomic_write_bytes`.
+    """
     payload = gzip.compress(pickle.dumps(data), compresslevel=1, mtime=0)
-    atomic_write_bytes(path, payload)
+    atomic_write_bytes(path, payload, fsync=fsync)
 
 
 def _compact(t: torch.Tensor) -> torch.Tensor:
@@ -110,10 +119,14 @@ def write_token(
     log: str,
     token: str,
     builder_dicts: Mapping[str, Mapping[str, torch.Tensor]],
+    *,
+    fsync: bool = True,
 ) -> None:
     """Write one token's builder files, ``{builder_name: {key: tensor}}``, each atomically.
 
     Tensors are written unbatched and as given (NAVSIM dtypes: see ``schema.ACCEPTED_DTYPES``).
+    ``fsync=False``: no flush per file (see :func:`atomic_write_bytes`); the caller flushes before it
+    declares the token complete.
     """
     for builder, data in builder_dicts.items():
         bad = [k for k, v in data.items() if not isinstance(v, torch.Tensor)]
@@ -121,7 +134,11 @@ def write_token(
             raise TypeError(
                 f"write_token({log}/{token}): builder {builder!r} keys {bad} are not torch tensors"
             )
-        dump_builder(builder_path(cache_dir, log, token, builder), {k: _compact(v) for k, v in data.items()})
+        dump_builder(
+            builder_path(cache_dir, log, token, builder),
+            {k: _compact(v) for k, v in data.items()},
+            fsync=fsync,
+        )
 
 
 def write_index(

@@ -106,3 +106,23 @@ def test_cli_arguments():
         parse(["logs=3"])
     with pytest.raises(ValueError, match="unknown resolution profile"):
         generate("unused", logs=1, profile="huge")
+
+
+def test_write_token_without_fsync_writes_the_same_files(tmp_path):
+    import torch
+
+    tok = cache.random_token(get_profile("tiny"), torch.Generator().manual_seed(0))
+    cache.write_token(tmp_path / "a", "log", "t0", tok)
+    cache.write_token(tmp_path / "b", "log", "t0", tok, fsync=False)
+    a, b = _files(tmp_path / "a"), _files(tmp_path / "b")
+    assert a == b and len(a) == 2
+    assert not list((tmp_path / "b").rglob("*.tmp"))
+
+
+def test_route_manifest_records_the_goal(tmp_path):
+    generate(tmp_path, logs=1, routes=1, frames_per_route=20, seed=2, metric=False, progress=False)
+    mans = {p.parent.name: json.loads(p.read_text()) for p in tmp_path.glob(f"*/{LOG_MANIFEST}")}
+    route = next(m for name, m in mans.items() if "route" in name)
+    short = next(m for name, m in mans.items() if "route" not in name)
+    assert route["route_length_m"] > 20 and route["completed_at_s"] <= 19 * 0.5
+    assert "goal_s" not in short

@@ -128,7 +128,8 @@ class Expert:
         v_along = vels[:, 0] * np.cos(h_ref) + vels[:, 1] * np.sin(h_ref) if len(boxes) else np.zeros(0)
         half = boxes[:, 4] / 2 + EGO_WIDTH_M / 2 + 0.25
         ahead = (s_o > self.s) & (s_o - self.s < 100)
-        static = np.isin(ids, [o.id for o in w.statics])
+        # world.objects() lists traffic, then pedestrians, then the static objects
+        static = np.arange(len(ids)) >= len(ids) - len(w.statics)
         gaps: list[float] = []
         speeds: list[float] = []
 

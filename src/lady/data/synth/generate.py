@@ -14,7 +14,6 @@ import json
 import multiprocessing as mp
 import os
 import pickle
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,9 +29,9 @@ from lady.data.schema import (
     get_profile,
 )
 from lady.data.synth.render import Renderer
-from lady.data.synth.scenarios import make_route, short_log_plan
+from lady.data.synth.scenarios import make_route, route_families, short_log_plan
 from lady.data.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, token_builders
-from lady.data.synth.world import World
+from lady.data.synth.world import World, goal_for_frames, size_route
 
 LOG_MANIFEST = "log.json"
 TIMESTAMP_BASE_US = 1_600_000_000_000_000
@@ -62,12 +61,7 @@ def plan_jobs(
         jobs.append(LogJob(f"synth-{seed:04d}-log{i:05d}", log_seed(seed, i, "log"), (fam,), frames_per_log))
     for i in range(routes):
         s = log_seed(seed, i, "route")
-        r = np.random.default_rng(s)
-        # a family every ~20 s of driving
-        n = max(2, frames_per_route // 40)
-        fams = tuple(
-            SCENARIO_FAMILIES[k] for k in r.permutation(np.resize(np.arange(len(SCENARIO_FAMILIES)), n))
-        )
+        fams = route_families(s, frames_per_route, FRAME_INTERVAL_S)
         jobs.append(LogJob(f"synth-{seed:04d}-route{i:04d}", s, fams, frames_per_route))
     return jobs
 
@@ -76,12 +70,15 @@ def token_name(log: str, frame: int) -> str:
     return hashlib.sha1(f"{log}/{frame}".encode()).hexdigest()[:16]
 
 
-def build_world(job: LogJob) -> World:
-    plan = (
-        short_log_plan(job.seed, job.families[0])
-        if len(job.families) == 1
-        else make_route(job.seed, list(job.families))
-    )
+def build_world(job: LogJob, sized: bool = False) -> World:
+    """The world of a log. ``sized``: a long route's goal is set where the expert completes it near the
+    end of the log (:func:`world.size_route`, one expert run); ``run_log`` instead takes the goal from
+    the drive it records, which is the same drive."""
+    if len(job.families) == 1:
+        return World(short_log_plan(job.seed, job.families[0]), job.seed)
+    plan = make_route(job.seed, list(job.families))
+    if sized:
+        plan = size_route(plan, job.seed, job.frames)
     return World(plan, job.seed)
 
 
@@ -89,7 +86,7 @@ def simulate(world: World, frames: int) -> list:
     """Snapshots of every 10 Hz step for ``frames`` tokens plus the 4 s future of the last one."""
     snaps = [world.snapshot()]
     for _ in range((frames - 1) * STEPS_PER_FRAME + FUTURE_STEPS):
-        world.step()
+        world.step(events=False)
         snaps.append(world.snapshot())
     return snaps
 
@@ -147,23 +144,15 @@ def stable_dumps(data: dict) -> bytes:
 
 def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict]) -> None:
     """Write a token's builder files as ``cache.write_token`` does (gzip level 1, mtime 0, temp file then
-    rename) but without an fsync per file: the log's manifest is written only after ``os.sync`` has
-    flushed all of them, so a crash still never leaves a log that looks complete with missing data.
-    (Three fsyncs per token cost more than rendering it.)"""
+    rename), pickled with :func:`stable_dumps` for reproducible bytes and without an fsync per file
+    (``fsync=False``): the log's manifest is written only after ``os.sync`` has flushed all of them, so a
+    crash never leaves a log that looks complete with missing data. (Three fsyncs per token cost more
+    than rendering it.)"""
     for builder, data in builders.items():
-        path = cache.builder_path(out, log, token, builder)
-        path.parent.mkdir(parents=True, exist_ok=True)
         payload = gzip.compress(
             stable_dumps({k: v.contiguous() for k, v in data.items()}), compresslevel=1, mtime=0
         )
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(payload)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        cache.atomic_write_bytes(cache.builder_path(out, log, token, builder), payload, fsync=False)
 
 
 def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
@@ -176,6 +165,16 @@ def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
         return done
     world = build_world(job)
     snaps = simulate(world, job.frames)
+    extra = {}
+    if len(job.families) > 1:  # a long route: its goal is where the expert is near the end of the log
+        world.goal_s = goal_for_frames(np.array([sn.ego_s for sn in snaps]), job.frames, world.route.length)
+        start = world.plan.ego_start_s
+        k_done = next(k for k, sn in enumerate(snaps) if sn.ego_s >= world.goal_s)
+        extra = {
+            "route_length_m": round(world.goal_s - start, 3),
+            "goal_s": world.goal_s,
+            "completed_at_s": round(snaps[k_done].t, 3),
+        }
     renderer = Renderer.get(profile)
     tokens, stamps, tags = [], [], []
     for f in range(job.frames):
@@ -192,6 +191,7 @@ def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
         "scenario": tags,
         "families": list(job.families),
         "seed": job.seed,
+        **extra,
     }
     os.sync()  # the tokens are on disk before the manifest that declares the log complete
     cache.atomic_write_json(out / job.name / LOG_MANIFEST, man)

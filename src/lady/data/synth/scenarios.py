@@ -17,6 +17,11 @@ from lady.data.synth.roads import JUNCTION_FLARE_M, LANE_WIDTH_M, SHOULDER_M, SI
 
 START_STRAIGHT_M = 40.0
 END_STRAIGHT_M = 160.0
+# Route sizing: a route of F frames gets one family per FAMILY_BUDGET_S of driving, fewer seconds than
+# the expert needs on average (30-60 s: lights, yielding, merges), so the road always outlasts the log;
+# its goal is then put where the expert is at GOAL_AT of the log (``world.size_route``).
+FAMILY_BUDGET_S = 20.0
+GOAL_AT = 0.95
 
 
 @dataclass
@@ -79,6 +84,7 @@ class RoutePlan:
     statics: list[StaticSpec] = field(default_factory=list)
     pedestrians: list[PedSpec] = field(default_factory=list)
     focus_s: list[float] = field(default_factory=list)  # where each family's event happens
+    goal_s: float | None = None  # where the route is complete (None: 140 m before the road ends)
 
 
 class _Builder:
@@ -230,6 +236,15 @@ def make_route(seed: int, families: list[str], n_lanes: int | None = None) -> Ro
     plan.pieces = b.pieces
     plan.ego_start_s = 20.0
     return plan
+
+
+def route_families(seed: int, frames: int, frame_interval_s: float = 0.5) -> tuple[str, ...]:
+    """The families of a long route of ``frames`` frames: every family in turn, shuffled, enough of them
+    that the expert cannot drive past the last one within the log (see ``FAMILY_BUDGET_S``)."""
+    n = max(2, int(np.ceil(frames * frame_interval_s / FAMILY_BUDGET_S)))
+    r = np.random.default_rng(seed)
+    order = r.permutation(np.resize(np.arange(len(SCENARIO_FAMILIES)), n))
+    return tuple(SCENARIO_FAMILIES[k] for k in order)
 
 
 def short_log_plan(seed: int, family: str) -> RoutePlan:

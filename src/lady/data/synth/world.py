@@ -36,7 +36,7 @@ from lady.data.synth.actors import (
 from lady.data.synth.expert import EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
 from lady.data.synth.geometry import boxes_overlap, wrap_angle
 from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
-from lady.data.synth.scenarios import RoutePlan, make_route
+from lady.data.synth.scenarios import GOAL_AT, RoutePlan, make_route
 
 WHEELBASE_M = 3.089  # Pacifica, as NAVSIM's motion model
 LIGHT_COLOURS = np.array([[0, 230, 60], [255, 200, 0], [255, 20, 20]], dtype=np.uint8)
@@ -119,7 +119,7 @@ class World:
         self.t = 0.0
         self.steps = 0
         self._next_id = 1
-        self.goal_s = self.route.length - 140.0
+        self.goal_s = self.route.length - 140.0 if plan.goal_s is None else float(plan.goal_s)
         for j in self.route.junctions:
             if j.control == "signal":
                 g = float(self.rng.uniform(7.0, 11.0))
@@ -402,8 +402,12 @@ class World:
         )
 
     # ------------------------------------------------------------------ stepping
-    def step(self, control: EgoControl | EgoPose | None = None) -> StepEvents:
-        """Advance the world by one 10 Hz step; ``None`` lets the expert drive the ego."""
+    def step(self, control: EgoControl | EgoPose | None = None, *, events: bool = True) -> StepEvents:
+        """Advance the world by one 10 Hz step; ``None`` lets the expert drive the ego.
+
+        ``events=False`` skips the collision, off-road and red-light checks (recording an expert drive
+        does not need them); the returned events then hold only the time, route position and family.
+        """
         ids, types, boxes, vels, _, _ = self.objects()
         front_before = self.expert.s + EGO_LENGTH_M - 1.127
         if control is None:
@@ -418,8 +422,8 @@ class World:
             )
         # other actors react to where the ego is now
         self._update_speeds()
-        non_vehicle = types != int(ObjectType.VEHICLE)
-        non_vehicle |= ~np.isin(ids, self.traffic.id)
+        # objects() lists the moving traffic first: everything after it is an obstacle to traffic
+        non_vehicle = np.arange(len(ids)) >= len(self.traffic)
         ego_v = self.expert.v * np.array([np.cos(self.expert.pose[2]), np.sin(self.expert.pose[2])])
         obst = np.concatenate([self.ego_box()[None], boxes[non_vehicle]])
         obst_v = np.concatenate([ego_v[None], vels[non_vehicle]])
@@ -433,6 +437,8 @@ class World:
         self.steps += 1
         self._spawn()
         self._despawn()
+        if not events:
+            return StepEvents(t=self.t, route_s=self.expert.s, family=self.family_at(self.expert.s))
         return self._events(front_before)
 
     def _update_speeds(self) -> None:
@@ -497,7 +503,7 @@ class World:
         fork = copy.deepcopy(self)
         poses = []
         for k in range(int(round(horizon_s / DT))):
-            fork.step()
+            fork.step(events=False)
             if (k + 1) % 5 == 0:
                 poses.append(fork.expert.pose.copy())
         return poses_to_local(np.array(poses), self.expert.pose)
@@ -511,8 +517,44 @@ class World:
         return float(self.expert.v)
 
 
+def goal_for_frames(ego_s: np.ndarray, frames: int, route_length: float) -> float:
+    """The goal (route s) of a route driven for ``frames`` frames: where the expert is at ``GOAL_AT`` of
+    the log, given its position ``ego_s`` (T,) at every 10 Hz step from the start (capped 140 m before
+    the road ends, where the goal of an unsized route is).
+    """
+    k = min(int(round(GOAL_AT * (frames - 1) * 5)), len(ego_s) - 1)
+    return float(min(ego_s[k] - 1e-3, route_length - 140.0))
+
+
+def size_route(plan: RoutePlan, seed: int, frames: int) -> RoutePlan:
+    """``plan`` with its goal set so that the expert completes it at ~``GOAL_AT`` of a ``frames``-frame log.
+
+    Runs the expert once over the log (no rendering); the goal does not change how the world moves, so
+    a world built from the returned plan replays exactly that drive and fires ``route_completed`` there.
+    """
+    world = World(copy.copy(plan), seed)
+    ego_s = [world.expert.s]
+    for _ in range(int(round(GOAL_AT * (frames - 1) * 5))):
+        world.step(events=False)
+        ego_s.append(world.expert.s)
+    sized = copy.copy(plan)
+    sized.goal_s = goal_for_frames(np.array(ego_s), frames, world.route.length)
+    return sized
+
+
 def heading_error(a: float, b: float) -> float:
     return float(wrap_angle(a - b))
 
 
-__all__ = ["World", "EgoControl", "EgoPose", "StepEvents", "Collision", "Snapshot", "DT", "ARM_LENGTH_M"]
+__all__ = [
+    "size_route",
+    "goal_for_frames",
+    "World",
+    "EgoControl",
+    "EgoPose",
+    "StepEvents",
+    "Collision",
+    "Snapshot",
+    "DT",
+    "ARM_LENGTH_M",
+]
