@@ -109,6 +109,12 @@ def simulate(cfg: DictConfig, out_dir: str | Path) -> dict[str, Any]:
     gif_route = int(cfg.sim.gif_route) if cfg.sim.gif else None
     if gif_route is not None and not 0 <= gif_route < len(specs):
         raise ValueError(f"sim.gif_route={gif_route} is not a route index; expected 0 ... {len(specs) - 1}")
+    meta = {
+        "ckpt_path": cfg.get("ckpt_path"),
+        "profile": profile,
+        "train_frames": None if model is None else int(model.history_frames),
+        "run": run.__dict__,
+    }
     results, out = {}, Path(out_dir)
     log.info(f"closed loop: {[p.name for p in planners]} on {len(specs)} routes, profile {profile}")
     for planner in planners:
@@ -116,6 +122,8 @@ def simulate(cfg: DictConfig, out_dir: str | Path) -> dict[str, Any]:
             planner, specs, make_world, run, record_route=gif_route
         )
         results[planner.name] = (outcomes, diagnostics)
+        # Rewrite the tables after every planner: a long run that is stopped keeps what it finished.
+        paths = write_results(out, results, specs, meta)
         if trace is not None:
             from lady.sim.render import render_frames, save_gif
 
@@ -123,13 +131,6 @@ def simulate(cfg: DictConfig, out_dir: str | Path) -> dict[str, Any]:
             frames = render_frames(trace, every=int(cfg.sim.gif_every), background=world.background(),
                                    title=planner.name)  # fmt: skip
             save_gif(frames, out / f"closed_loop_{re.sub(r'[^A-Za-z0-9]+', '_', planner.name)}.gif")
-    meta = {
-        "ckpt_path": cfg.get("ckpt_path"),
-        "profile": profile,
-        "train_frames": None if model is None else int(model.history_frames),
-        "run": run.__dict__,
-    }
-    paths = write_results(out, results, specs, meta)
     log.info("closed-loop results\n" + paths["md"].read_text())
     return {label: outcomes for label, (outcomes, _) in results.items()}
 

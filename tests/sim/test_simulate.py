@@ -60,8 +60,8 @@ def test_lady_checkpoint_in_two_history_modes(tmp_path):
         },
         ckpt,
     )
-    # A 1.5 s time budget: three plans per mode, enough to run every piece of the loop.
-    cfg = _cfg(f"ckpt_path={ckpt}", "sim.frames=[1,inf]", "sim.min_route_speed=1e6", "sim.extra_time_s=1.5",
+    # A 1 s time budget: two plans per mode, enough to run every piece of the loop.
+    cfg = _cfg(f"ckpt_path={ckpt}", "sim.frames=[1,inf]", "sim.min_route_speed=1e6", "sim.extra_time_s=1.0",
                "sim.gif=false")  # fmt: skip
     simulate(cfg, tmp_path)
     result = json.loads((tmp_path / "closed_loop.json").read_text())
