@@ -48,30 +48,77 @@ class Contacts:
         return int(self.b.numel())
 
 
-def _track_lines(objects: Tensor, valid: Tensor, horizon: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Each track over states t ... t + horizon as a line a + (k / horizon) A plus a radius that covers
-    its boxes and their deviation from the line.
+@dataclass
+class _TrackWindows:
+    """Each track over the states t ... t + horizon (the TTC window of ego state t); fields (B, N, T, ...).
 
-    objects (B, N, T, 5), valid (B, N, T) -> a (B, N, T, 2), A (B, N, T, 2), radius (B, N, T),
-    any_valid (B, N, T). Where the window's first or last state is missing, A = 0 and a is the window's
-    middle (or current) position, so the radius is the plain spread.
+    The centre is on the line anchor + (k / horizon) motion within ``deviation``; ``radius`` bounds the
+    boxes' half diagonals, ``half_length`` / ``half_width`` their half extents; every heading is within
+    ``heading_spread`` of ``heading_ref``. Only valid states count; ``any_valid`` marks windows with one.
     """
+
+    anchor: Tensor  # (B, N, T, 2)
+    motion: Tensor  # (B, N, T, 2)
+    deviation: Tensor
+    radius: Tensor
+    half_length: Tensor
+    half_width: Tensor
+    heading_ref: Tensor
+    heading_spread: Tensor
+    any_valid: Tensor
+
+
+def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindows:
+    """Bounds of each track over the windows t ... t + horizon. objects (B, N, T, 5), valid (B, N, T).
+
+    Where the window's first or last state is missing, motion = 0 and the anchor is the window's middle
+    (or current) position, so the deviation is the plain spread. One pass per window offset over
+    contiguous time slices (the windows of all t at once), never a (T, horizon + 1) unfolded tensor.
+    """
+    t = objects.shape[2]
     mid = horizon // 2
-    # Windows t ... t + horizon by unfolding; states past the end are padded as invalid.
-    padded = torch.nn.functional.pad(objects, (0, 0, 0, horizon))  # (B, N, T + H, 5)
-    ok = torch.nn.functional.pad(valid, (0, horizon)).unfold(2, horizon + 1, 1)  # (B, N, T, H + 1)
-    xy = padded[..., :2].unfold(2, horizon + 1, 1)  # (B, N, T, 2, H + 1)
-    ends = (ok[..., 0] & ok[..., horizon]).unsqueeze(-1)  # (B, N, T, 1)
-    fallback = torch.where(ok[..., mid : mid + 1], xy[..., mid], objects[..., :2])
-    anchor = torch.where(ends, xy[..., 0], fallback)
-    motion = torch.where(ends, xy[..., horizon] - xy[..., 0], 0.0)
-    frac = torch.arange(horizon + 1, device=objects.device, dtype=objects.dtype) / horizon  # (H + 1,)
-    line = anchor.unsqueeze(-1) + motion.unsqueeze(-1) * frac  # (B, N, T, 2, H + 1)
-    deviation = torch.where(ok, torch.linalg.vector_norm(xy - line, dim=-2), 0.0).amax(-1)
-    box_radius = torch.where(
-        ok, torch.linalg.vector_norm(padded[..., 3:5], dim=-1).unfold(2, horizon + 1, 1) / 2, 0.0
+    # Contiguous per-field (B, N, T + H) tensors; states past the end are padded as invalid.
+    ok = torch.nn.functional.pad(valid, (0, horizon))
+    x, y, h, length, width = (torch.nn.functional.pad(objects[..., i], (0, horizon)) for i in range(5))
+    ends = ok[:, :, :t] & ok[:, :, horizon:]  # (B, N, T)
+    mid_ok = ok[:, :, mid : mid + t]
+    anchor_x = torch.where(ends, x[:, :, :t], torch.where(mid_ok, x[:, :, mid : mid + t], objects[..., 0]))
+    anchor_y = torch.where(ends, y[:, :, :t], torch.where(mid_ok, y[:, :, mid : mid + t], objects[..., 1]))
+    motion_x = torch.where(ends, x[:, :, horizon:] - x[:, :, :t], 0.0)
+    motion_y = torch.where(ends, y[:, :, horizon:] - y[:, :, :t], 0.0)
+    invalid = ~ok
+    deviation2 = torch.zeros_like(anchor_x)
+    for j in range(horizon + 1):
+        dx = (x[:, :, j : j + t] - anchor_x).sub_(motion_x, alpha=j / horizon)
+        dy = (y[:, :, j : j + t] - anchor_y).sub_(motion_y, alpha=j / horizon)
+        d2 = dx.mul_(dx).addcmul_(dy, dy).masked_fill_(invalid[:, :, j : j + t], 0.0)
+        deviation2 = torch.maximum(deviation2, d2)
+
+    def window_max(v: Tensor) -> Tensor:
+        """Max over each window's valid states (-inf where none); (B, N, T + H) -> (B, N, T)."""
+        v = v.masked_fill(invalid, -torch.inf)
+        return torch.nn.functional.max_pool1d(v.flatten(0, 1)[:, None], horizon + 1, 1)[:, 0].view(
+            *v.shape[:2], t
+        )
+
+    # Headings unwrapped along time: |wrap(h_k - h_ref)| <= |u_k - u_ref| since both differ by 2 pi
+    # multiples (a jump through an invalid state only loosens the bound).
+    unwrapped = h[:, :, :1] + torch.nn.functional.pad(
+        torch.cumsum(torch.remainder(torch.diff(h, dim=-1) + torch.pi, 2 * torch.pi) - torch.pi, -1), (1, 0)
     )
-    return anchor, motion, deviation + box_radius.amax(-1), ok.any(-1)
+    heading_ref = unwrapped[:, :, mid : mid + t]
+    spread = torch.maximum(window_max(unwrapped) - heading_ref, heading_ref + window_max(-unwrapped))
+    return _TrackWindows(
+        anchor=torch.stack([anchor_x, anchor_y], -1),
+        motion=torch.stack([motion_x, motion_y], -1),
+        deviation=deviation2.sqrt_(),
+        radius=window_max(torch.hypot(length, width) / 2).clamp_min_(0.0),
+        half_length=window_max(length / 2).clamp_min_(0.0),
+        half_width=window_max(width / 2).clamp_min_(0.0),
+        heading_ref=heading_ref,
+        heading_spread=spread.clamp_min_(0.0),
+        any_valid=window_max(ok.float()) > 0,
+    )
 
 
 def find_contacts(
@@ -103,7 +150,9 @@ def find_contacts(
     # sweep of both vehicles' travel.
     lam = 0.5
     c = (1 + 1 / lam) / 4
-    anchor, motion, o_r, o_ok = _track_lines(objects, valid, horizon)
+    win = _track_windows(objects, valid, horizon)
+    anchor, motion, o_ok = win.anchor, win.motion, win.any_valid
+    o_r = win.deviation + win.radius
     reach = o_r + vehicle.bounding_radius + BROAD_MARGIN  # (B, N, T)
     p_mid = anchor + motion / 2  # track at the middle of the window
     q_mid = center + step * (horizon / 2)  # ego projection at the middle
@@ -126,6 +175,38 @@ def find_contacts(
     ego_row = lin // n  # (b * T + t) * M + m
     ni = lin - ego_row * n
     bt = ego_row // m  # b * T + t
+
+    # ---- mid phase: separating axes of the ego, over the whole window, in the ego's own frame. The ego
+    # moves along its own heading u, so its lateral axis v is fixed over the window and the track's
+    # offsets on u and v are intervals: the middle value +- half the relative displacement +- the track's
+    # deviation from its line. The track's extent along the ego's axes is bounded through its heading
+    # spread (|sin(h_k - h_a)| <= |sin(h_ref - h_a)| + spread). This rejects the cars in the adjacent lanes
+    # alongside the ego, which the distance tests above cannot, before any per-offset work.
+    ego_win = torch.stack(
+        [center[..., 0], center[..., 1], torch.cos(heading), torch.sin(heading), speed * dt], -1
+    )
+    e = ego_win.transpose(1, 2).reshape(-1, 5).index_select(0, ego_row)  # (P, 5): x, y, cos, sin, step
+    o_win = torch.stack(
+        [p_mid[..., 0], p_mid[..., 1], motion[..., 0], motion[..., 1], win.deviation + BROAD_MARGIN,
+         win.half_length, win.half_width, torch.cos(win.heading_ref), torch.sin(win.heading_ref),
+         win.heading_spread], -1,
+    )  # fmt: skip
+    o = o_win.transpose(1, 2).reshape(-1, 10).index_select(0, bt * n + ni)  # (P, 10)
+    ex, ey, ec, es, sd = e.unbind(-1)
+    px, py, ax, ay, dev, hl, hw, oc, os_, spread = o.unbind(-1)
+    dx, dy = px - ex, py - ey
+    sin_rel = (os_ * ec - oc * es).abs_().add_(spread).clamp_(max=1.0)
+    cos_rel = (oc * ec + os_ * es).abs_().add_(spread).clamp_(max=1.0)
+    travel = sd * horizon  # the ego's own displacement over the window, along u
+    lon = (dx * ec + dy * es - travel / 2).abs_() - (ax * ec + ay * es - travel).abs_() / 2
+    lat = (dy * ec - dx * es).abs_() - (ay * ec - ax * es).abs_() / 2
+    keep = (lon <= hl * cos_rel + hw * sin_rel + (vehicle.length / 2) + dev) & (
+        lat <= hl * sin_rel + hw * cos_rel + (vehicle.width / 2) + dev
+    )
+    keep = keep.nonzero().squeeze(-1)
+    if keep.numel() == 0:
+        return Contacts(empty, empty, empty, empty, empty)
+    ego_row, ni, bt = ego_row.index_select(0, keep), ni.index_select(0, keep), bt.index_select(0, keep)
     bi = bt // t
 
     # ---- narrow phase per offset on the near pairs. Row gathers with index_select (much faster on CPU
