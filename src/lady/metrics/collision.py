@@ -182,27 +182,44 @@ def find_contacts(
     # deviation from its line. The track's extent along the ego's axes is bounded through its heading
     # spread (|sin(h_k - h_a)| <= |sin(h_ref - h_a)| + spread). This rejects the cars in the adjacent lanes
     # alongside the ego, which the distance tests above cannot, before any per-offset work.
-    ego_win = torch.stack(
-        [center[..., 0], center[..., 1], torch.cos(heading), torch.sin(heading), speed * dt], -1
-    )
-    e = ego_win.transpose(1, 2).reshape(-1, 5).index_select(0, ego_row)  # (P, 5): x, y, cos, sin, step
-    o_win = torch.stack(
-        [p_mid[..., 0], p_mid[..., 1], motion[..., 0], motion[..., 1], win.deviation + BROAD_MARGIN,
-         win.half_length, win.half_width, torch.cos(win.heading_ref), torch.sin(win.heading_ref),
-         win.heading_spread], -1,
+    # Lateral axis first (it rejects most pairs), from few gathered fields: ego (cos, sin, v . q), track
+    # (mid x, mid y, motion x, motion y, cos, sin, half length, rest of the reach). Bounds: the track's
+    # extent on v is <= hl * (|sin(h_ref - h_a)| + spread) + hw, on u <= hl + hw * (|sin| + spread).
+    cos_a, sin_a = torch.cos(heading), torch.sin(heading)  # (B, M, T)
+    e_lat = torch.stack([cos_a, sin_a, center[..., 1] * cos_a - center[..., 0] * sin_a], -1)
+    slack = win.deviation + BROAD_MARGIN
+    spread = win.heading_spread
+    o_lat = torch.stack(
+        [p_mid[..., 0], p_mid[..., 1], motion[..., 0], motion[..., 1], torch.cos(win.heading_ref),
+         torch.sin(win.heading_ref), win.half_length,
+         win.half_length * spread + win.half_width + (vehicle.width / 2) + slack], -1,
     )  # fmt: skip
-    o = o_win.transpose(1, 2).reshape(-1, 10).index_select(0, bt * n + ni)  # (P, 10)
-    ex, ey, ec, es, sd = e.unbind(-1)
-    px, py, ax, ay, dev, hl, hw, oc, os_, spread = o.unbind(-1)
-    dx, dy = px - ex, py - ey
-    sin_rel = (os_ * ec - oc * es).abs_().add_(spread).clamp_(max=1.0)
-    cos_rel = (oc * ec + os_ * es).abs_().add_(spread).clamp_(max=1.0)
-    travel = sd * horizon  # the ego's own displacement over the window, along u
-    lon = (dx * ec + dy * es - travel / 2).abs_() - (ax * ec + ay * es - travel).abs_() / 2
-    lat = (dy * ec - dx * es).abs_() - (ay * ec - ax * es).abs_() / 2
-    keep = (lon <= hl * cos_rel + hw * sin_rel + (vehicle.length / 2) + dev) & (
-        lat <= hl * sin_rel + hw * cos_rel + (vehicle.width / 2) + dev
+    e_lat = e_lat.transpose(1, 2).reshape(-1, 3)  # (B*T*M, 3) time-major like ego_row
+    o_lat = o_lat.transpose(1, 2).reshape(-1, 8)  # (B*T*N, 8) time-major, row bt * N + n
+    o_row = bt * n + ni
+    ec, es, vq = e_lat.index_select(0, ego_row).unbind(-1)
+    px, py, ax, ay, oc, os_, hl, lat_reach = o_lat.index_select(0, o_row).unbind(-1)
+    sin_rel = (os_ * ec).sub_(oc * es).abs_()
+    lat = (py * ec).sub_(px * es).sub_(vq).abs_()
+    lat.sub_((ay * ec).sub_(ax * es).abs_(), alpha=0.5).sub_(hl.mul_(sin_rel))
+    keep = (lat <= lat_reach).nonzero().squeeze(-1)
+    if keep.numel() == 0:
+        return Contacts(empty, empty, empty, empty, empty)
+    ego_row, o_row, sin_rel = ego_row.index_select(0, keep), o_row.index_select(0, keep), sin_rel[keep]
+    ni, bt = ni.index_select(0, keep), bt.index_select(0, keep)
+    # Then the longitudinal axis, u . (p - q) over the window, the ego travelling `travel` along u.
+    e_lon = torch.stack(
+        [cos_a, sin_a, center[..., 0] * cos_a + center[..., 1] * sin_a, speed * (dt * horizon)], -1
     )
+    o_lon = torch.stack(
+        [p_mid[..., 0], p_mid[..., 1], motion[..., 0], motion[..., 1], win.half_width,
+         win.half_length + win.half_width * spread + (vehicle.length / 2) + slack], -1,
+    )  # fmt: skip
+    ec, es, uq, travel = e_lon.transpose(1, 2).reshape(-1, 4).index_select(0, ego_row).unbind(-1)
+    px, py, ax, ay, hw, lon_reach = o_lon.transpose(1, 2).reshape(-1, 6).index_select(0, o_row).unbind(-1)
+    lon = (px * ec).add_(py * es).sub_(uq).sub_(travel, alpha=0.5).abs_()
+    lon.sub_((ax * ec).add_(ay * es).sub_(travel).abs_(), alpha=0.5).sub_(hw.mul_(sin_rel))
+    keep = lon <= lon_reach
     keep = keep.nonzero().squeeze(-1)
     if keep.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
