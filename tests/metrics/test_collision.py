@@ -51,3 +51,42 @@ def test_first_per_track_marks_the_earliest_event():
     track = torch.tensor([0, 0, 1, 1, 1, 2])
     order = torch.tensor([5, 3, 9, 2, 4, 7])
     assert first_per_track(track, order, 3).tolist() == [False, True, False, True, False, True]
+
+
+def test_sparse_search_equals_dense_reference_with_turning_tracks_and_adjacent_lanes():
+    """Tracks that turn, change size and drop out, and cars alongside in the adjacent lanes (which the
+    ego-frame axis tests must reject without losing a contact)."""
+    g = torch.Generator().manual_seed(3)
+    b, m, n, t = 2, 8, 14, 41
+    speed = torch.rand(b, m, t, generator=g) * 12 * (torch.rand(b, m, 1, generator=g) > 0.2)
+    turn = torch.cumsum((torch.rand(b, m, t, generator=g) - 0.5) * 0.3, -1)
+    heading = (torch.rand(b, m, 1, generator=g) - 0.5) * 6.5 + turn
+    step = torch.stack([torch.cos(heading), torch.sin(heading)], -1) * (speed * 0.1).unsqueeze(-1)
+    center = torch.cumsum(step, 2) + torch.randn(b, m, 1, 2, generator=g) * 2
+    objects = torch.zeros(b, n, t, 5)
+    obj_heading = (torch.rand(b, n, 1, generator=g) - 0.5) * 6.5
+    obj_heading = obj_heading + torch.cumsum((torch.rand(b, n, t, generator=g) - 0.5) * 0.4, -1)
+    obj_heading = obj_heading + (torch.rand(b, n, t, generator=g) - 0.5) * 0.8  # heading jitter
+    obj_speed = torch.rand(b, n, 1, generator=g) * 10
+    objects[..., 0] = (torch.rand(b, n, 1, generator=g) - 0.3) * 40
+    objects[..., 0] += torch.cumsum(obj_speed * 0.1 * torch.cos(obj_heading), -1)
+    objects[..., 1] = (torch.rand(b, n, 1, generator=g) - 0.5) * 20
+    objects[..., 1] += torch.cumsum(obj_speed * 0.1 * torch.sin(obj_heading), -1)
+    objects[..., 2] = obj_heading
+    objects[..., 3] = 0.5 + torch.rand(b, n, t, generator=g) * 6
+    objects[..., 4] = 0.3 + torch.rand(b, n, t, generator=g) * 2.5
+    # The last four tracks drive alongside the first candidate, 3.2-3.6 m to its side.
+    side = torch.tensor([3.2, -3.3, 3.6, -3.5])
+    normal = torch.stack([-torch.sin(heading[0, 0]), torch.cos(heading[0, 0])], -1)  # (T, 2)
+    objects[0, -4:, :, :2] = center[0, 0] + side[:, None, None] * normal
+    objects[0, -4:, :, 2] = heading[0, 0]
+    objects[0, -4:, :, 3:5] = torch.tensor([4.5, 2.0])
+    valid = torch.rand(b, n, t, generator=g) > 0.2
+    got = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
+    got_set = set(zip(got.b.tolist(), got.m.tolist(), got.n.tolist(), got.t.tolist(), got.k.tolist()))
+    want = _dense_contacts(center, heading, speed, objects, valid)
+    assert len(want) > 50
+    assert got_set == want
+    assert len(got_set) == len(got)
+    # Alongside (3.2 m and more apart, 2.15 m of half widths) the neighbours never touch the ego itself.
+    assert not any(c[:2] == (0, 0) and c[2] >= n - 4 and c[4] == 0 for c in want)
