@@ -8,8 +8,11 @@ pair and would dominate the scorer. Instead:
    middle to be within that radius plus half the relative displacement. A sufficient quadratic form of
    that test is one batched matrix product per (sample, state) over all candidates x tracks (positions,
    displacements, radii and validity folded into 6-vectors): one GEMM, one comparison, one ``nonzero``;
-2. narrow phase on the surviving pairs: per offset a bounding-circle test, then the separating-axis test
-   on the few pairs that remain.
+2. mid phase, once per surviving pair over the whole window: the separating axes of the ego (lateral
+   first, then longitudinal) in the ego's own frame, with interval bounds for the track's motion and
+   extent; this rejects the cars alongside in the adjacent lanes, which pass every distance test;
+3. narrow phase on the pairs left: per offset a bounding-circle test, then the separating-axis test.
+   Phases 1 and 2 only drop pairs that cannot touch, so the contacts equal the narrow phase on all pairs.
 
 The result is a list of contacts; NC and TTC reduce it with scatter operations, never densely.
 """
