@@ -9,7 +9,7 @@ import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import OmegaConf
 
-from conftest import CONF_DIR, compose_train
+from tests.conftest import CONF_DIR, compose_train
 from lady.utils.config import check_config
 
 BACKBONES = ["rwkv7", "gla", "mamba2", "deltanet", "transformer"]

@@ -13,7 +13,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
-from conftest import ci_overrides, compose_train
+from tests.conftest import ci_overrides, compose_train
 from lady.train import train
 
 REPO = Path(__file__).resolve().parents[1]

@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 import torch
-from conftest import rel_err, small_block
+from .conftest import rel_err, small_block
 
 from lady.mixers import (
     MIXERS,

@@ -2,8 +2,8 @@
 
 import pytest
 import torch
-from conftest import rel_err
-from test_mixer_ops import CHUNK, make_inputs
+from .conftest import rel_err
+from .test_mixer_ops import CHUNK, make_inputs
 
 from lady.mixers import build_mixer
 

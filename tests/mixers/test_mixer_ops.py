@@ -3,7 +3,7 @@
 import pytest
 import torch
 import torch.nn.functional as F
-from conftest import rel_err
+from .conftest import rel_err
 
 from lady.mixers import ops
 

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import SMALL, perturb_, rel_err
+from .conftest import SMALL, perturb_, rel_err
 
 from lady.mixers import MixerStack, StackState, build_mixer_stack, reset_state_rows, state_nbytes
 
