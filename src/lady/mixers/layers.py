@@ -14,7 +14,8 @@ def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tenso
     if prev is None:
         prev = x.new_zeros(x.shape[0], x.shape[2])
     shifted = torch.cat([prev.unsqueeze(1).to(x.dtype), x[:, :-1]], dim=1)
-    return shifted, x[:, -1]
+    # clone: a view of x would keep the whole (B, L, D) activation alive inside the carried state
+    return shifted, x[:, -1].clone()
 
 
 class ShortConv(nn.Module):
@@ -34,7 +35,8 @@ class ShortConv(nn.Module):
             cache = x.new_zeros(B, self.kernel - 1, D)
         xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
         y = self.conv(xin.transpose(1, 2)).transpose(1, 2)  # (B, L, D)
-        return (F.silu(y) if self.activation else y), xin[:, xin.shape[1] - (self.kernel - 1) :]
+        # clone: the cache must not be a view that keeps the whole (B, W-1+L, D) input alive
+        return (F.silu(y) if self.activation else y), xin[:, xin.shape[1] - (self.kernel - 1) :].clone()
 
 
 class GatedRMSNorm(nn.Module):
