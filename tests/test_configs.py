@@ -9,8 +9,8 @@ import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import OmegaConf
 
-from tests.conftest import CONF_DIR, compose_train
 from lady.utils.config import check_config
+from tests.conftest import CONF_DIR, compose_train
 
 BACKBONES = ["rwkv7", "gla", "mamba2", "deltanet", "transformer"]
 CROSS = ["lica", "softmax"]

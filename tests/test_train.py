@@ -13,8 +13,8 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
-from tests.conftest import ci_overrides, compose_train
 from lady.train import train
+from tests.conftest import ci_overrides, compose_train
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -108,7 +108,8 @@ def test_fast_dev_run_every_experiment(experiment, tiny_cache, tiny_routes, tiny
     cache = tiny_routes if experiment == "b2d_paper" else tiny_cache
     overrides = [f"experiment={experiment}"] + ci_overrides(cache, tiny_anchors) + [
         # The paper experiments on the tiny world: the tiny network and one CPU process.
-        "data.expected_profile=tiny", "model.net.size=tiny", "trainer.devices=1", "+trainer.fast_dev_run=true",
+        "data.expected_profile=tiny", "model.net.size=tiny", "trainer.devices=1",
+        "+trainer.fast_dev_run=true",
         "data.num_workers=0", "data.pin_memory=false",
     ]  # fmt: skip
     cfg = compose_train(overrides, tmp_path)
