@@ -1,4 +1,8 @@
-"""Fixtures for the model tests: random batches of the data contract's shapes."""
+"""Fixtures for the model tests: random batches of the data contract's shapes and a ``micro`` model.
+
+``micro`` is ``tiny`` shrunk further (widths, resolutions, anchors, history) for the default test
+suite only: it keeps every part of the model and every code path, at a fraction of the cost.
+"""
 
 from __future__ import annotations
 
@@ -6,26 +10,58 @@ import pytest
 import torch
 
 from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_POSES, NUM_STATUS, get_profile
+from lady.model import build_lady
 
 LINEAR_BACKBONES = ("rwkv7", "gla", "mamba2", "deltanet")
 BACKBONES = (*LINEAR_BACKBONES, "transformer")
 
+# Overrides of MODEL_CONFIGS["tiny"]; the image shapes give 2x8 camera and 2x2 LiDAR maps at stage 4.
+MICRO = dict(
+    cnn_widths=(8, 8, 16, 16),
+    d_model=32,
+    n_heads=2,
+    camera_hw=(32, 128),
+    lidar_hw=(32, 32),
+    bev_hw=(16, 32),
+    camera_tokens=(2, 8),
+    lidar_tokens=(2, 2),
+    bev_tokens=(2, 2),
+    bev_channels=8,
+    bev_feature_hw=(8, 8),
+    agent_hidden=32,
+    anchors=8,
+    history_frames=3,
+)
+
+
+def build_micro(backbone: str = "rwkv7", cross: str = "lica", **overrides):
+    """The ``tiny`` configuration with the ``MICRO`` overrides (and ``overrides``) applied."""
+    return build_lady("tiny", backbone=backbone, cross=cross, **{**MICRO, **overrides})
+
+
+def _shapes(profile: str) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
+    if profile == "micro":
+        return MICRO["camera_hw"], MICRO["lidar_hw"], MICRO["bev_hw"]
+    p = get_profile(profile)
+    return p.camera_hw, p.lidar_hw, p.bev_hw
+
 
 def make_batch(
-    profile: str = "tiny",
+    profile: str = "micro",
     b: int = 2,
     t: int = 4,
     seed: int = 0,
     route_len: int | None = None,
     distinct: bool = False,
 ):
-    """A random batch with the collated shapes of Contract 3 (route targets get an L axis).
+    """A random batch with the collated shapes of Contract 3 (route targets get an L axis) at the
+    image resolutions of ``profile`` (a data profile, or ``micro`` for the ``MICRO`` model).
 
     ``distinct``: rows drive at different speeds and curvatures and their BEV maps are blocky, as
     real samples are (a batch that can be memorised without fitting per-pixel noise).
     """
     g = torch.Generator().manual_seed(seed)
-    p = get_profile(profile)
+    camera_hw, lidar_hw, bev_hw = _shapes(profile)
     lead = (b,) if route_len is None else (b, route_len)
     labels = torch.rand(*lead, NUM_AGENTS, generator=g) < 0.3
     states = torch.cat(
@@ -41,7 +77,7 @@ def make_batch(
         [xs.expand(*lead, -1), torch.zeros(*lead, NUM_POSES), torch.zeros(*lead, NUM_POSES)], -1
     )
     traj = traj + torch.randn(*lead, NUM_POSES, 3, generator=g) * 0.3
-    bev = torch.randint(0, NUM_BEV_CLASSES, (*lead, *p.bev_hw), generator=g)
+    bev = torch.randint(0, NUM_BEV_CLASSES, (*lead, *bev_hw), generator=g)
     if distinct:
         speed = torch.linspace(0.5, 1.5, b).view(b, *([1] * (len(lead) - 1)), 1)  # (B, [L,] 1)
         curve = torch.linspace(-0.1, 0.1, b).view_as(speed)
@@ -51,8 +87,8 @@ def make_batch(
         traj[..., 2] = torch.atan(curve * traj[..., 0] / 2)
         bev = bev[..., ::8, ::8].repeat_interleave(8, -2).repeat_interleave(8, -1)
     return {
-        "camera": torch.rand(b, t, 3, *p.camera_hw, generator=g),
-        "lidar": torch.rand(b, t, 1, *p.lidar_hw, generator=g),
+        "camera": torch.rand(b, t, 3, *camera_hw, generator=g),
+        "lidar": torch.rand(b, t, 1, *lidar_hw, generator=g),
         "status": torch.randn(b, t, NUM_STATUS, generator=g),
         "valid": torch.ones(b, t, dtype=torch.bool),
         "trajectory": traj,

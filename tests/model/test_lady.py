@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_POSES, get_profile
-from lady.model import MODEL_CONFIGS, build_lady
+from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_POSES
+from lady.model import MODEL_CONFIGS, build_lady, default_anchors
 
-from .conftest import BACKBONES, make_batch, wake_zero_inits
+from .conftest import BACKBONES, MICRO, build_micro, make_batch, wake_zero_inits
 
 FRAME_KEYS = ("camera", "lidar", "status")
 COMPARED = ("trajectory", "candidates", "confidence", "scores", "on_road", "agent_states", "bev_semantic_map")
@@ -29,10 +29,10 @@ def assert_close(a, b, rtol=1e-4):
 @pytest.mark.parametrize("backbone", BACKBONES)
 def test_output_shapes(backbone, cross):
     torch.manual_seed(0)
-    model = build_lady("tiny", backbone=backbone, cross=cross)
+    model = build_micro(backbone, cross)
     batch = make_batch(b=2, t=2)
-    hb, wb = get_profile("tiny").bev_hw
-    m = MODEL_CONFIGS["tiny"]["anchors"]
+    hb, wb = MICRO["bev_hw"]
+    m = MICRO["anchors"]
     for train in (True, False):
         model.train(train)
         out, state = model(batch)
@@ -64,7 +64,7 @@ def test_parallel_equals_streaming(backbone):
     The cross-attention is per frame (no state), so softmax keeps this test about the temporal part.
     """
     torch.manual_seed(0)
-    model = wake_zero_inits(build_lady("tiny", backbone=backbone, cross="softmax")).eval()
+    model = wake_zero_inits(build_micro(backbone, "softmax")).eval()
     batch = make_batch(b=2, t=6, seed=1)
     with torch.no_grad():
         parallel, p_state = model(batch, generator=torch.Generator().manual_seed(3))
@@ -88,7 +88,7 @@ def test_parallel_equals_streaming(backbone):
 def test_warm_state_equals_zero_filled_window():
     """init_state + one frame == the parallel call on a window whose history is zero-filled."""
     torch.manual_seed(0)
-    model = wake_zero_inits(build_lady("tiny", backbone="rwkv7")).eval()
+    model = wake_zero_inits(build_micro("rwkv7")).eval()
     h = model.history_frames
     batch = make_batch(b=2, t=1, seed=2)
     window = {
@@ -107,7 +107,7 @@ def test_warm_state_equals_zero_filled_window():
 
 def test_init_state_cache_follows_weights():
     torch.manual_seed(0)
-    model = build_lady("tiny", backbone="gla")
+    model = build_micro("gla")
     a = model.init_state(3)
     b = model.init_state(3)
     assert a.frames == model.history_frames - 1
@@ -122,7 +122,7 @@ def test_init_state_cache_follows_weights():
 
 def test_reset_state_rows_restores_warm_rows():
     torch.manual_seed(0)
-    model = build_lady("tiny", backbone="deltanet").eval()
+    model = build_micro("deltanet").eval()
     batch = make_batch(b=3, t=2)
     with torch.no_grad():
         _, state = model(frames(batch, 0, 2), model.init_state(3))
@@ -135,7 +135,7 @@ def test_reset_state_rows_restores_warm_rows():
 def test_route_chunks_carry_state(scorer):
     """Route training: all_frames over (B, L) chunks; two chunks with a carried state == one call."""
     torch.manual_seed(0)
-    model = wake_zero_inits(build_lady("tiny", backbone="mamba2")).eval()
+    model = wake_zero_inits(build_micro("mamba2")).eval()
     route = make_batch(b=2, t=4, route_len=4, seed=3)
     with torch.no_grad():
         whole, _ = model(route, all_frames=True, generator=torch.Generator().manual_seed(0))
@@ -157,24 +157,40 @@ def test_route_chunks_carry_state(scorer):
 
 
 def test_user_errors():
-    model = build_lady("tiny", backbone="gla")
+    model = build_micro("gla")
     with pytest.raises(ValueError, match="batch\\['camera'\\] must have shape"):
-        model(make_batch("navsim", b=1, t=1))
+        model(make_batch("tiny", b=1, t=1))
     with pytest.raises(ValueError, match="unknown model size"):
         build_lady("huge")
     with pytest.raises(ValueError, match="unknown cross-attention"):
-        build_lady("tiny", cross="sparse")
+        build_micro(cross="sparse")
     with pytest.raises(FileNotFoundError, match="anchor file"):
-        build_lady("tiny", anchors="/nonexistent/anchors.npy")
+        build_micro(anchors="/nonexistent/anchors.npy")
     with pytest.raises(ValueError, match="select"):
-        build_lady("tiny", select="best")
+        build_micro(select="best")
     out, _ = model(make_batch(b=2, t=2))
     with pytest.raises(ValueError, match="rows"):
         model.loss(out, make_batch(b=2, t=2, route_len=3))
 
 
+def test_tiny_builds_and_plans():
+    """The ``tiny`` registry entry itself (the other tests use ``micro``): one frame, eval mode."""
+    torch.manual_seed(0)
+    model = build_lady("tiny", backbone="rwkv7", cross="lica").eval()
+    assert model.decoder.num_modes == MODEL_CONFIGS["tiny"]["anchors"]
+    batch = make_batch("tiny", b=1, t=1)
+    traj, out, state = model.plan({k: batch[k][:, 0] for k in FRAME_KEYS})
+    assert traj.shape == (1, NUM_POSES, 3) and torch.isfinite(out["candidates"]).all()
+    assert out["bev_semantic_map"].shape[-2:] == MODEL_CONFIGS["tiny"]["bev_hw"]
+    assert state.frames == model.history_frames
+
+
 def test_paper_parameter_count():
-    model = build_lady("paper", backbone="rwkv7", cross="lica")
+    # Built on the meta device: the count is exact and no 63M parameters are allocated. The anchors
+    # are made outside (building them needs real tensors); the config's own count is checked below.
+    anchors = default_anchors(MODEL_CONFIGS["paper"]["anchors"])
+    with torch.device("meta"):
+        model = build_lady("paper", backbone="rwkv7", cross="lica", anchors=anchors)
     n = sum(p.numel() for p in model.parameters())
     # DiffusionDrive is 60M; LADY swaps the GPT fusion for mixer stacks at d_model=256.
     assert 55e6 < n < 70e6, n

@@ -8,7 +8,7 @@ import torch
 from lady.model import build_lady
 from lady.model.losses import hungarian_match, nearest_anchor, sigmoid_focal_loss
 
-from .conftest import make_batch
+from .conftest import build_micro, make_batch
 
 # term -> (module prefixes it must reach, prefixes it must not reach)
 REACH = {
@@ -36,7 +36,7 @@ def grads_of(model, loss):
 
 def test_every_term_finite_and_reaches_its_parameters(scorer):
     torch.manual_seed(0)
-    model = build_lady("tiny", backbone="gla", cross="lica", fused_dropout=0.0, status_dropout=0.0)
+    model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
     batch = make_batch(b=2, t=2)
     batch["metric"] = {"drivable_area": torch.zeros(2, 4, 4)}
     out, _ = model(batch, generator=torch.Generator().manual_seed(0))
@@ -58,7 +58,7 @@ def test_every_term_finite_and_reaches_its_parameters(scorer):
 
 
 def test_no_scorer_no_distillation_terms():
-    model = build_lady("tiny", backbone="gla", cross="softmax")
+    model = build_micro("gla", "softmax")
     batch = make_batch(b=2, t=1)
     out, _ = model(batch)
     losses = model.loss(out, batch)
@@ -79,13 +79,18 @@ def test_focal_and_matching_numbers():
     assert torch.equal(gt[0, perm][idx[0]], gt[0])
 
 
-def _overfit(steps: int, lr: float = 1e-3):
+def _overfit(steps: int, size: str):
+    """Train on one fixed two-sample batch, then evaluate it in eval mode (t = 8, two DDIM steps).
+
+    Feature state dropout is off: with p = 0.5 on the ego-status token the target is not a function
+    of the input. Selection is by confidence: without a scorer the score head gets no training signal,
+    so the predicted PDMS ranks the modes at random (``select="score"`` needs the distillation terms).
+    """
     torch.manual_seed(0)
-    model = build_lady(
-        "tiny", backbone="gla", cross="softmax", fused_dropout=0.0, status_dropout=0.0, select="confidence"
-    )
-    batch = make_batch(b=2, t=2, seed=5, distinct=True)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr)
+    kw = dict(backbone="gla", cross="softmax", fused_dropout=0.0, status_dropout=0.0, select="confidence")
+    model = build_micro(**kw) if size == "micro" else build_lady(size, **kw)
+    batch = make_batch(size, b=2, t=2, seed=5, distinct=True)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
     first = None
     for _ in range(steps):
         out, _ = model(batch)
@@ -98,20 +103,25 @@ def _overfit(steps: int, lr: float = 1e-3):
     with torch.no_grad():
         out, _ = model(batch, generator=torch.Generator().manual_seed(0))
         final = model.loss(out, batch)
-    return first, final
+    positive = nearest_anchor(model.decoder.anchors, batch["trajectory"])
+    return first, final, out["selected"], positive
 
 
 def test_overfit_short():
-    first, final = _overfit(40)
-    assert float(final["loss"]) < first / 2
+    first, final, selected, positive = _overfit(200, "micro")
+    # Measured: 552 -> 19 (29x), selected L2 0.08 m (offsets on the noisy sample: L2 stays ~1 m).
+    assert float(final["loss"]) < first / 8
+    assert float(final["trajectory_l2"]) < 0.4  # metres, mean over the 8 waypoints
+    assert torch.equal(selected, positive)
 
 
 @pytest.mark.slow
 def test_overfit_tiny_batch():
-    first, final = _overfit(300)
-    # Measured: 286 -> 91 and 1.3 m. The trajectory L1 plateaus (see docs/model.md, open items).
-    assert float(final["loss"]) < first / 2.5
-    assert float(final["trajectory_l2"]) < 2.0  # metres, mean over the 8 waypoints
+    first, final, selected, positive = _overfit(300, "tiny")
+    # Measured: 192 -> 6.6 (29x), selected L2 0.023 m (before the anchored offsets: 3.2x, 1.3 m).
+    assert float(final["loss"]) < first / 10
+    assert float(final["trajectory_l2"]) < 0.3
+    assert torch.equal(selected, positive)
 
 
 def test_distillation_with_the_pdm_scorer():
@@ -132,7 +142,7 @@ def test_distillation_with_the_pdm_scorer():
         "ego_dynamics": torch.tensor([5.0, 0.0, 0.0, 0.0]).expand(b, 4),
     }
     torch.manual_seed(0)
-    model = build_lady("tiny", backbone="gla", cross="softmax")
+    model = build_micro("gla", "softmax")
     batch = make_batch(b=b, t=1)
     batch["metric"] = metric
     out, _ = model(batch)

@@ -4,7 +4,8 @@ Anchors (K, 8, 2) are normalised to [-1, 1], noised to a small timestep (t < 50 
 training, t = 8 at inference) and denoised by a cascade of decoder layers; inference takes two DDIM
 steps at timesteps [10, 0]. Each layer cross-attends from the candidates to [BEV context; agent
 queries; ego query] and predicts, per candidate, a refined trajectory, a confidence logit, the five
-PDM sub-score logits (NC, DAC, TTC, EP, C) and on-road / on-route logits.
+PDM sub-score logits (NC, DAC, TTC, EP, C) and on-road / on-route logits. The first layer reads the
+noisy points and refines each mode's clean anchor (see ``TruncatedDiffusionDecoder.decode``).
 """
 
 from __future__ import annotations
@@ -146,16 +147,17 @@ class CascadeLayer(nn.Module):
         self.map = _mlp(d_model, d_model, len(MAP_NAMES), norm=True)
 
     def forward(
-        self, query: torch.Tensor, points: torch.Tensor, context: torch.Tensor, time_emb: torch.Tensor
+        self, query: torch.Tensor, base: torch.Tensor, context: torch.Tensor, time_emb: torch.Tensor
     ) -> dict[str, torch.Tensor]:
-        """query (N, M, D), points (N, M, 8, 2) metric, context (N, C, D), time_emb (N, D)."""
+        """query (N, M, D) the embedding of the points the layer reads, base (N, M, 8, 2) metric, the
+        trajectories the predicted offsets refine, context (N, C, D), time_emb (N, D)."""
         n, m = query.shape[:2]
         x = self.cross(query, context)  # (N, M, D)
         x = self.norm(x + self.ffn(x))
         shift, scale = self.film(time_emb)[:, None].chunk(2, dim=-1)  # (N, 1, D) each
         x = modulate(x, shift, scale)
         reg = self.regression(x).view(n, m, NUM_POSES, 3)
-        xy = points + reg[..., :2]  # residual refinement of the input points
+        xy = base + reg[..., :2]  # residual refinement
         heading = torch.tanh(reg[..., 2:]) * math.pi
         maps = self.map(x)  # (N, M, 2)
         return {
@@ -213,16 +215,26 @@ class TruncatedDiffusionDecoder(nn.Module):
     def decode(
         self, points: torch.Tensor, t: torch.Tensor, context: torch.Tensor
     ) -> list[dict[str, torch.Tensor]]:
-        """One pass of the cascade. points (N, M, 8, 2) metric, t (N,) -> one output dict per layer."""
+        """One pass of the cascade. points (N, M, 8, 2) the noisy sample x_t in metres, t (N,) -> one
+        output dict per layer.
+
+        The first layer reads the noisy points but refines each mode's clean anchor; later layers
+        refine the previous layer's (detached) output. DiffusionDrive adds the first offsets to the
+        noisy points themselves, so the DDIM noise (0.3 m at t = 0 to 2.7 m at t = 49) lands in the
+        prediction unless the decoder learns to read it back out of the sine embedding and cancel it;
+        it cannot do that well (a two-sample batch kept ~0.5 m of L1 per layer and selected a
+        neighbouring mode), so the sample (x0) prediction is anchored where the noise was added.
+        """
         time_emb = self.time_mlp(timestep_embedding(t, self.d_model))  # (N, D)
+        base = self.anchors.expand_as(points)  # (N, M, 8, 2): mode m always starts from anchor m
         outputs = []
         for layer in self.layers:
-            # Each layer re-encodes the points it refines (DiffusionDrive reads them through its BEV
+            # Each layer re-encodes the points it reads (DiffusionDrive reads them through its BEV
             # grid sampling; here the cross-attention reads the context, so the points enter the query).
             query = self.point_encoder(sine_embed_xy(points, self.num_feats).flatten(-2))  # (N, M, D)
-            out = layer(query, points, context, time_emb)
+            out = layer(query, base, context, time_emb)
             outputs.append(out)
-            points = out["candidates"][..., :2].detach()
+            points = base = out["candidates"][..., :2].detach()
         return outputs
 
     def forward(
