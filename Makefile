@@ -17,11 +17,13 @@ install: $(PY)  ## install the project with its dev extras into .venv
 demo: install  ## install, then train the default model on the synthetic world (CPU, minutes)
 	$(PY) -m lady.train
 
+# One torch/OpenMP thread per test process: the tests use small tensors, where a second thread costs
+# more in synchronisation than it gains (and oversubscribes a shared machine badly).
 test: install  ## install, then run the default test suite (not slow, not gpu)
-	$(PY) -m pytest
+	OMP_NUM_THREADS=1 $(PY) -m pytest
 
 test-all: install  ## every CPU test, slow ones included
-	$(PY) -m pytest -m "not gpu"
+	OMP_NUM_THREADS=1 $(PY) -m pytest -m "not gpu"
 
 lint:  ## ruff lint + format check
 	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
