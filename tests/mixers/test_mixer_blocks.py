@@ -4,7 +4,6 @@ import dataclasses
 
 import pytest
 import torch
-from .conftest import rel_err, small_block
 
 from lady.mixers import (
     MIXERS,
@@ -15,6 +14,8 @@ from lady.mixers import (
     state_nbytes,
     state_to,
 )
+
+from .conftest import rel_err, small_block
 
 
 def fields(state):

@@ -2,10 +2,11 @@
 
 import pytest
 import torch
-from .conftest import rel_err
-from .test_mixer_ops import CHUNK, make_inputs
 
 from lady.mixers import build_mixer
+
+from .conftest import rel_err
+from .test_mixer_ops import CHUNK, make_inputs
 
 pytestmark = pytest.mark.gpu
 

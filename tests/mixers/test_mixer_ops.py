@@ -3,9 +3,10 @@
 import pytest
 import torch
 import torch.nn.functional as F
-from .conftest import rel_err
 
 from lady.mixers import ops
+
+from .conftest import rel_err
 
 try:
     from fla.ops.delta_rule.naive import delta_rule_recurrence

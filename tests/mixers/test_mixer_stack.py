@@ -2,9 +2,10 @@
 
 import pytest
 import torch
-from .conftest import SMALL, perturb_, rel_err
 
 from lady.mixers import MixerStack, StackState, build_mixer_stack, reset_state_rows, state_nbytes
+
+from .conftest import SMALL, perturb_, rel_err
 
 
 def small_stack(name, n_layers=3):

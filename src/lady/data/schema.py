@@ -23,11 +23,11 @@ Every ``.gz`` is ``gzip(compresslevel=1)`` around a pickled dict of unbatched to
 Metric record (``lady_metric.gz``), all in the ego frame of the current token (x forward, y left,
 heading counter-clockwise, rear axle at the origin):
 
-    drivable_area        (Hd, Wd) bool     drivable_area[i, j] covers x = x0 + (i + .5) r, y = y0 + (j + .5) r
+    drivable_area        (Hd, Wd) bool     cell [i, j] covers x = x0 + (i + .5) r, y = y0 + (j + .5) r
     drivable_origin_res  (3,) float32      [x0, y0, r]
-    centerline           (101, 3) float32  route centerline (x, y, heading) at 1 m arc steps, s = -10 ... +90 m
-                                           from the ego's projection
-    objects              (64, 41, 5) f32   future boxes (x, y, heading, length, width) at t = 0, 0.1, ... 4.0 s
+    centerline           (101, 3) float32  route centerline (x, y, heading) at 1 m arc steps,
+                                           s = -10 ... +90 m from the ego's projection
+    objects              (64, 41, 5) f32   future boxes (x, y, heading, length, width), t = 0, 0.1, ... 4 s
     objects_valid        (64, 41) bool     slot i exists at step t
     objects_type         (64,) int64       ObjectType (padding slots hold VEHICLE and are never valid)
     expert_progress      () float32        progress of the expert along the centerline over 4 s, metres
@@ -188,6 +188,7 @@ def get_profile(name: str) -> Profile:
         return PROFILES[name]
     except KeyError:
         raise ValueError(f"unknown resolution profile {name!r}; expected one of {sorted(PROFILES)}") from None
+
 
 # dtypes a reader accepts per key: the NAVSIM dtype first, then equivalent encodings other writers use
 # (a float32 trajectory; a BEV map stored as integer ids).
