@@ -15,7 +15,7 @@ install: $(PY)  ## install the project with its dev extras into .venv
 	$(PY) -m pip install -e ".[dev]"
 
 demo: install  ## install, then train the default model on the synthetic world (CPU, minutes)
-	$(PY) -m lady.train
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m lady.train
 
 # One torch/OpenMP thread per test process: the tests use small tensors, where a second thread costs
 # more in synchronisation than it gains (and oversubscribes a shared machine badly).
