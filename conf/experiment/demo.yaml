@@ -8,8 +8,8 @@ defaults:
   - override /model: tiny
   - override /trainer: cpu
   # Feature state dropout regularises long runs (the paper experiments keep it); in a 3-epoch CPU demo it
-  # mostly hides the ego speed the planner must learn first: with it the demo scored test PDMS 0.754, without
-  # it 0.847 (constant velocity 0.814). `fsd=enabled` turns it back on.
+  # mostly hides the ego speed the planner must learn first (on an earlier version of the synthetic world the
+  # demo scored test PDMS 0.754 with it and 0.847 without). `fsd=enabled` turns it back on.
   - override /fsd: disabled
 tags: [demo]
 trainer:
