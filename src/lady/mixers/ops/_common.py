@@ -40,3 +40,17 @@ def zero_state(q: torch.Tensor, v: torch.Tensor, initial_state: torch.Tensor | N
 def acc(t: torch.Tensor) -> torch.Tensor:
     """Accumulation precision: float32 for half types, float64 kept (for gradcheck)."""
     return t if t.dtype in (torch.float32, torch.float64) else t.float()
+
+
+def step_loop(step, state: torch.Tensor, v: torch.Tensor, *per_token: torch.Tensor, out_dtype, scale: float):
+    """Run a one-token ``step(state, *token_args, scale) -> (o, state)`` over the time axis.
+
+    per_token: [B, T, ...] tensors sliced at each t and passed in order; v only shapes the empty-T output.
+    Returns (o [B, T, H, V] in out_dtype, final state). This is the definition every chunked form matches.
+    """
+    outs = []
+    for t in range(v.shape[1]):
+        o, state = step(state, *(x[:, t] for x in per_token), scale)
+        outs.append(o)
+    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
+    return o.to(out_dtype), state

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
-from ._common import acc, check_qkv, zero_state
+from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -37,12 +37,8 @@ def fused_recurrent_gla(
     check_qkv("fused_recurrent_gla", q, k, v, initial_state, g=gk)
     scale = q.shape[-1] ** -0.5 if scale is None else scale
     S = zero_state(q, v, initial_state)
-    outs = []
-    for t in range(q.shape[1]):
-        o, S = gla_step(S, q[:, t], k[:, t], v[:, t], gk[:, t], scale)
-        outs.append(o)
-    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
-    return o.to(q.dtype), (S if output_final_state else None)
+    o, S = step_loop(gla_step, S, v, q, k, v, gk, out_dtype=q.dtype, scale=scale)
+    return o, (S if output_final_state else None)
 
 
 def chunk_gla(

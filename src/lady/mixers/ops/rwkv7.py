@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
-from ._common import acc, check_qkv, zero_state
+from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 32  # the factorized intra-chunk form stays exact to ~1e-6 here for any RWKV-7 decay
@@ -55,12 +55,8 @@ def fused_recurrent_rwkv7(
     """Token-by-token loop of :func:`rwkv7_step` (the definition). Same layouts as :func:`chunk_rwkv7`."""
     check_qkv("fused_recurrent_rwkv7", r, k, v, initial_state, w=w, a=a, b=b)
     S = zero_state(r, v, initial_state)
-    outs = []
-    for t in range(r.shape[1]):
-        o, S = rwkv7_step(S, r[:, t], w[:, t], k[:, t], v[:, t], a[:, t], b[:, t], scale)
-        outs.append(o)
-    o = torch.stack(outs, dim=1) if outs else v.new_zeros(v.shape, dtype=torch.float32)
-    return o.to(r.dtype), (S if output_final_state else None)
+    o, S = step_loop(rwkv7_step, S, v, r, w, k, v, a, b, out_dtype=r.dtype, scale=scale)
+    return o, (S if output_final_state else None)
 
 
 def chunk_rwkv7(
