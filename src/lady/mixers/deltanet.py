@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 
 from .base import MixerBlock
-from .layers import ShortConv, SwiGLU, init_normal_, split_heads
+from .layers import ShortConv, SwiGLU, init_normal_, run_core, split_heads
 from .ops import chunk_delta_rule, delta_rule_step
 from .state import MixerState
 
@@ -83,13 +83,7 @@ class DeltaNetBlock(MixerBlock):
             beta = beta * 2
         S = None if state is None else state.recurrent
         scale = self.head_dim**-0.5
-        if L == 1:
-            if S is None:
-                S = x.new_zeros(B, H, self.head_dim, self.head_dim, dtype=torch.float32)
-            o, S = delta_rule_step(S, q[:, 0], k[:, 0], v[:, 0], beta[:, 0], scale)
-            o = o.unsqueeze(1).to(x.dtype)
-        else:
-            o, S = chunk_delta_rule(q, k, v, beta, scale, S, output_final_state=True)  # (B, L, H, K)
+        o, S = run_core(delta_rule_step, chunk_delta_rule, S, q, k, v, beta, v_dim=self.head_dim, scale=scale)
         x = x + self.o_proj(self.o_norm(o).reshape(B, L, D))
         x = x + self.mlp(self.mlp_norm(x))
         return x, DeltaNetState(S, cq, ck, cv)

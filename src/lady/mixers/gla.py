@@ -13,7 +13,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import GatedRMSNorm, ShortConv, SwiGLU, init_normal_, split_heads
+from .layers import GatedRMSNorm, ShortConv, SwiGLU, init_normal_, run_core, split_heads
 from .ops import chunk_gla, gla_step
 from .state import MixerState
 
@@ -102,13 +102,7 @@ class GLABlock(MixerBlock):
         q, k, v, gk = (split_heads(t, H) for t in (q, k, v, gk))  # (B, L, H, ·)
         S = None if state is None else state.recurrent
         scale = self.head_k**-0.5
-        if L == 1:
-            if S is None:
-                S = x.new_zeros(B, H, self.head_k, self.head_v, dtype=torch.float32)
-            o, S = gla_step(S, q[:, 0], k[:, 0], v[:, 0], gk[:, 0], scale)
-            o = o.unsqueeze(1).to(x.dtype)
-        else:
-            o, S = chunk_gla(q, k, v, gk, scale, S, output_final_state=True)  # (B, L, H, Dv)
+        o, S = run_core(gla_step, chunk_gla, S, q, k, v, gk, v_dim=self.head_v, scale=scale)  # (B, L, H, Dv)
         o = self.g_norm(o, split_heads(self.g_proj(h), H)).reshape(B, L, self.value_dim)
         x = x + self.o_proj(o)
         x = x + self.mlp(self.mlp_norm(x))

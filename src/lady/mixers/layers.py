@@ -18,6 +18,21 @@ def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tenso
     return shifted, x[:, -1].clone()
 
 
+def run_core(step, chunk, state: torch.Tensor | None, *tensors: torch.Tensor, v_dim: int, scale: float):
+    """One call into a core recurrence: its one-token step when L == 1 (decode), else its chunked form.
+
+    tensors: the op's [B, L, H, ·] inputs in its argument order; state [B, H, K, V] float32 or None.
+    -> (o [B, L, H, V] in the inputs' dtype, final state [B, H, K, V]).
+    """
+    q = tensors[0]
+    if q.shape[1] == 1:
+        B, _, H, K = q.shape
+        S = state if state is not None else q.new_zeros(B, H, K, v_dim, dtype=torch.float32)
+        o, S = step(S, *(t[:, 0] for t in tensors), scale)
+        return o.unsqueeze(1).to(q.dtype), S
+    return chunk(*tensors, scale, state, output_final_state=True)
+
+
 class ShortConv(nn.Module):
     """Depthwise causal conv over time (kernel W) with a cache of the last W − 1 pre-conv inputs.
 

@@ -17,7 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import GatedRMSNorm, ShortConv, SwiGLU
+from .layers import GatedRMSNorm, ShortConv, SwiGLU, run_core
 from .ops import chunk_simple_gla, simple_gla_step
 from .state import MixerState
 
@@ -112,13 +112,9 @@ class Mamba2Block(MixerBlock):
         g = dt * -torch.exp(self.A_log)  # log decay Δ·A, (B, L, H)
         v = xs * dt.unsqueeze(-1)  # (B, L, H, P)
         S = None if state is None else state.ssm
-        if L == 1:
-            if S is None:
-                S = x.new_zeros(B, H, N, P, dtype=torch.float32)
-            y, S = simple_gla_step(S, Cm[:, 0], Bm[:, 0], v[:, 0], g[:, 0], 1.0)
-            y = y.unsqueeze(1).to(x.dtype)
-        else:
-            y, S = chunk_simple_gla(Cm, Bm, v, g, 1.0, S, output_final_state=True)  # (B, L, H, P)
+        y, S = run_core(
+            simple_gla_step, chunk_simple_gla, S, Cm, Bm, v, g, v_dim=P, scale=1.0
+        )  # (B, L, H, P)
         y = y + xs * self.D.view(H, 1)
         x = x + self.out_proj(self.out_norm(y.reshape(B, L, Di), z))
         if self.mlp is not None:

@@ -14,7 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import split_heads, token_shift
+from .layers import run_core, split_heads, token_shift
 from .ops import chunk_rwkv7, rwkv7_step
 from .state import MixerState
 
@@ -146,13 +146,9 @@ class RWKV7Block(MixerBlock):
         k = k * (1 + (a - 1) * self.k_a)  # replacement key k̃
         r_, k_, v_, a_ = (split_heads(t, H) for t in (r, k, v, a))  # (B, L, H, N)
         w_ = split_heads(log_w, H)
-        if L == 1:
-            if wkv is None:
-                wkv = x.new_zeros(B, H, self.head_dim, self.head_dim, dtype=torch.float32)
-            o, wkv = rwkv7_step(wkv, r_[:, 0], w_[:, 0], k_[:, 0], v_[:, 0], -kk[:, 0], (kk * a_)[:, 0], 1.0)
-            o = o.unsqueeze(1).to(x.dtype)
-        else:
-            o, wkv = chunk_rwkv7(r_, w_, k_, v_, -kk, kk * a_, 1.0, wkv, output_final_state=True)
+        o, wkv = run_core(
+            rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, -kk, kk * a_, v_dim=self.head_dim, scale=1.0
+        )
         o = self.ln_x(o.reshape(B * L, C)).view(B, L, C)
         bonus = (r_ * k_ * self.r_k).sum(-1, keepdim=True) * v_  # (B, L, H, N)
         o = o + bonus.reshape(B, L, C)
