@@ -82,3 +82,47 @@ def test_tiny_backbone_shapes():
         build_backbone("vit", 3)
     with pytest.raises(FileNotFoundError, match="weights file"):
         build_backbone("resnet34", 3, weights_path="/nonexistent.pth")
+
+
+def _decoder_with_noise(seed: int = 0) -> TruncatedDiffusionDecoder:
+    torch.manual_seed(seed)
+    dec = TruncatedDiffusionDecoder(default_anchors(6), 32, 2, cross="softmax").eval()
+    # FiLM starts at zero; give it noise so that every input path is live.
+    for p in dec.parameters():
+        if p.numel() > 1 and not p.any():
+            p.data.normal_(0, 0.05)
+    return dec
+
+
+def test_decoder_reads_the_ego_query():
+    dec = _decoder_with_noise()
+    ctx, ego = torch.randn(2, 9, 32), torch.randn(2, 1, 32)
+    with torch.no_grad():
+        a = dec(ctx, torch.Generator().manual_seed(0), ego=ego)[-1]
+        b = dec(ctx, torch.Generator().manual_seed(0), ego=ego + 1.0)[-1]
+        c = dec(ctx, torch.Generator().manual_seed(0), ego=ego)[-1]
+    assert torch.equal(a["candidates"], c["candidates"])
+    # The ego query changes every candidate's trajectory and its confidence, not only the scores.
+    assert (a["candidates"] - b["candidates"]).abs().amax(dim=(-1, -2)).min() > 0
+    assert not torch.allclose(a["confidence"], b["confidence"])
+
+
+def test_score_head_judges_the_layer_output():
+    # Two candidates that share the layer's features but end on different trajectories must be scored
+    # differently: the score and map heads read an embedding of the output points.
+    from lady.model.diffusion import CascadeLayer
+
+    torch.manual_seed(0)
+    layer = CascadeLayer(32, 2, "softmax", "rwkv7").eval()
+    query, ctx, t = torch.randn(1, 1, 32).expand(1, 2, 32), torch.randn(1, 5, 32), torch.randn(1, 32)
+    base = torch.zeros(1, 2, 8, 2)
+    base[0, 1, :, 0] = 10.0  # the second candidate's base is 10 m further ahead
+    with torch.no_grad():
+        out = layer(query, base, ctx, t)
+    assert torch.allclose(out["confidence"][0, 0], out["confidence"][0, 1])  # same features...
+    assert not torch.allclose(out["scores"][0, 0], out["scores"][0, 1])  # ...different trajectories
+    assert not torch.allclose(out["on_road"][0, 0], out["on_road"][0, 1])
+    # The heads see the points detached: the score loss does not move the trajectories.
+    base.requires_grad_(True)
+    layer(query, base, ctx, t)["scores"].sum().backward()
+    assert base.grad is None or not base.grad.any()

@@ -133,6 +133,14 @@ class CascadeLayer(nn.Module):
     def __init__(self, d_model: int, n_heads: int, cross: str, mixer: str, mixer_kwargs=None):
         super().__init__()
         self.cross = build_cross_attention(cross, d_model, n_heads, mixer, mixer_kwargs)
+        # Ego conditioning: every candidate query gets the ego query added before it cross-attends
+        # (DiffusionDrive's decoder cross-attends to the ego query in every layer).
+        self.ego = nn.Linear(d_model, d_model)
+        # The score and map heads judge the trajectory the layer outputs: its (detached) points are
+        # embedded and added to the layer's features before those heads.
+        self.candidate_encoder = nn.Sequential(
+            nn.Linear(NUM_POSES * d_model // 4, d_model), nn.ReLU(), nn.Linear(d_model, d_model)
+        )
         self.ffn = nn.Sequential(nn.Linear(d_model, 4 * d_model), nn.ReLU(), nn.Linear(4 * d_model, d_model))
         self.norm = nn.LayerNorm(d_model)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(d_model, 2 * d_model))
@@ -147,11 +155,19 @@ class CascadeLayer(nn.Module):
         self.map = _mlp(d_model, d_model, len(MAP_NAMES), norm=True)
 
     def forward(
-        self, query: torch.Tensor, base: torch.Tensor, context: torch.Tensor, time_emb: torch.Tensor
+        self,
+        query: torch.Tensor,
+        base: torch.Tensor,
+        context: torch.Tensor,
+        time_emb: torch.Tensor,
+        ego: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """query (N, M, D) the embedding of the points the layer reads, base (N, M, 8, 2) metric, the
-        trajectories the predicted offsets refine, context (N, C, D), time_emb (N, D)."""
+        trajectories the predicted offsets refine, context (N, C, D), time_emb (N, D), ego (N, 1, D)
+        the ego query (None: no ego conditioning)."""
         n, m = query.shape[:2]
+        if ego is not None:
+            query = query + self.ego(ego)
         x = self.cross(query, context)  # (N, M, D)
         x = self.norm(x + self.ffn(x))
         shift, scale = self.film(time_emb)[:, None].chunk(2, dim=-1)  # (N, 1, D) each
@@ -159,11 +175,12 @@ class CascadeLayer(nn.Module):
         reg = self.regression(x).view(n, m, NUM_POSES, 3)
         xy = base + reg[..., :2]  # residual refinement
         heading = torch.tanh(reg[..., 2:]) * math.pi
-        maps = self.map(x)  # (N, M, 2)
+        judged = x + self.candidate_encoder(sine_embed_xy(xy.detach(), x.shape[-1] // 8).flatten(-2))
+        maps = self.map(judged)  # (N, M, 2)
         return {
             "candidates": torch.cat([xy, heading], dim=-1),  # (N, M, 8, 3)
             "confidence": self.confidence(x).squeeze(-1),  # (N, M)
-            "scores": self.scores(x),  # (N, M, 5)
+            "scores": self.scores(judged),  # (N, M, 5)
             "on_road": maps[..., 0],
             "on_route": maps[..., 1],
         }
@@ -213,10 +230,10 @@ class TruncatedDiffusionDecoder(nn.Module):
         return self.anchors.shape[0]
 
     def decode(
-        self, points: torch.Tensor, t: torch.Tensor, context: torch.Tensor
+        self, points: torch.Tensor, t: torch.Tensor, context: torch.Tensor, ego: torch.Tensor | None = None
     ) -> list[dict[str, torch.Tensor]]:
-        """One pass of the cascade. points (N, M, 8, 2) the noisy sample x_t in metres, t (N,) -> one
-        output dict per layer.
+        """One pass of the cascade. points (N, M, 8, 2) the noisy sample x_t in metres, t (N,), ego
+        (N, 1, D) the ego query or None -> one output dict per layer.
 
         The first layer reads the noisy points but refines each mode's clean anchor; later layers
         refine the previous layer's (detached) output. DiffusionDrive adds the first offsets to the
@@ -232,15 +249,16 @@ class TruncatedDiffusionDecoder(nn.Module):
             # Each layer re-encodes the points it reads (DiffusionDrive reads them through its BEV
             # grid sampling; here the cross-attention reads the context, so the points enter the query).
             query = self.point_encoder(sine_embed_xy(points, self.num_feats).flatten(-2))  # (N, M, D)
-            out = layer(query, base, context, time_emb)
+            out = layer(query, base, context, time_emb, ego)
             outputs.append(out)
             points = base = out["candidates"][..., :2].detach()
         return outputs
 
     def forward(
-        self, context: torch.Tensor, generator: torch.Generator | None = None
+        self, context: torch.Tensor, generator: torch.Generator | None = None, ego: torch.Tensor | None = None
     ) -> list[dict[str, torch.Tensor]]:
-        """context (N, C, D) -> per-layer outputs of the final denoising pass.
+        """context (N, C, D), ego (N, 1, D) the ego query (or None) -> per-layer outputs of the final
+        denoising pass.
 
         Training: one pass from anchors noised to t ~ U{0..train_t_max-1}. Eval: noise to ``infer_t``,
         then one DDIM step per timestep of ``infer_steps``. ``generator`` fixes the noise (and t).
@@ -253,7 +271,7 @@ class TruncatedDiffusionDecoder(nn.Module):
         if self.training:
             t = torch.randint(0, self.train_t_max, (n,), generator=generator, device=gen_device).to(device)
             x = self.scheduler.add_noise(x0, noise, t).clamp(-1, 1)
-            return self.decode(denormalize_xy(x), t, context)
+            return self.decode(denormalize_xy(x), t, context, ego)
         x = self.scheduler.add_noise(
             x0, noise, torch.full((n,), self.infer_t, device=device, dtype=torch.long)
         )
@@ -261,7 +279,7 @@ class TruncatedDiffusionDecoder(nn.Module):
         for k in self.infer_steps:
             x = x.clamp(-1, 1)
             outputs = self.decode(
-                denormalize_xy(x), torch.full((n,), k, device=device, dtype=torch.long), context
+                denormalize_xy(x), torch.full((n,), k, device=device, dtype=torch.long), context, ego
             )
             x0_pred = normalize_xy(outputs[-1]["candidates"][..., :2])
             x = self.scheduler.step(model_output=x0_pred, timestep=int(k), sample=x).prev_sample

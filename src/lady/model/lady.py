@@ -146,7 +146,7 @@ class LADY(nn.Module):
         context = self.context(lidar_map, status)  # (N, n_ctx, D)
         ego, agents = self.queries(context)  # (N, 1, D), (N, 30, D)
         agent_states, agent_logits = self.agent_head(agents)
-        layers = self.decoder(torch.cat([context, agents, ego], dim=1), generator)
+        layers = self.decoder(torch.cat([context, agents, ego], dim=1), generator, ego=ego)
         last = layers[-1]
         pdms = predicted_pdms(last["scores"])  # (N, M)
         ranking = pdms if self.select == "score" else last["confidence"]
