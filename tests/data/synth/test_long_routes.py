@@ -63,3 +63,11 @@ def test_route_goal_follows_the_frame_count(tmp_path):
     plain = build_world(job)
     assert plain.goal_s == pytest.approx(plain.route.length - 140.0)
     assert np.isfinite(man["goal_s"]) and man["goal_s"] < plain.goal_s
+
+
+@pytest.mark.slow
+def test_expert_turns_at_a_busy_priority_junction_safely():
+    """Route 3 of seed 3: a left turn off a priority road with a dense cross stream. The expert crept over
+    the stop line, stopped yielding there, entered, and the stream (not yielding to an ego in the square)
+    hit it."""
+    _check(plan_jobs(seed=3, logs=0, frames_per_log=1, routes=4, frames_per_route=480)[3:])

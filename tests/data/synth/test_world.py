@@ -121,3 +121,55 @@ def test_long_route_runs_families_in_sequence():
         if ev.route_completed:
             break
     assert seen[:3] == ["car_following", "traffic_light", "merging"]
+
+
+def _drive_to_goal(world: World, budget_s: float) -> tuple[float | None, list]:
+    """Let the expert drive until the route is complete (its time then, or None) within ``budget_s``."""
+    hits = []
+    for _ in range(int(budget_s / 0.1)):
+        ev = world.step()
+        hits += [(round(ev.t, 1), c.object_id) for c in ev.collisions]
+        assert not ev.red_light and not ev.off_road
+        if ev.route_completed:
+            return ev.t, hits
+    return None, hits
+
+
+@pytest.mark.parametrize(
+    "seed, family",
+    [
+        (1004, "traffic_light"),  # a left turn at a light across a dense oncoming stream: no gap ever came
+        (1001, "overtaking"),  # an oncoming car appeared while overtaking: both stopped nose to nose
+    ],
+)
+def test_expert_completes_routes_that_used_to_stall(seed, family):
+    world = World.from_seed(seed, families=[family])
+    # the closed loop's time budget: route length at 2 m/s plus 30 s
+    budget = (world.goal_s - world.plan.ego_start_s) / 2.0 + 30.0
+    done, hits = _drive_to_goal(world, budget)
+    assert not hits, hits
+    assert done is not None, f"route {seed} not completed in {budget:.0f} s (at s={world.expert.s:.1f})"
+
+
+def test_left_turn_at_a_light_has_a_protected_phase():
+    """Oncoming cross traffic of a left turn at a light waits the first seconds of the route's green."""
+    from lady.data.synth.actors import LEFT_TURN_LEAD_S, light_state, light_wait
+
+    world = World.from_seed(1004, families=["traffic_light"])
+    route = world.route
+    (j,) = route.junctions
+    assert j.control == "signal" and j.turn > 0
+    oncoming = [l for l in route.lanes if l.kind == "cross" and l.axis == 0]
+    assert oncoming and all(l.stops[0][2] == 2 for l in oncoming)
+    ts = np.arange(0.0, 60.0, 0.1)
+    route_green = np.array([light_state(route, 0, 0, t) == 0 for t in ts])
+    onc_green = np.array([light_state(route, 0, 2, t) == 0 for t in ts])
+    assert onc_green.any() and not (onc_green & ~route_green).any()
+    # the first LEFT_TURN_LEAD_S of each route green are red for the oncoming stream
+    n = int(round(LEFT_TURN_LEAD_S / 0.1))
+    starts = [k for k in np.flatnonzero(route_green[1:] & ~route_green[:-1]) + 1 if k + n + 1 < len(ts)]
+    assert len(starts) and all(not onc_green[k : k + n - 1].any() and onc_green[k + n + 1] for k in starts)
+    # light_wait counts down to the green
+    k = starts[0]
+    assert light_wait(route, 0, 2, ts[k]) == pytest.approx(LEFT_TURN_LEAD_S, abs=0.1)
+    assert light_wait(route, 0, 0, ts[k]) == 0.0

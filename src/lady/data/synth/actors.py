@@ -40,16 +40,42 @@ PED_COLOUR = np.array([150, 40, 170], dtype=np.uint8)
 STATIC_COLOUR = np.array([255, 110, 0], dtype=np.uint8)
 
 
-def light_state(route: Route, junction: int, axis: int, t: float) -> int:
-    """0 green, 1 yellow, 2 red for ``axis`` (0 = the route's entry axis, 1 = lateral) at time ``t``."""
+# A signalised junction where the route turns left gives the route a protected phase: the oncoming
+# cross traffic (stop-line axis 2) sees red for the first seconds of the route's green, so a left turn
+# from a standstill can clear its lanes before it moves (the ego would otherwise find no gap in a dense
+# stream; there is no box to wait in).
+LEFT_TURN_LEAD_S = 6.0
+
+
+def _phase(route: Route, junction: int, axis: int, t: float) -> tuple[float, float, float, float, float]:
+    """(phase, green start, green end, yellow, cycle) of ``axis`` at time ``t``."""
     j = route.junctions[junction]
-    if j.control != "signal":
-        return 0
     g, y, _ = j.light_period
-    phase = (t + j.light_offset) % (2 * (g + y + 1.0))  # all-red second between the two axes
+    cycle = 2 * (g + y + 1.0)  # all-red second between the two axes
+    phase = (t + j.light_offset) % cycle
     if axis == 1:
-        phase = (phase + g + y + 1.0) % (2 * (g + y + 1.0))
+        phase = (phase + g + y + 1.0) % cycle
+    g0 = min(LEFT_TURN_LEAD_S, g - 1.0) if axis == 2 else 0.0
+    return phase, g0, g, y, cycle
+
+
+def light_state(route: Route, junction: int, axis: int, t: float) -> int:
+    """0 green, 1 yellow, 2 red for ``axis`` (0 = the route's entry axis, 1 = lateral, 2 = the route's
+    entry axis behind a protected left-turn phase of the route) at time ``t``."""
+    if route.junctions[junction].control != "signal":
+        return 0
+    phase, g0, g, y, _ = _phase(route, junction, axis, t)
+    if phase < g0:
+        return 2
     return 0 if phase < g else 1 if phase < g + y else 2
+
+
+def light_wait(route: Route, junction: int, axis: int, t: float) -> float:
+    """Seconds from ``t`` until ``axis``'s light turns green (0 while it is green)."""
+    if route.junctions[junction].control != "signal":
+        return 0.0
+    phase, g0, g, _, cycle = _phase(route, junction, axis, t)
+    return 0.0 if g0 <= phase < g else float((g0 - phase) % cycle)
 
 
 @dataclass
@@ -183,12 +209,15 @@ class Traffic:
         obstacle_v: np.ndarray,
         always: np.ndarray,
         conflict: dict[int, bool],
+        ego_inside: dict[int, bool] | None = None,
     ) -> None:
         """Advance every vehicle by DT.
 
         obstacles (O, 5) boxes of non-vehicle objects (ego first), obstacle_v (O, 2) their world velocity,
         always (O,) bool: a leader whatever its heading (the ego, pedestrians, statics);
         conflict: junction -> whether cross traffic is near (for the minor road at priority junctions).
+        ego_inside: junction -> whether the ego is in it (the main road of a priority junction then holds
+        at its stop line where it can stop at 3 m/s^2).
         """
         if len(self) == 0:
             return
@@ -231,8 +260,11 @@ class Traffic:
             ji = int(self._stop_j[self.lane[i], first[i]])
             st = light_state(self.route, ji, int(self._stop_axis[self.lane[i], first[i]]), t)
             stop = st == 2 or (st == 1 and g > self.v[i] ** 2 / 6.0)
-            if self.route.junctions[ji].control == "priority" and not self._cross[self.lane[i]]:
-                stop = conflict.get(ji, False)
+            if self.route.junctions[ji].control == "priority":
+                if not self._cross[self.lane[i]]:
+                    stop = conflict.get(ji, False)
+                elif ego_inside is not None and ego_inside.get(ji, False):
+                    stop = g > self.v[i] ** 2 / 6.0
             if stop and g < lead_gap[i]:
                 lead_gap[i], lead_v[i] = g, 0.0
         v0 = self.v0.copy()

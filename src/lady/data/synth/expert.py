@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from lady.data.schema import ObjectType
-from lady.data.synth.actors import DT, idm
+from lady.data.synth.actors import DT, IDM_A, idm, light_state, light_wait
 from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M
 
 if TYPE_CHECKING:
@@ -113,6 +113,18 @@ class Expert:
         v = tr.v[mine]
         inside = (-j.half - 3 < to_centre) & (to_centre < j.half + 3)
         arriving = (to_centre > j.half) & ((to_centre - j.half) / np.maximum(v, 0.1) < horizon_s) & (v > 1.0)
+        if j.control == "signal":
+            # privileged: a car its light holds at the stop line arrives no earlier than its green plus the
+            # run-up from a standstill
+            lanes = tr.lane[mine]
+            stop_gap = ARM_LENGTH_M - CROSSWALK_M - 1.0 - tr.s[mine] - tr.length[mine] / 2
+            run_up = np.sqrt(2 * np.maximum(to_centre - j.half, 0.0) / IDM_A)
+            for ax in np.unique(w.lane_stop_axis[lanes]):
+                sel = w.lane_stop_axis[lanes] == ax
+                st = light_state(w.route, ji, int(ax), w.t)
+                held = sel & (stop_gap > -0.5) & ((st == 2) | ((st == 1) & (stop_gap > v**2 / 6.0)))
+                wait = light_wait(w.route, ji, int(ax), w.t)
+                arriving = np.where(held, wait + run_up < horizon_s, arriving)
         return bool((inside | arriving).any())
 
     # ------------------------------------------------------------------ the policy
@@ -149,6 +161,16 @@ class Expert:
             and not self._lane_free(self.d_target, self.bypass[1], s_o, d_o, v_along, static, boxes)
         ):
             self.d_target = home_d  # the gap closed before we moved over: wait again
+            self.bypass = None
+        elif (
+            self.bypass is not None
+            and not self.bypass[2]
+            and not self._lane_free(self.d_target, self.bypass[1], s_o, d_o, v_along, static, boxes)
+            and self._give_up_bypass(ids, s_o, boxes, home_d, d_o, v_along, static)
+        ):
+            # oncoming traffic closed the gap while overtaking: cut back in as soon as the object is
+            # behind, or go back behind it while the ego can still stop there
+            self.d_target = home_d
             self.bypass = None
         elif self.bypass is not None and self.s - 1.2 > self.bypass[1]:
             if self.bypass[2]:
@@ -189,10 +211,12 @@ class Expert:
         # junctions: red lights and yielding to cross traffic
         for ji, j in enumerate(route.junctions):
             gap = j.s_entry - CROSSWALK_M - 1.0 - (self.s + EGO_FRONT_M)
-            if gap < -0.5 or gap > 70:
+            if gap > 70:
                 continue
-            from lady.data.synth.actors import light_state
-
+            # past the stop line (it crept over while yielding) it still yields while it can stop short of
+            # the square; once it cannot, it is committed
+            if gap < -0.5 and not (gap > -CROSSWALK_M - 1.0 and self.v**2 / 6.0 < gap + CROSSWALK_M + 1.0):
+                continue
             st = light_state(route, ji, 0, w.t)
             # cross traffic must stay clear until the ego is out of the square, and from a standstill
             # that takes longer than the usual 5 s look-ahead
@@ -202,7 +226,12 @@ class Expert:
             if j.control == "signal":
                 stop = st == 2 or (st == 1 and gap > self.v**2 / 6.0)
                 if not stop and j.turn > 0:
-                    stop = self.junction_conflict(ji, axis=0, horizon_s=horizon)
+                    # turning left across the oncoming lanes (about 3/4 of the way round the turn, at the
+                    # turn's curve speed): none of that traffic its light lets go may reach the square first
+                    across_m = gap + 0.75 * (j.s_exit - j.s_entry) + CROSSWALK_M + EGO_LENGTH_M
+                    v_turn = float(np.sqrt(LAT_ACC_MAX * j.half))
+                    horizon_l = self._time_to_cover(across_m, v_top=min(v_turn, 10.0)) + 1.5
+                    stop = self.junction_conflict(ji, axis=0, horizon_s=horizon_l)
             else:
                 stop = self.junction_conflict(ji, horizon_s=horizon)
             # never stop inside the square: enter only when there is room beyond its exit
@@ -253,9 +282,22 @@ class Expert:
         self.v = v
         self._set(self._frenet_pose(), v, acc)
 
-    def _time_to_cover(self, dist: float) -> float:
-        """Seconds to drive ``dist`` metres from the current speed at 1.5 m/s^2 up to 10 m/s."""
-        v, a, v_top = self.v, 1.5, 10.0
+    def _give_up_bypass(self, ids, s_o, boxes, home_d, d_o, v_along, static) -> bool:
+        """Whether the ego can leave the overtaking lane now: its rear is past the bypassed object and the
+        home lane ahead is free, or its front can still stop well short of the object."""
+        k = np.flatnonzero(ids == self.bypass[0])
+        if len(k) == 0:
+            return False
+        k = int(k[0])
+        obj_end = s_o[k] + boxes[k, 3] / 2
+        obj_start = s_o[k] - boxes[k, 3] / 2
+        if self.s - (EGO_LENGTH_M - EGO_FRONT_M) > obj_end + 1.0:
+            return self._lane_free(home_d, self.s + 10, s_o, d_o, v_along, static, boxes)
+        return self.s + EGO_FRONT_M + self.v**2 / 4.0 + 0.5 * self.v + 1.0 < obj_start
+
+    def _time_to_cover(self, dist: float, v_top: float = 10.0) -> float:
+        """Seconds to drive ``dist`` metres from the current speed at 1.5 m/s^2 up to ``v_top``."""
+        v, a = self.v, 1.5
         d_acc = max(v_top**2 - v**2, 0.0) / (2 * a)
         if dist <= d_acc:
             return (np.sqrt(v**2 + 2 * a * max(dist, 0.0)) - v) / a

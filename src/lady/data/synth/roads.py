@@ -63,6 +63,7 @@ class Lane:
     offset: float  # lateral offset from the reference line (route lanes) or the cross road's axis
     junction: int = -1  # cross lanes: their junction
     axis: int = 0  # cross lanes: 0 = the route's entry axis, 1 = the lateral axis
+    # stops: light axis 2 is axis 0 behind a protected left-turn phase (``actors.light_state``)
     successor: tuple[int, float] | None = None  # (lane id, arc length) a vehicle moves to at the end
     stops: list[tuple[float, int, int]] = field(default_factory=list)  # (s of stop line, junction, axis)
 
@@ -166,13 +167,15 @@ class Route:
                 far_exists = any(np.isclose(np.mod(far - a, 2 * np.pi), 0) for a in j.arms)
                 end = j.half + (8.0 if far_is_route else ARM_LENGTH_M) if far_exists else 0.0
                 axis = 0 if np.isclose(np.cos(arm - j.heading) ** 2, 1.0) else 1
+                # oncoming traffic of a left turn at a light waits out the route's protected phase
+                stop_axis = 2 if axis == 0 and j.control == "signal" and j.turn > 0 else axis
                 for o in self.lane_offsets:
                     a = j.center + o * left - (j.half + ARM_LENGTH_M) * u
                     b = j.center + o * left + end * u
                     lane = Lane(Polyline(np.stack([a, b])), "cross", float(o), junction=ji, axis=axis)
                     if far_is_route:
                         lane.successor = self._find_successor(b, np.arctan2(u[1], u[0]), n_route)
-                    lane.stops.append((ARM_LENGTH_M - CROSSWALK_M - 1.0, ji, axis))
+                    lane.stops.append((ARM_LENGTH_M - CROSSWALK_M - 1.0, ji, stop_axis))
                     self.lanes.append(lane)
         # stop lines of the route and opposite lanes, one per junction they enter
         for lane in self.lanes[:n_route]:

@@ -33,7 +33,7 @@ from lady.data.synth.actors import (
     Traffic,
     light_state,
 )
-from lady.data.synth.expert import EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
+from lady.data.synth.expert import EGO_FRONT_M, EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
 from lady.data.synth.geometry import boxes_overlap, wrap_angle
 from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
 from lady.data.synth.scenarios import GOAL_AT, RoutePlan, make_route
@@ -114,6 +114,8 @@ class World:
         self.traffic = Traffic(self.route)
         self.lane_junction = np.array([l.junction if l.kind == "cross" else -1 for l in self.route.lanes])
         self.lane_axis = np.array([l.axis for l in self.route.lanes])
+        # the light axis of a cross lane's stop line (see actors.light_state); -1 for other lanes
+        self.lane_stop_axis = np.array([l.stops[0][2] if l.kind == "cross" else -1 for l in self.route.lanes])
         self.statics: list[StaticObject] = []
         self.peds: list[Pedestrian] = []
         self.t = 0.0
@@ -432,7 +434,14 @@ class World:
             for ji, j in enumerate(self.route.junctions)
             if j.control == "priority"
         }
-        self.traffic.step(self.t, obst, obst_v, np.ones(len(obst), bool), conflict)
+        # the main road of a priority junction holds at its stop line while the ego is in the junction
+        front, rear = self.expert.s + EGO_FRONT_M, self.expert.s - (EGO_LENGTH_M - EGO_FRONT_M)
+        ego_inside = {
+            ji: bool(front > j.s_entry - CROSSWALK_M - 1.0 and rear < j.s_exit + CROSSWALK_M)
+            for ji in conflict
+            for j in (self.route.junctions[ji],)
+        }
+        self.traffic.step(self.t, obst, obst_v, np.ones(len(obst), bool), conflict, ego_inside)
         self.t = round(self.t + DT, 6)
         self.steps += 1
         self._spawn()
