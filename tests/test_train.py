@@ -183,3 +183,16 @@ def test_sweep_with_two_values_makes_two_runs_that_report_reads(tiny_cache, tiny
     lines = table.splitlines()
     assert lines[0].startswith("| job | data.history_frames | val/pdms")
     assert [line.split("|")[2].strip() for line in lines[2:]] == ["1", "2"] and png.is_file()
+
+
+@pytest.mark.slow
+def test_default_run_beats_constant_velocity(tmp_path):
+    """The demo itself (`python -m lady.train`, no overrides but where files go): generates its cache,
+    trains, tests, and its held-out PDMS beats the constant-velocity baseline's on the same logs.
+    Takes the demo's full time (~6 minutes on 2 cores)."""
+    run_dir = tmp_path / "run"
+    _cli([f"paths.data_dir={tmp_path / 'data'}", f"hydra.run.dir={run_dir}"], tmp_path, timeout=1500)
+    metrics = json.loads((run_dir / "metrics.json").read_text())["metrics"]
+    for split in ("val", "test"):
+        lady, floor = metrics[f"{split}/pdms"], metrics[f"baseline/{split}/pdms"]
+        assert lady > floor, (split, lady, floor)
