@@ -149,6 +149,7 @@ class Traffic:
         self.lane = np.zeros(0, np.int64)
         for f in self.FIELDS[2:]:
             setattr(self, f, np.zeros(0, np.int64 if f == "colour" else np.float64))
+        self._poses: tuple | None = None  # (s, lane, poses): valid while s and lane are these arrays
 
     def __len__(self) -> int:
         return len(self.id)
@@ -189,7 +190,15 @@ class Traffic:
             setattr(self, f, getattr(self, f)[mask])
 
     def poses(self) -> np.ndarray:
-        """(V, 3) world poses from (lane, s)."""
+        """(V, 3) world poses from (lane, s) (cached until the vehicles move, come or go)."""
+        key = (self.s, self.lane)
+        if self._poses is not None and self._poses[0] is key[0] and self._poses[1] is key[1]:
+            return self._poses[2]
+        out = self._compute_poses()
+        self._poses = (self.s, self.lane, out)
+        return out
+
+    def _compute_poses(self) -> np.ndarray:
         f = np.clip(self.s / 0.5, 0, self._n[self.lane] - 1.000001)
         i = np.floor(f).astype(np.int64)
         w = (f - i)[:, None]

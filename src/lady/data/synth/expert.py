@@ -87,7 +87,9 @@ class Expert:
         pts, hd = ref.points[lo:hi], ref.heading[lo:hi]
         if len(xy) == 0:
             return np.zeros(0), np.zeros(0), np.zeros(0)
-        d2 = ((xy[:, None] - pts[None]) ** 2).sum(-1)  # (N, M)
+        dx = xy[:, 0, None] - pts[None, :, 0]
+        dy = xy[:, 1, None] - pts[None, :, 1]
+        d2 = dx * dx + dy * dy  # (N, M)
         k = np.argmin(d2, 1)
         rel = xy - pts[k]
         c, s = np.cos(hd[k]), np.sin(hd[k])

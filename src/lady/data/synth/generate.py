@@ -148,11 +148,29 @@ def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict])
     (``fsync=False``): the log's manifest is written only after ``os.sync`` has flushed all of them, so a
     crash never leaves a log that looks complete with missing data. (Three fsyncs per token cost more
     than rendering it.)"""
+    folder = None
     for builder, data in builders.items():
         payload = gzip.compress(
             stable_dumps({k: v.contiguous() for k, v in data.items()}), compresslevel=1, mtime=0
         )
-        cache.atomic_write_bytes(cache.builder_path(out, log, token, builder), payload, fsync=False)
+        path = cache.builder_path(out, log, token, builder)
+        if folder is None:
+            folder = path.parent
+            folder.mkdir(parents=True, exist_ok=True)
+        _replace_file(str(path), str(folder / f".{path.name}.tmp"), payload)
+
+
+def _replace_file(path: str, tmp: str, data: bytes) -> None:
+    """Write ``data`` to ``tmp`` and rename it onto ``path`` (``cache.atomic_write_bytes`` without an fsync,
+    with a fixed temporary name: a log has one writer, and a rerun truncates what a crash left)."""
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
 
 
 def run_log(args: tuple[str, LogJob, str, bool]) -> dict:

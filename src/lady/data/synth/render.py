@@ -86,6 +86,12 @@ class Renderer:
             [CAM_POS[0] + gd * self.cam_dirs[None, :, 0], CAM_POS[1] + gd * self.cam_dirs[None, :, 1]], -1
         )
         self.haze = np.clip(np.where(self.ground_mask, dist, CAM_FAR_M) / CAM_FAR_M, 0, 1)[..., None] ** 1.5
+        # the ground pixels only (flat indices), with their haze blend split into its two terms
+        self._ground_px = np.flatnonzero(self.ground_mask)
+        self._ground_xy_px = self.ground_xy.reshape(-1, 2)[self._ground_px]
+        haze_px = self.haze.reshape(-1, 1)[self._ground_px]
+        self._keep_px = 1 - haze_px
+        self._haze_px = HAZE_RGB * haze_px
         # LiDAR beams
         n_az, n_el = (2048, 32) if max(p.lidar_hw) >= 128 else (720, 16)
         az = np.linspace(-np.pi, np.pi, n_az, endpoint=False)
@@ -116,10 +122,11 @@ class Renderer:
         """(3, H, W) float32 RGB in [0, 1]; with ``return_ids`` also (H, W) int64 object ids (-1 none)."""
         pose = snap.ego_pose
         cam_w = to_world(np.array(CAM_POS[:2]), pose)
-        gxy = to_world(self.ground_xy, pose)
-        code = ground.sample(gxy)
-        img = np.where(self.ground_mask[..., None], SURFACE_RGB[code], SKY_RGB)
-        img = np.where(self.ground_mask[..., None], img * (1 - self.haze) + HAZE_RGB * self.haze, img)
+        code = ground.sample(to_world(self._ground_xy_px, pose))
+        img = np.empty((*self.ground_mask.shape, 3))
+        img[:] = SKY_RGB
+        flat = img.reshape(-1, 3)
+        flat[self._ground_px] = SURFACE_RGB[code] * self._keep_px + self._haze_px
         boxes = np.concatenate([snap.boxes, snap.extras_boxes])
         z = np.concatenate([snap.z, snap.extras_z])
         colours = np.concatenate([snap.colours, snap.extras_colours]).astype(np.float32) / 255.0

@@ -227,6 +227,7 @@ class GroundMap:
         self.surface = np.asarray(surf)  # (nx, ny) uint8
         self.centerline = np.asarray(cent).astype(bool)
         self.drivable = np.isin(self.surface, DRIVABLE_CODES)
+        self._padded: dict[str, np.ndarray] = {}  # layer -> raveled copy with a zero border (sample)
 
     def _px(self, xy: np.ndarray) -> list[tuple[float, float]]:
         xy = np.atleast_2d(xy)
@@ -321,7 +322,20 @@ class GroundMap:
         return np.where(inside, i, 0), np.where(inside, j, 0), inside
 
     def sample(self, xy: np.ndarray, layer: str = "surface") -> np.ndarray:
-        """Values of ``layer`` (surface | centerline | drivable) at world points (..., 2); 0 outside."""
-        grid = getattr(self, layer)
-        i, j, inside = self.cells(xy)
-        return np.where(inside, grid[i, j], 0).astype(grid.dtype)
+        """Values of ``layer`` (surface | centerline | drivable) at world points (..., 2); 0 outside.
+
+        Looked up in a copy of the layer with a border of zeros: indices are clipped onto the border.
+        """
+        flat = self._padded.get(layer)
+        if flat is None:
+            flat = self._padded[layer] = np.pad(getattr(self, layer), 1).ravel()
+        nx, ny = self.surface.shape
+        i = np.floor((xy[..., 0] - self.x0) / self.res)
+        j = np.floor((xy[..., 1] - self.y0) / self.res)
+        np.clip(i, -1, nx, out=i)
+        np.clip(j, -1, ny, out=j)
+        i += 1
+        i *= ny + 2
+        i += j
+        i += 1
+        return flat.take(i.astype(np.intp))

@@ -464,9 +464,8 @@ class World:
         if len(self.traffic) == 0:
             return
         d = np.linalg.norm(self.traffic.poses()[:, :2] - self.expert.pose[:2], axis=1)
-        lane_kind = np.array([self.route.lanes[k].kind for k in self.traffic.lane])
         # vehicles far behind the ego (or oncoming ones that passed it) leave the world
-        self.traffic.keep((d < 220.0) | (lane_kind == "cross"))
+        self.traffic.keep((d < 220.0) | (self.lane_junction[self.traffic.lane] >= 0))
 
     def _events(self, front_before: float) -> StepEvents:
         ids, types, boxes, _, _, _ = self.objects()
