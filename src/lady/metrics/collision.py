@@ -3,16 +3,20 @@
 Testing every (candidate, track, state, TTC offset) with the exact box test costs ~40 element-ops per
 pair and would dominate the scorer. Instead:
 
-1. broad phase, once for all TTC offsets, in relative motion: over t ... t + horizon the ego's projection
-   moves linearly and each track is a line plus a radius, so a contact needs the gap at the window's
-   middle to be within that radius plus half the relative displacement. A sufficient quadratic form of
-   that test is one batched matrix product per (sample, state) over all candidates x tracks (positions,
-   displacements, radii and validity folded into 6-vectors): one GEMM, one comparison, one ``nonzero``;
-2. mid phase, once per surviving pair over the whole window: the separating axes of the ego (lateral
-   first, then longitudinal) in the ego's own frame, with interval bounds for the track's motion and
-   extent; this rejects the cars alongside in the adjacent lanes, which pass every distance test;
-3. narrow phase on the pairs left: per offset a bounding-circle test, then the separating-axis test.
-   Phases 1 and 2 only drop pairs that cannot touch, so the contacts equal the narrow phase on all pairs.
+1. broad phase, once per (candidate, track, state) for all TTC offsets, on the ego's own separating
+   axes. Over t ... t + horizon the ego moves along its heading u, so its lateral axis v is fixed and the
+   track's offsets along u and v are intervals (the window's middle value +- half the relative
+   displacement +- the track's deviation from its line); the track's extent along u and v is bounded
+   through its heading spread. A contact needs both offsets within the summed extents. Squared, with
+   (a + b + c)^2 <= a^2 / w0 + b^2 / w1 + c^2 / w2 (w0 + w1 + w2 = 1), each test is a quadratic form in
+   the ego's (cos, sin, offsets) and the track's fields: one batched GEMM per (sample, state) over all
+   candidates x tracks for both axes, a max, a comparison and one ``nonzero``. It rejects the cars in
+   the adjacent lanes alongside the ego (3.5 m apart, 2.15 m of summed half widths), which every
+   distance test passes, and traffic moving with the ego costs little more than the summed extents;
+2. narrow phase per offset on the pairs left: a bounding-circle test, then the separating-axis test for
+   oriented rectangles (4 axes) on the few pairs left, from precomputed cos / sin tables.
+Phase 1 only drops pairs that cannot touch, so the contacts equal the box test on all pairs
+(``tests/metrics/test_collision.py`` checks it against the dense reference).
 
 The result is a list of contacts; NC and TTC reduce it with scatter operations, never densely.
 """
@@ -23,11 +27,18 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
+from torch.nn.functional import pad
 
-from lady.metrics.geometry import VehicleParameters, oriented_boxes_intersect
+from lady.metrics.geometry import VehicleParameters, separating_axis_test
 
-# Extra broad-phase reach (m): covers float32 rounding of the GEMM distances (~1e-2 m^2 at 100 m).
+# Extra broad-phase reach (m) on each axis: covers float32 rounding of the GEMM's squared offsets
+# (~1e-2 m^2 with coordinates of 100 m; they are taken relative to the candidates' mean position).
 BROAD_MARGIN = 0.05
+# Cauchy-Schwarz weights (extent, heading term, motion term) of the squared axis tests. Laterally the
+# heading and motion terms are small for traffic in lanes; longitudinally the relative displacement
+# over the window can be as large as the extents (an ego closing in on a stopped car).
+LATERAL_WEIGHTS = (0.8, 0.1, 0.1)
+LONGITUDINAL_WEIGHTS = (0.6, 0.1, 0.3)
 
 
 @dataclass
@@ -53,17 +64,19 @@ class Contacts:
 
 @dataclass
 class _TrackWindows:
-    """Each track over the states t ... t + horizon (the TTC window of ego state t); fields (B, N, T, ...).
+    """Each track over the states t ... t + horizon (the TTC window of ego state t); fields (B, T, N),
+    time-major like the pair layout of the broad phase.
 
-    The centre is on the line anchor + (k / horizon) motion within ``deviation``; ``radius`` bounds the
-    boxes' half diagonals, ``half_length`` / ``half_width`` their half extents; every heading is within
+    The centre is within ``deviation`` of the line ``middle + (k / horizon - 1/2) motion``;
+    ``half_length`` / ``half_width`` bound the boxes' half extents; every heading is within
     ``heading_spread`` of ``heading_ref``. Only valid states count; ``any_valid`` marks windows with one.
     """
 
-    anchor: Tensor  # (B, N, T, 2)
-    motion: Tensor  # (B, N, T, 2)
+    middle_x: Tensor
+    middle_y: Tensor
+    motion_x: Tensor
+    motion_y: Tensor
     deviation: Tensor
-    radius: Tensor
     half_length: Tensor
     half_width: Tensor
     heading_ref: Tensor
@@ -80,48 +93,86 @@ def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindow
     """
     t = objects.shape[2]
     mid = horizon // 2
-    # Contiguous per-field (B, N, T + H) tensors; states past the end are padded as invalid.
-    ok = torch.nn.functional.pad(valid, (0, horizon))
-    x, y, h, length, width = (torch.nn.functional.pad(objects[..., i], (0, horizon)) for i in range(5))
-    ends = ok[:, :, :t] & ok[:, :, horizon:]  # (B, N, T)
-    mid_ok = ok[:, :, mid : mid + t]
-    anchor_x = torch.where(ends, x[:, :, :t], torch.where(mid_ok, x[:, :, mid : mid + t], objects[..., 0]))
-    anchor_y = torch.where(ends, y[:, :, :t], torch.where(mid_ok, y[:, :, mid : mid + t], objects[..., 1]))
-    motion_x = torch.where(ends, x[:, :, horizon:] - x[:, :, :t], 0.0)
-    motion_y = torch.where(ends, y[:, :, horizon:] - y[:, :, :t], 0.0)
+    # Contiguous per-field (B, T + H, N) tensors; states past the end are padded as invalid.
+    ok = pad(valid.transpose(1, 2), (0, 0, 0, horizon))
+    fields = pad(objects.transpose(1, 2), (0, 0, 0, 0, 0, horizon))  # (B, T + H, N, 5)
+    x, y, h, length, width = (fields[..., i].contiguous() for i in range(5))
+    ends = ok[:, :t] & ok[:, horizon:]  # (B, T, N)
+    mid_ok = ok[:, mid : mid + t]
+    x_now, y_now = x[:, :t], y[:, :t]
+    anchor_x = torch.where(ends, x_now, torch.where(mid_ok, x[:, mid : mid + t], x_now))
+    anchor_y = torch.where(ends, y_now, torch.where(mid_ok, y[:, mid : mid + t], y_now))
+    motion_x = torch.where(ends, x[:, horizon:] - x_now, 0.0)
+    motion_y = torch.where(ends, y[:, horizon:] - y_now, 0.0)
     invalid = ~ok
     deviation2 = torch.zeros_like(anchor_x)
     for j in range(horizon + 1):
-        dx = (x[:, :, j : j + t] - anchor_x).sub_(motion_x, alpha=j / horizon)
-        dy = (y[:, :, j : j + t] - anchor_y).sub_(motion_y, alpha=j / horizon)
-        d2 = dx.mul_(dx).addcmul_(dy, dy).masked_fill_(invalid[:, :, j : j + t], 0.0)
-        deviation2 = torch.maximum(deviation2, d2)
+        dx = (x[:, j : j + t] - anchor_x).sub_(motion_x, alpha=j / horizon)
+        dy = (y[:, j : j + t] - anchor_y).sub_(motion_y, alpha=j / horizon)
+        d2 = dx.mul_(dx).addcmul_(dy, dy).masked_fill_(invalid[:, j : j + t], 0.0)
+        torch.maximum(deviation2, d2, out=deviation2)
 
     def window_max(v: Tensor) -> Tensor:
-        """Max over each window's valid states (-inf where none); (B, N, T + H) -> (B, N, T)."""
+        """Max over each window's valid states (-inf where none); (B, T + H, N) -> (B, T, N)."""
         v = v.masked_fill(invalid, -torch.inf)
-        return torch.nn.functional.max_pool1d(v.flatten(0, 1)[:, None], horizon + 1, 1)[:, 0].view(
-            *v.shape[:2], t
-        )
+        return v.unfold(1, horizon + 1, 1).amax(-1)
 
     # Headings unwrapped along time: |wrap(h_k - h_ref)| <= |u_k - u_ref| since both differ by 2 pi
     # multiples (a jump through an invalid state only loosens the bound).
-    unwrapped = h[:, :, :1] + torch.nn.functional.pad(
-        torch.cumsum(torch.remainder(torch.diff(h, dim=-1) + torch.pi, 2 * torch.pi) - torch.pi, -1), (1, 0)
-    )
-    heading_ref = unwrapped[:, :, mid : mid + t]
+    step = torch.remainder(torch.diff(h, dim=1) + torch.pi, 2 * torch.pi) - torch.pi
+    unwrapped = h[:, :1] + pad(torch.cumsum(step, 1), (0, 0, 1, 0))
+    heading_ref = unwrapped[:, mid : mid + t]
     spread = torch.maximum(window_max(unwrapped) - heading_ref, heading_ref + window_max(-unwrapped))
+    # The window's middle position on the line, from which the broad phase measures.
     return _TrackWindows(
-        anchor=torch.stack([anchor_x, anchor_y], -1),
-        motion=torch.stack([motion_x, motion_y], -1),
+        middle_x=anchor_x.add_(motion_x, alpha=0.5),
+        middle_y=anchor_y.add_(motion_y, alpha=0.5),
+        motion_x=motion_x,
+        motion_y=motion_y,
         deviation=deviation2.sqrt_(),
-        radius=window_max(torch.hypot(length, width) / 2).clamp_min_(0.0),
-        half_length=window_max(length / 2).clamp_min_(0.0),
-        half_width=window_max(width / 2).clamp_min_(0.0),
+        half_length=window_max(length).clamp_min_(0.0).mul_(0.5),
+        half_width=window_max(width).clamp_min_(0.0).mul_(0.5),
         heading_ref=heading_ref,
         heading_spread=spread.clamp_min_(0.0),
         any_valid=window_max(ok.float()) > 0,
     )
+
+
+def _axis_forms(
+    win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dtype: torch.dtype
+) -> tuple[Tensor, Tensor]:
+    """Track coefficients of the squared lateral and longitudinal axis tests; both (B, T, 13, N).
+
+    ref (B, T, 2): the origin of the pair's coordinates. The ego feature vector is
+    [c^2, c s, s^2, vq s, vq c, vq^2, uq c, uq s, uq^2, tau c, tau s, tau^2, 1] (see ``find_contacts``).
+    """
+    px, py = win.middle_x - ref[..., :1], win.middle_y - ref[..., 1:]  # (B, T, N)
+    mx, my = win.motion_x, win.motion_y
+    oc, os_ = torch.cos(win.heading_ref), torch.sin(win.heading_ref)
+    hl, hw, slack = win.half_length, win.half_width, win.deviation + BROAD_MARGIN
+    spread = win.heading_spread
+    big = torch.finfo(dtype).max / 4  # windows without a valid state: nothing passes
+    zero, one = torch.zeros_like(px), torch.ones_like(px)
+    pxpy, oco, mxy = px * py, os_ * oc, mx * my
+
+    # Lateral, on v = (-s, c): (v.p - vq)^2 <= Cv^2 / w0 + (hl S)^2 / w1 + (v.m / 2)^2 / w2 with
+    # S = sin(h_ref - h_ego) = os c - oc s and Cv the summed half widths plus the heading-spread term.
+    w0, w1, w2 = LATERAL_WEIGHTS
+    a, k = hl * hl / w1, 1 / (4 * w2)
+    cv = hl * spread + hw + (vehicle.width / 2) + slack
+    lat_const = torch.where(win.any_valid, -cv * cv / w0, big)
+    lat = [py * py - a * os_ * os_ - k * my * my, 2 * (a * oco + k * mxy - pxpy),
+           px * px - a * oc * oc - k * mx * mx, 2 * px, -2 * py, one,
+           zero, zero, zero, zero, zero, zero, lat_const]  # fmt: skip
+    # Longitudinal, on u = (c, s): (u.p - uq)^2 <= Cu^2 / w0 + (hw S)^2 / w1 + ((u.m - tau) / 2)^2 / w2.
+    w0, w1, w2 = LONGITUDINAL_WEIGHTS
+    a, k = hw * hw / w1, 1 / (4 * w2)
+    cu = hw * spread + hl + (vehicle.length / 2) + slack
+    lon_const = torch.where(win.any_valid, -cu * cu / w0, big)
+    lon = [px * px - a * os_ * os_ - k * mx * mx, 2 * (pxpy + a * oco - k * mxy),
+           py * py - a * oc * oc - k * my * my, zero, zero, zero,
+           -2 * px, -2 * py, one, (2 * k) * mx, (2 * k) * my, -k * one, lon_const]  # fmt: skip
+    return torch.stack(lat, 2), torch.stack(lon, 2)
 
 
 def find_contacts(
@@ -143,126 +194,83 @@ def find_contacts(
     n = objects.shape[1]
     device, dtype = center.device, center.dtype
     horizon = max(offsets)
-    step = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1) * (speed * dt).unsqueeze(-1)
-
-    # ---- broad phase in relative motion. Over the offsets k = 0 ... H the gap between track and ego is
-    # d_k = d_mid + (k / H - 1/2) D + e_k with D the relative displacement over H steps and |e_k| within
-    # the track's radius R, so a contact needs |d_mid| <= R + |D| / 2. (x + y)^2 <= (1 + l) x^2 +
-    # (1 + 1/l) y^2 turns it into a quadratic form, one GEMM: |d_mid|^2 - c |D|^2 - (1 + l) R^2 <= 0 with
-    # l = 1/2, c = (1 + 1/l) / 4. Traffic moving with the ego then needs only ~1.2 R of reach, not the
-    # sweep of both vehicles' travel.
-    lam = 0.5
-    c = (1 + 1 / lam) / 4
-    win = _track_windows(objects, valid, horizon)
-    anchor, motion, o_ok = win.anchor, win.motion, win.any_valid
-    o_r = win.deviation + win.radius
-    reach = o_r + vehicle.bounding_radius + BROAD_MARGIN  # (B, N, T)
-    p_mid = anchor + motion / 2  # track at the middle of the window
-    q_mid = center + step * (horizon / 2)  # ego projection at the middle
-    e_move = step * horizon
-    # [Q, 2c B, |Q|^2 - c |B|^2, 1] . [-2 P, A, 1, |P|^2 - c |A|^2 - (1 + l) R^2]
-    e_const = (q_mid**2).sum(-1) - c * (e_move**2).sum(-1)
-    e_vec = torch.cat([q_mid, 2 * c * e_move, e_const[..., None], torch.ones_like(speed)[..., None]], dim=-1)
-    o_const = (p_mid**2).sum(-1) - c * (motion**2).sum(-1) - (1 + lam) * reach**2
-    o_const = torch.where(o_ok, o_const, torch.finfo(dtype).max / 4)
-    o_vec = torch.cat([-2 * p_mid, motion, torch.ones_like(o_r)[..., None], o_const[..., None]], dim=-1)
-    e_vec = e_vec.transpose(1, 2).reshape(b * t, m, 6)  # (B*T, M, 6)
-    o_vec = o_vec.permute(0, 2, 3, 1).reshape(b * t, 6, n)  # (B*T, 6, N)
-    near = (torch.bmm(e_vec, o_vec) <= 0).flatten()  # (B*T*M*N,), index ((b * T + t) * M + m) * N + n
-    lin = near.nonzero().squeeze(-1)
     empty = torch.zeros(0, dtype=torch.long, device=device)
-    if lin.numel() == 0:
-        return Contacts(empty, empty, empty, empty, empty)
-    # Tables are laid out time-major like the GEMM output, so the pair's ego row is lin // N and its
-    # track row follows with one more division; (b, m, t) are decoded for the hits only.
-    ego_row = lin // n  # (b * T + t) * M + m
-    ni = lin - ego_row * n
-    bt = ego_row // m  # b * T + t
 
-    # ---- mid phase: separating axes of the ego, over the whole window, in the ego's own frame. The ego
-    # moves along its own heading u, so its lateral axis v is fixed over the window and the track's
-    # offsets on u and v are intervals: the middle value +- half the relative displacement +- the track's
-    # deviation from its line. The track's extent along the ego's axes is bounded through its heading
-    # spread (|sin(h_k - h_a)| <= |sin(h_ref - h_a)| + spread). This rejects the cars in the adjacent lanes
-    # alongside the ego, which the distance tests above cannot, before any per-offset work.
-    # Lateral axis first (it rejects most pairs), from few gathered fields: ego (cos, sin, v . q), track
-    # (mid x, mid y, motion x, motion y, cos, sin, half length, rest of the reach). Bounds: the track's
-    # extent on v is <= hl * (|sin(h_ref - h_a)| + spread) + hw, on u <= hl + hw * (|sin| + spread).
-    cos_a, sin_a = torch.cos(heading), torch.sin(heading)  # (B, M, T)
-    e_lat = torch.stack([cos_a, sin_a, center[..., 1] * cos_a - center[..., 0] * sin_a], -1)
-    slack = win.deviation + BROAD_MARGIN
-    spread = win.heading_spread
-    o_lat = torch.stack(
-        [p_mid[..., 0], p_mid[..., 1], motion[..., 0], motion[..., 1], torch.cos(win.heading_ref),
-         torch.sin(win.heading_ref), win.half_length,
-         win.half_length * spread + win.half_width + (vehicle.width / 2) + slack], -1,
-    )  # fmt: skip
-    e_lat = e_lat.transpose(1, 2).reshape(-1, 3)  # (B*T*M, 3) time-major like ego_row
-    o_lat = o_lat.transpose(1, 2).reshape(-1, 8)  # (B*T*N, 8) time-major, row bt * N + n
-    o_row = bt * n + ni
-    ec, es, vq = e_lat.index_select(0, ego_row).unbind(-1)
-    px, py, ax, ay, oc, os_, hl, lat_reach = o_lat.index_select(0, o_row).unbind(-1)
-    sin_rel = (os_ * ec).sub_(oc * es).abs_()
-    lat = (py * ec).sub_(px * es).sub_(vq).abs_()
-    lat.sub_((ay * ec).sub_(ax * es).abs_(), alpha=0.5).sub_(hl.mul_(sin_rel))
-    keep = (lat <= lat_reach).nonzero().squeeze(-1)
-    if keep.numel() == 0:
+    # Ego fields, time-major (B, T, M) like the pair layout.
+    cx = center[..., 0].transpose(1, 2).contiguous()
+    cy = center[..., 1].transpose(1, 2).contiguous()
+    h = heading.transpose(1, 2).contiguous()
+    cos_a, sin_a = torch.cos(h), torch.sin(h)
+    step = speed.transpose(1, 2) * dt  # (B, T, M): distance per state along the heading
+
+    # ---- broad phase: the ego's axes over the whole window, as two quadratic forms in one GEMM each.
+    # Coordinates relative to the candidates' mean position per (sample, state) keep the expanded
+    # squares small in float32.
+    ref = torch.stack([cx.mean(-1), cy.mean(-1)], -1)  # (B, T, 2)
+    rx, ry = cx - ref[..., :1], cy - ref[..., 1:]
+    tau = step * horizon  # ego travel over the window
+    vq = cos_a * ry - sin_a * rx  # v . q (the ego moves along u, so v . q is fixed over the window)
+    uq = (cos_a * rx).addcmul_(sin_a, ry).add_(tau, alpha=0.5)  # u . q at the window's middle
+    cc, cs, ss = cos_a * cos_a, cos_a * sin_a, sin_a * sin_a
+    ego = torch.stack([cc, cs, ss, vq * sin_a, vq * cos_a, vq * vq, uq * cos_a, uq * sin_a, uq * uq,
+                       tau * cos_a, tau * sin_a, tau * tau, torch.ones_like(tau)], -1)  # fmt: skip
+    win = _track_windows(objects, valid, horizon)
+    lat, lon = _axis_forms(win, ref, vehicle, dtype)  # (B, T, 13, N)
+    ego = ego.view(b * t, m, 13)
+    q = torch.bmm(ego, lat.view(b * t, 13, n))  # (B*T, M, N)
+    q = torch.maximum(q, torch.bmm(ego, lon.view(b * t, 13, n)), out=q)
+    pairs = (q <= 0).view(b, t, m, n).nonzero()  # (P, 4): b, t, m, n
+    if pairs.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
-    ego_row, o_row, sin_rel = ego_row.index_select(0, keep), o_row.index_select(0, keep), sin_rel[keep]
-    ni, bt = ni.index_select(0, keep), bt.index_select(0, keep)
-    # Then the longitudinal axis, u . (p - q) over the window, the ego travelling `travel` along u.
-    e_lon = torch.stack(
-        [cos_a, sin_a, center[..., 0] * cos_a + center[..., 1] * sin_a, speed * (dt * horizon)], -1
-    )
-    o_lon = torch.stack(
-        [p_mid[..., 0], p_mid[..., 1], motion[..., 0], motion[..., 1], win.half_width,
-         win.half_length + win.half_width * spread + (vehicle.length / 2) + slack], -1,
-    )  # fmt: skip
-    ec, es, uq, travel = e_lon.transpose(1, 2).reshape(-1, 4).index_select(0, ego_row).unbind(-1)
-    px, py, ax, ay, hw, lon_reach = o_lon.transpose(1, 2).reshape(-1, 6).index_select(0, o_row).unbind(-1)
-    lon = (px * ec).add_(py * es).sub_(uq).sub_(travel, alpha=0.5).abs_()
-    lon.sub_((ax * ec).add_(ay * es).sub_(travel).abs_(), alpha=0.5).sub_(hw.mul_(sin_rel))
-    keep = lon <= lon_reach
-    keep = keep.nonzero().squeeze(-1)
-    if keep.numel() == 0:
-        return Contacts(empty, empty, empty, empty, empty)
-    ego_row, ni, bt = ego_row.index_select(0, keep), ni.index_select(0, keep), bt.index_select(0, keep)
-    bi = bt // t
+    bi, ti, mi, ni = pairs.unbind(-1)
+    ego_row = (bi * t + ti) * m + mi  # row of (b, t, m) in the time-major ego tables
+    obj_base = (bi * (t + horizon) + ti) * n + ni  # row of (b, t, n) in the padded (B, T+H, N) tables
 
     # ---- narrow phase per offset on the near pairs. Row gathers with index_select (much faster on CPU
     # than multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
     # needs no bounds check; padded and invalid states carry a negative squared reach that nothing passes.
-    radius = torch.linalg.vector_norm(objects[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius
-    reach2 = torch.where(valid, radius**2, -1.0)
-    pad = (0, 0, 0, 0, 0, horizon)
-    fields = torch.stack([objects[..., 0], objects[..., 1], reach2], -1).transpose(1, 2)  # (B, T, N, 3)
-    near_table = torch.nn.functional.pad(fields, pad, value=-1.0).reshape(-1, 3)  # (B*(T+H)*N, 3)
-    box_table = torch.nn.functional.pad(objects[..., 2:5].transpose(1, 2), pad).reshape(-1, 3)  # h, l, w
-    ego_table = torch.cat([center, step, heading.unsqueeze(-1)], -1).transpose(1, 2).reshape(-1, 5)
-    ego = ego_table.index_select(0, ego_row)  # (P, 5): x, y, step x, step y, heading
-    obj_base = (bt + bi * horizon) * n + ni  # row of (b, t, n) in the padded (B, T+H, N) table
-    ego_half = torch.tensor([vehicle.length / 2, vehicle.width / 2], device=device, dtype=dtype)
+    ex, ey = cx.view(-1).index_select(0, ego_row), cy.view(-1).index_select(0, ego_row)
+    ec, es = cos_a.view(-1).index_select(0, ego_row), sin_a.view(-1).index_select(0, ego_row)
+    e_step = step.reshape(-1).index_select(0, ego_row)
+    sx, sy = e_step * ec, e_step * es  # the ego's step per state, as the reference (speed * dt) * heading
+    track = pad(objects.transpose(1, 2), (0, 0, 0, 0, 0, horizon))  # (B, T + H, N, 5)
+    ok = pad(valid.transpose(1, 2), (0, 0, 0, horizon))  # (B, T + H, N)
+    radius = torch.linalg.vector_norm(track[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius
+    tables = {
+        "x": track[..., 0],
+        "y": track[..., 1],
+        "reach2": torch.where(ok, radius * radius, -1.0),
+        "cos": torch.cos(track[..., 2]),
+        "sin": torch.sin(track[..., 2]),
+        "half_length": track[..., 3] / 2,
+        "half_width": track[..., 4] / 2,
+    }
+    tables = {key: v.reshape(-1) for key, v in tables.items()}
+    la, wa = vehicle.length / 2, vehicle.width / 2
     found = []
     for k, offset in enumerate(offsets):
-        obj_idx = obj_base + offset * n
-        rows = near_table.index_select(0, obj_idx)  # (P, 3)
-        dx = (ego[:, 0] - rows[:, 0]).add_(ego[:, 2], alpha=offset)
-        dy = (ego[:, 1] - rows[:, 1]).add_(ego[:, 3], alpha=offset)
-        sel = (dx.mul_(dx).addcmul_(dy, dy) <= rows[:, 2]).nonzero().squeeze(-1)
+        obj_idx = obj_base + offset * n if offset else obj_base
+        qx = ex + offset * sx if offset else ex
+        qy = ey + offset * sy if offset else ey
+        dx = tables["x"].index_select(0, obj_idx).sub_(qx)
+        dy = tables["y"].index_select(0, obj_idx).sub_(qy)
+        d2 = (dx * dx).addcmul_(dy, dy)
+        sel = (d2 <= tables["reach2"].index_select(0, obj_idx)).nonzero().squeeze(-1)
         if sel.numel() == 0:
             continue
-        e_sel, o_sel = ego.index_select(0, sel), obj_idx.index_select(0, sel)
-        box = box_table.index_select(0, o_sel)
-        obj_xy = near_table.index_select(0, o_sel)[:, :2]
-        hit = oriented_boxes_intersect(
-            e_sel[:, :2] + offset * e_sel[:, 2:4], e_sel[:, 4], ego_half, obj_xy, box[:, 0], box[:, 1:3] / 2
-        )
+        o_sel = obj_idx.index_select(0, sel)
+        hit = separating_axis_test(
+            dx.index_select(0, sel), dy.index_select(0, sel), ec.index_select(0, sel),
+            es.index_select(0, sel), la, wa, tables["cos"].index_select(0, o_sel),
+            tables["sin"].index_select(0, o_sel), tables["half_length"].index_select(0, o_sel),
+            tables["half_width"].index_select(0, o_sel),
+        )  # fmt: skip
         sel = sel.masked_select(hit)
-        row, bt_hit = ego_row.index_select(0, sel), bt.index_select(0, sel)
-        found.append((bt_hit // t, row % m, ni.index_select(0, sel), bt_hit % t, torch.full_like(sel, k)))
+        found.append((sel, torch.full_like(sel, k)))
     if not found:
         return Contacts(empty, empty, empty, empty, empty)
-    return Contacts(*(torch.cat(parts) for parts in zip(*found)))
+    sel, ki = (torch.cat(parts) for parts in zip(*found))
+    return Contacts(bi[sel], mi[sel], ni[sel], ti[sel], ki)
 
 
 def first_per_track(track: Tensor, order: Tensor, num_tracks: int) -> Tensor:

@@ -51,15 +51,10 @@ def box_corners(center: Tensor, heading: Tensor, length: Tensor | float, width: 
     cos, sin = torch.cos(heading), torch.sin(heading)
     half_l = torch.as_tensor(length, dtype=center.dtype, device=center.device) / 2
     half_w = torch.as_tensor(width, dtype=center.dtype, device=center.device) / 2
-    half_l, half_w = torch.broadcast_tensors(half_l, half_w)
-    signs = torch.tensor(
-        [[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]], dtype=center.dtype, device=center.device
-    )
-    lon = signs[:, 0] * half_l.unsqueeze(-1)  # (..., 4)
-    lat = signs[:, 1] * half_w.unsqueeze(-1)  # (..., 4)
-    x = center[..., 0:1] + lon * cos.unsqueeze(-1) - lat * sin.unsqueeze(-1)
-    y = center[..., 1:2] + lon * sin.unsqueeze(-1) + lat * cos.unsqueeze(-1)
-    return torch.stack([x, y], dim=-1)  # (..., 4, 2)
+    along = torch.stack([half_l * cos, half_l * sin], dim=-1)  # (..., 2) centre -> front edge
+    across = torch.stack([-(half_w * sin), half_w * cos], dim=-1)  # centre -> left edge
+    front, rear = center + along, center - along
+    return torch.stack([front + across, rear + across, rear - across, front - across], dim=-2)
 
 
 def ego_center(rear_axle: Tensor, heading: Tensor, vehicle: VehicleParameters = PACIFICA) -> Tensor:
@@ -83,17 +78,33 @@ def oriented_boxes_intersect(
     is tested against a track.
     """
     d = center_b - center_a
-    cos_a, sin_a = torch.cos(heading_a), torch.sin(heading_a)
-    cos_b, sin_b = torch.cos(heading_b), torch.sin(heading_b)
-    rel = heading_b - heading_a
-    c, s = torch.cos(rel).abs(), torch.sin(rel).abs()
-    la, wa = half_a[..., 0], half_a[..., 1]
-    lb, wb = half_b[..., 0], half_b[..., 1]
+    return separating_axis_test(
+        d[..., 0], d[..., 1], torch.cos(heading_a), torch.sin(heading_a), half_a[..., 0], half_a[..., 1],
+        torch.cos(heading_b), torch.sin(heading_b), half_b[..., 0], half_b[..., 1],
+    )  # fmt: skip
+
+
+def separating_axis_test(
+    dx: Tensor,
+    dy: Tensor,
+    cos_a: Tensor,
+    sin_a: Tensor,
+    la: Tensor | float,
+    wa: Tensor | float,
+    cos_b: Tensor,
+    sin_b: Tensor,
+    lb: Tensor | float,
+    wb: Tensor | float,
+) -> Tensor:
+    """``oriented_boxes_intersect`` from precomputed cos / sin of both headings: box a with half extents
+    (la, wa), box b with (lb, wb) at offset (dx, dy) = centre_b - centre_a. All broadcast -> bool (...)."""
+    c = (cos_a * cos_b + sin_a * sin_b).abs()  # |cos(h_b - h_a)|
+    s = (sin_b * cos_a - cos_b * sin_a).abs()  # |sin(h_b - h_a)|
     # Projections of the centre offset on the four candidate axes (a's and b's own axes).
-    d_ua = (d[..., 0] * cos_a + d[..., 1] * sin_a).abs()
-    d_va = (-d[..., 0] * sin_a + d[..., 1] * cos_a).abs()
-    d_ub = (d[..., 0] * cos_b + d[..., 1] * sin_b).abs()
-    d_vb = (-d[..., 0] * sin_b + d[..., 1] * cos_b).abs()
+    d_ua = (dx * cos_a + dy * sin_a).abs()
+    d_va = (dy * cos_a - dx * sin_a).abs()
+    d_ub = (dx * cos_b + dy * sin_b).abs()
+    d_vb = (dy * cos_b - dx * sin_b).abs()
     return (
         (d_ua <= la + lb * c + wb * s)
         & (d_va <= wa + lb * s + wb * c)
@@ -111,20 +122,15 @@ def raster_lookup(raster: Tensor, origin_res: Tensor, points: Tensor) -> Tensor:
     b, h, w = raster.shape
     lead = points.shape[1:-1]
     pts = points.reshape(b, -1, 2)  # (B, P, 2)
+    # A False border around the raster: every point off it reads a border cell. Rows and columns are
+    # clamped apart (in float, which handles +-inf); the final clamp keeps a NaN point's index in range.
+    framed = raster.new_zeros(b, h + 2, w + 2)
+    framed[:, 1:-1, 1:-1] = raster
     x0, y0, r = origin_res[:, 0:1], origin_res[:, 1:2], origin_res[:, 2:3]  # (B, 1)
-    i = torch.floor((pts[..., 0] - x0) / r).long()  # (B, P)
-    j = torch.floor((pts[..., 1] - y0) / r).long()
-    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    flat = i.clamp(0, h - 1) * w + j.clamp(0, w - 1)  # (B, P)
-    values = torch.gather(raster.reshape(b, h * w), 1, flat)
-    return (values & inside).reshape(b, *lead)
-
-
-def _nearest_vertex(pts: Tensor, vertices: Tensor) -> Tensor:
-    """Nearest vertex per point, argmin of |c|^2 - 2 p.c as one GEMM. (B, P, 2), (B, C, 2) -> (B, P)."""
-    lhs = torch.cat([pts, torch.ones_like(pts[..., :1])], dim=-1)  # (B, P, 3)
-    rhs = torch.cat([-2 * vertices, (vertices**2).sum(-1, keepdim=True)], dim=-1)  # (B, C, 3)
-    return torch.bmm(lhs, rhs.transpose(1, 2)).argmin(dim=-1)
+    i = ((pts[..., 0] - x0) / r).floor_().add_(1).clamp_(0, h + 1)  # (B, P)
+    j = ((pts[..., 1] - y0) / r).floor_().add_(1).clamp_(0, w + 1)
+    flat = i.mul_(w + 2).add_(j).long().clamp_(0, (h + 2) * (w + 2) - 1)  # exact: integers below 2^24
+    return torch.gather(framed.reshape(b, -1), 1, flat).reshape(b, *lead)
 
 
 def project_to_centerline(
@@ -137,31 +143,39 @@ def project_to_centerline(
     tangent's estimate of the arc position, then the nearest of the 2 * refine + 1 vertices around that
     estimate; the point is projected on that vertex's tangent. At 1 m spacing this is exact on straight
     stretches and within millimetres on smooth curves; points beyond either end extrapolate linearly.
+    Candidate vertices run along dim 1 of (B, V, P) tensors (the faster GEMM layout on CPU).
     """
     b = points.shape[0]
     lead = points.shape[1:-1]
     pts = points.reshape(b, -1, 2)  # (B, P, 2)
+    px, py = pts[..., 0].contiguous(), pts[..., 1].contiguous()  # (B, P)
     c = centerline.shape[1]
-    cx, cy, ch = (centerline[..., i].contiguous() for i in range(3))  # (B, C)
+    cx, cy, ch = (centerline[..., i].reshape(-1) for i in range(3))  # (B * C,) flat vertices
+    cos, sin = torch.cos(ch), torch.sin(ch)
     base = (torch.arange(b, device=pts.device) * c)[:, None]  # (B, 1) offsets into the flat vertices
 
-    def vertex(index: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def gather(index: Tensor, *tables: Tensor) -> list[Tensor]:
         flat = (index + base.view(b, *([1] * (index.ndim - 1)))).reshape(-1)
-        return tuple(v.reshape(-1).index_select(0, flat).view(index.shape) for v in (cx, cy, ch))
+        return [v.index_select(0, flat).view(index.shape) for v in tables]
 
-    def along_lateral(index: Tensor, p: Tensor) -> tuple[Tensor, Tensor]:
-        vx, vy, vh = vertex(index)
-        dx, dy = p[..., 0] - vx, p[..., 1] - vy
-        return dx * torch.cos(vh) + dy * torch.sin(vh), -dx * torch.sin(vh) + dy * torch.cos(vh)
+    def along_lateral(index: Tensor) -> tuple[Tensor, Tensor]:
+        vx, vy, vc, vs = gather(index, cx, cy, cos, sin)
+        dx, dy = px - vx, py - vy
+        return dx * vc + dy * vs, -dx * vs + dy * vc
 
-    coarse_idx = _nearest_vertex(pts, centerline[:, ::coarse, :2].contiguous()) * coarse  # (B, P)
-    along, _ = along_lateral(coarse_idx, pts)
+    # Nearest of every coarse-th vertex: argmin of |v|^2 - 2 p.v, one GEMM (B, V, 3) x (B, 3, P).
+    vertices = centerline[:, ::coarse, :2]
+    rhs = torch.cat([-2 * vertices, (vertices**2).sum(-1, keepdim=True)], dim=-1)  # (B, V, 3)
+    lhs = torch.stack([px, py, torch.ones_like(px)], dim=1)  # (B, 3, P)
+    coarse_idx = torch.bmm(rhs, lhs).min(dim=1).indices * coarse  # (B, P); min: the first of ties, as argmin
+    along, _ = along_lateral(coarse_idx)
     guess = (coarse_idx + torch.round(along / s_step).long()).clamp(0, c - 1)  # (B, P)
-    window = (guess.unsqueeze(-1) + torch.arange(-refine, refine + 1, device=pts.device)).clamp(0, c - 1)
-    wx, wy, _ = vertex(window)  # (B, P, W)
-    d2 = (pts[..., 0:1] - wx) ** 2 + (pts[..., 1:2] - wy) ** 2
-    nearest = window.gather(-1, d2.argmin(dim=-1, keepdim=True)).squeeze(-1)  # (B, P)
-    along, lateral = along_lateral(nearest, pts)
+    shift = torch.arange(-refine, refine + 1, device=pts.device)[:, None]  # (W, 1)
+    window = (guess.unsqueeze(1) + shift).clamp(0, c - 1)  # (B, W, P)
+    wx, wy = gather(window, cx, cy)
+    d2 = (px.unsqueeze(1) - wx) ** 2 + (py.unsqueeze(1) - wy) ** 2
+    nearest = (guess + d2.min(dim=1).indices - refine).clamp(0, c - 1)  # = window[argmin]
+    along, lateral = along_lateral(nearest)
     s = s_start + nearest.to(pts.dtype) * s_step + along
     return s.reshape(b, *lead), lateral.reshape(b, *lead)
 

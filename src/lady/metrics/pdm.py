@@ -54,7 +54,7 @@ TTC_OFFSETS = (0, 3, 6, 9)  # steps at 0.1 s: projections at 0, 0.3, 0.6, 0.9 s
 AHEAD_ANGLE = math.radians(30.0)  # nuPlan is_agent_ahead
 BEHIND_ANGLE = math.radians(150.0)  # nuPlan is_agent_behind
 
-_NONE, _NOT_AT_FAULT, _AT_FAULT = 0, 1, 2
+_NEVER = torch.iinfo(torch.int64).max  # event order of contacts that do not count
 
 
 def _check_metric(trajectories: Tensor, metric: dict[str, Tensor]) -> None:
@@ -189,9 +189,7 @@ class PDMScorer:
         contacts = find_contacts(
             center, states.heading, states.speed, objects, valid, veh, TTC_OFFSETS, STATE_DT
         )
-        nc = self._no_collision(
-            states, contacts.select(contacts.k == 0), off_lane_or_road, objects, types, obj_stopped
-        )
+        nc = self._no_collision(states, contacts, off_lane_or_road, objects, types, obj_stopped)
         ttc = self._time_to_collision(states, contacts, off_lane_or_road, objects)
         c = comfort_score(states.a_lon, states.a_lat, states.heading, STATE_DT)
 
@@ -222,33 +220,38 @@ class PDMScorer:
     ) -> Tensor:
         """NC per candidate (B, M): the first contact with each track decides whether it is at fault.
 
-        contacts: the offset-0 contacts (the ego's own footprint at state t against the tracks at t).
+        contacts: all contacts; NC reads those at offset 0 (the ego's own footprint at state t against
+        the tracks at t).
         """
         veh = self.vehicle
-        b, m, _ = states.x.shape
+        b, m, t = states.x.shape
         n = objects.shape[1]
         nc = torch.ones(b * m, device=states.x.device)
         if not len(contacts):
             return nc.reshape(b, m)
-        bi, mi, ni, ti = contacts.b, contacts.m, contacts.n, contacts.t
-        track = (bi * m + mi) * n + ni
-        first = first_per_track(track, ti, b * m * n)  # NAVSIM ignores a track after its first contact
-        bi, mi, ni, ti = bi[first], mi[first], ni[first], ti[first]
-        ego_stopped = states.speed[bi, mi, ti] <= STOPPED_SPEED
-        track_stopped = obj_stopped[bi, ni, ti]
-        box = objects[bi, ni, ti]  # (P, 5)
-        heading = states.heading[bi, mi, ti]
+        # NAVSIM ignores a track after its first contact: the earliest state per (candidate, track).
+        order = torch.where(contacts.k == 0, contacts.t, _NEVER)
+        first = _first_events(contacts, order, b, m, n)
+        if first.numel() == 0:
+            return nc.reshape(b, m)
+        bi, mi, ni, ti = (v.index_select(0, first) for v in (contacts.b, contacts.m, contacts.n, contacts.t))
+        ego = (bi * m + mi) * t + ti  # rows of the flat (B, M, T) state tables
+        obj = (bi * n + ni) * t + ti  # rows of the flat (B, N, T) track tables
+        ego_stopped = _take(states.speed, ego) <= STOPPED_SPEED
+        track_stopped = _take(obj_stopped, obj)
+        box = objects.reshape(-1, objects.shape[-1]).index_select(0, obj)  # (P, 5)
+        heading = _take(states.heading, ego)
         direction = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)
-        rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
+        rear = torch.stack([_take(states.x, ego), _take(states.y, ego)], dim=-1)
         behind = relative_angle(rear, heading, box[:, :2]) > BEHIND_ANGLE
         # The front edge (front-left to front-right corner) is a box of zero length at the bumper.
         bumper = rear + veh.front_length * direction
         edge_half = torch.tensor([0.0, veh.width / 2], device=rear.device).expand(len(bi), 2)
         front = oriented_boxes_intersect(bumper, heading, edge_half, box[:, :2], box[:, 2], box[:, 3:5] / 2)
-        lateral_at_fault = off_lane_or_road[bi, mi, ti]
+        lateral_at_fault = _take(off_lane_or_road, ego)
         # nuPlan's order: stopped ego (no fault), stopped track (fault), rear (no), front (fault), lateral.
         at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault)))
-        penalty = torch.where(types[bi, ni] == ObjectType.STATIC, 0.5, 0.0)
+        penalty = torch.where(types.reshape(-1).index_select(0, bi * n + ni) == ObjectType.STATIC, 0.5, 0.0)
         value = torch.where(at_fault, penalty, torch.ones_like(penalty))
         return nc.scatter_reduce(0, bi * m + mi, value, reduce="amin").reshape(b, m)
 
@@ -256,26 +259,44 @@ class PDMScorer:
         self, states: EgoStates, contacts: Contacts, off_lane_or_road: Tensor, objects: Tensor
     ) -> Tensor:
         """TTC per candidate (B, M): 0 if a constant-speed projection first meets a track ahead."""
-        b, m, _ = states.x.shape
+        b, m, t = states.x.shape
         n = objects.shape[1]
         ttc = torch.ones(b * m, device=states.x.device)
-        moving = states.speed[contacts.b, contacts.m, contacts.t] >= TTC_STOPPED_SPEED
-        contacts = contacts.select(moving)
         if not len(contacts):
             return ttc.reshape(b, m)
-        bi, mi, ni, ti, ki = contacts.b, contacts.m, contacts.n, contacts.t, contacts.k
-        track = (bi * m + mi) * n + ni
-        # NAVSIM walks states, then offsets; a track met first in a harmless position is ignored after.
-        first = first_per_track(track, ti * len(TTC_OFFSETS) + ki, b * m * n)
-        bi, mi, ni, ti, ki = bi[first], mi[first], ni[first], ti[first], ki[first]
+        # NAVSIM walks states, then offsets, skipping states slower than TTC_STOPPED_SPEED; a track met
+        # first in a harmless position is ignored after.
+        moving = _take(states.speed, (contacts.b * m + contacts.m) * t + contacts.t) >= TTC_STOPPED_SPEED
+        order = torch.where(moving, contacts.t * len(TTC_OFFSETS) + contacts.k, _NEVER)
+        first = _first_events(contacts, order, b, m, n)
+        if first.numel() == 0:
+            return ttc.reshape(b, m)
+        bi, mi, ni, ti, ki = (
+            v.index_select(0, first) for v in (contacts.b, contacts.m, contacts.n, contacts.t, contacts.k)
+        )
+        ego = (bi * m + mi) * t + ti
         offsets = torch.tensor(TTC_OFFSETS, device=ti.device)
-        rear = torch.stack([states.x[bi, mi, ti], states.y[bi, mi, ti]], dim=-1)
-        angle = relative_angle(rear, states.heading[bi, mi, ti], objects[bi, ni, ti + offsets[ki], :2])
-        at_fault = (angle < AHEAD_ANGLE) | (off_lane_or_road[bi, mi, ti] & (angle <= BEHIND_ANGLE))
+        obj = (bi * n + ni) * t + ti + offsets.index_select(0, ki)  # the track at the projected state
+        rear = torch.stack([_take(states.x, ego), _take(states.y, ego)], dim=-1)
+        target = objects[..., :2].reshape(-1, 2).index_select(0, obj)
+        angle = relative_angle(rear, _take(states.heading, ego), target)
+        at_fault = (angle < AHEAD_ANGLE) | (_take(off_lane_or_road, ego) & (angle <= BEHIND_ANGLE))
         return ttc.scatter_reduce(0, bi * m + mi, (~at_fault).float(), reduce="amin").reshape(b, m)
 
 
 # ---------------------------------------------------------------------- helpers
+def _take(table: Tensor, rows: Tensor) -> Tensor:
+    """table.flatten()[rows] with index_select (faster on CPU than multi-dimensional indexing)."""
+    return table.reshape(-1).index_select(0, rows)
+
+
+def _first_events(contacts: Contacts, order: Tensor, b: int, m: int, n: int) -> Tensor:
+    """Indices of the contacts that come first for their (sample, candidate, track) by ``order`` (int64,
+    unique per track; ``_NEVER`` marks contacts that do not count) -> (P,) int64."""
+    track = (contacts.b * m + contacts.m) * n + contacts.n
+    return (first_per_track(track, order, b * m * n) & (order < _NEVER)).nonzero().squeeze(-1)
+
+
 def _corners(center: Tensor, heading: Tensor, veh: VehicleParameters) -> Tensor:
     """Ego footprint corners (..., 4, 2) from box centres (..., 2) and headings (...)."""
     return box_corners(center, heading, veh.length, veh.width)
