@@ -1,4 +1,10 @@
-"""Shared pieces of the chunked forms: padding to whole chunks and stable intra-chunk gated scores."""
+"""Shared pieces of the chunked forms: the chunk layout, the inter-chunk state scan and stable
+intra-chunk gated scores.
+
+Chunk layout: a [B, T, H, ·] input is zero-padded to whole chunks and stored contiguously as
+(N, B, H, C, ·) — chunk index first, so that every chunk's block (B, H, C, ·) is one contiguous slab
+for the state scan and every (…, C, ·) matrix is contiguous for the batched matmuls.
+"""
 
 from __future__ import annotations
 
@@ -13,56 +19,97 @@ _FACTOR_SPREAD = 30.0
 _SUB_CHUNK = 16
 
 
-def pad_time(x: torch.Tensor, chunk: int) -> torch.Tensor:
-    """Zero-pad dim 1 (time) of a [B, T, ...] tensor up to a multiple of ``chunk``."""
-    pad = (-x.shape[1]) % chunk
-    if pad == 0:
-        return x
-    widths = [0, 0] * (x.dim() - 2) + [0, pad]
-    return F.pad(x, widths)
-
-
 def to_chunks(x: torch.Tensor, chunk: int) -> torch.Tensor:
-    """[B, T, H, ...] (T a multiple of chunk) -> [B, H, N, C, ...] in float32."""
+    """[B, T, H, ...] -> (N, B, H, C, ...) contiguous in accumulation precision, zero-padded to N·C >= T."""
     B, T, H = x.shape[:3]
-    x = acc(x).reshape(B, T // chunk, chunk, H, *x.shape[3:])
-    return x.transpose(2, 3).transpose(1, 2)  # (B, H, N, C, ...)
+    pad = (-T) % chunk
+    if pad:
+        x = F.pad(x, [0, 0] * (x.dim() - 2) + [0, pad])
+    x = acc(x).reshape(B, (T + pad) // chunk, chunk, H, *x.shape[3:])  # (B, N, C, H, ...)
+    return x.movedim(1, 0).transpose(2, 3).contiguous()  # (N, B, H, C, ...)
 
 
-def from_chunks(x: torch.Tensor, T: int) -> torch.Tensor:
-    """[B, H, N, C, V] -> [B, T, H, V] (dropping the padding)."""
-    B, H, N, C, V = x.shape
-    return x.permute(0, 2, 3, 1, 4).reshape(B, N * C, H, V)[:, :T]
+def _per_chunk(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    # (N, B, H, R, S) -> N contiguous (B·H, R, S) slabs; unbind (not x[n]) so the backward is one stack
+    # instead of a full-size zero tensor per chunk.
+    return x.reshape(x.shape[0], -1, *x.shape[-2:]).unbind(0)
 
 
-def causal_mask(C: int, strict: bool, device: torch.device) -> torch.Tensor:
-    """(C, C) bool, True where j <= i (or j < i if strict)."""
-    return torch.tril(torch.ones(C, C, dtype=torch.bool, device=device), diagonal=-1 if strict else 0)
+def _time_major(outs: list[torch.Tensor], B: int, H: int, T: int) -> torch.Tensor:
+    # N chunk outputs (B·H, C, V) -> [B, T, H, V] in one copy (no (N, B, H, C, V) intermediate).
+    o = torch.stack([x.unflatten(0, (B, H)).transpose(1, 2) for x in outs], dim=1)  # (B, N, C, H, V)
+    return o.flatten(1, 2)[:, :T]
+
+
+def scan_affine(
+    S: torch.Tensor, M: torch.Tensor, c: torch.Tensor, Q: torch.Tensor, O: torch.Tensor, T: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The inter-chunk loop for S_{n+1} = M_n S_n + c_n with outputs o_n = O_n + Q_n S_n.
+
+    S (B, H, K, V) entering chunk 0; M (N, B, H, K, K); c (N, B, H, K, V); Q (N, B, H, C, K) reads the
+    entering state; O (N, B, H, C, V) the intra-chunk outputs. Two batched matmuls per chunk, on data
+    that stays in cache. Returns (o [B, T, H, V], final state (B, H, K, V)).
+    """
+    B, H, K, V = S.shape
+    S, outs = S.reshape(B * H, K, V), []
+    for Mn, cn, Qn, On in zip(*map(_per_chunk, (M, c, Q, O))):
+        outs.append(torch.baddbmm(On, Qn, S))
+        S = torch.baddbmm(cn, Mn, S)
+    return _time_major(outs, B, H, T), S.view(B, H, K, V)
+
+
+def scan_decay(
+    S: torch.Tensor,
+    decay: torch.Tensor,
+    kT: torch.Tensor,
+    v: torch.Tensor,
+    Q: torch.Tensor,
+    A: torch.Tensor,
+    T: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The inter-chunk loop for S_{n+1} = decay_n ⊙ S_n + K̃_nᵀ V_n with outputs o_n = A_n V_n + Q_n S_n.
+
+    decay (N, B, H, K, 1) or (N, B, H, 1, 1); kT (N, B, H, K, C) keys decayed to the chunk end;
+    v (N, B, H, C, V); A (N, B, H, C, C) intra-chunk scores; S, Q as in :func:`scan_affine`.
+    Returns (o [B, T, H, V], final state (B, H, K, V)).
+    """
+    B, H, K, V = S.shape
+    S, outs = S.reshape(B * H, K, V), []
+    for dn, kn, vn, Qn, An in zip(*map(_per_chunk, (decay, kT, v, Q, A))):
+        outs.append(torch.baddbmm(An @ vn, Qn, S))
+        S = torch.baddbmm(S * dn, kn, vn)
+    return _time_major(outs, B, H, T), S.view(B, H, K, V)
+
+
+def factorizable(ref: torch.Tensor, g_end: torch.Tensor) -> bool:
+    """Whether every chunk-local cumulative log decay stays within ±30 of ``ref``.
+
+    ref, g_end: (..., 1, K) or (..., 1) — the reference row and the chunk's last row of Γ. Decays are
+    <= 0, so Γ (inclusive or exclusive) runs monotonically from 0 down to Γ_end and its distance to
+    ref is at most max(ref − Γ_end, −ref): a bound read off two rows instead of the whole chunk.
+    """
+    return bool(torch.maximum(ref - g_end, -ref).amax() < _FACTOR_SPREAD)
 
 
 def gated_scores(
     x: torch.Tensor, gx: torch.Tensor, y: torch.Tensor, gy: torch.Tensor, strict: bool
 ) -> torch.Tensor:
-    """A[i, j] = Σ_d x_id y_jd exp(gx_id − gy_jd) on j <= i (j < i if strict), zero elsewhere.
+    """A[i, j] = Σ_d x_id y_jd exp(gx_id − gy_jd) on j <= i (j < i if strict), zero elsewhere, by
+    16-row sub-chunks, for chunks whose decays are too spread out for one factorized matmul.
 
     x, gx, y, gy: (..., C, K); gx and gy are chunk-local cumulative log decays (so gx_i <= gy_j for
-    every kept pair). Returns (..., C, C) float32.
-
-    When the log decays inside every chunk stay within ±30 of the mid-chunk row (always true for RWKV-7,
-    whose per-step log decay is > −0.61), the product is factorized around that row into one matmul.
-    Otherwise sub-chunks of 16 are used: off-diagonal blocks factorize around the row before the query
-    sub-chunk (both factors <= 1), diagonal blocks are evaluated pairwise.
+    every kept pair). Returns (..., C, C). Off-diagonal sub-chunk blocks factorize around the row
+    before the query sub-chunk (both factors <= 1); diagonal blocks are evaluated pairwise.
     """
     C = x.shape[-2]
-    mask = causal_mask(C, strict, x.device)
-    ref = gy[..., C // 2 : C // 2 + 1, :]  # (..., 1, K)
-    spread = torch.maximum((gx - ref).abs().amax(), (gy - ref).abs().amax())
-    if bool(spread < _FACTOR_SPREAD):
-        A = (x * torch.exp(gx - ref)) @ (y * torch.exp(ref - gy)).transpose(-1, -2)  # (..., C, C)
-        return A.masked_fill(~mask, 0.0)
     if C <= _SUB_CHUNK:
-        return _pairwise(x, gx, y, gy, mask)
+        return _pairwise(x, gx, y, gy, causal_mask(C, strict, x.device))
     return _sub_chunked(x, gx, y, gy, strict)
+
+
+def causal_mask(C: int, strict: bool, device: torch.device) -> torch.Tensor:
+    """(C, C) bool, True where j <= i (or j < i if strict)."""
+    return torch.tril(torch.ones(C, C, dtype=torch.bool, device=device), diagonal=-1 if strict else 0)
 
 
 def _pairwise(x, gx, y, gy, mask):

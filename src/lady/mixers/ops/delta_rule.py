@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import causal_mask, from_chunks, pad_time, to_chunks
+from ._chunking import scan_affine, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -82,25 +82,21 @@ def chunk_delta_rule(
 
 def _chunk_delta_rule_torch(q, k, v, beta, scale, S, chunk=CHUNK):
     T = q.shape[1]
-    q, k, v = (to_chunks(pad_time(t, chunk), chunk) for t in (q, k, v))  # (B, H, N, C, ·)
-    beta = to_chunks(pad_time(beta, chunk), chunk).unsqueeze(-1)  # (B, H, N, C, 1)
-    q = q * scale
+    q, k, v = (to_chunks(t, chunk) for t in (q, k, v))  # (N, B, H, C, ·)
+    beta = to_chunks(beta, chunk).unsqueeze(-1)  # (N, B, H, C, 1)
     C, K = q.shape[-2], q.shape[-1]
-    kb = k * beta  # (B, H, N, C, K)
+    kb = k * beta  # (N, B, H, C, K)
+    kT = k.transpose(-1, -2)  # (N, B, H, K, C)
     # (I + strict_tril(diag(β) K Kᵀ)) [W | U] = [βK | βV]: unit lower-triangular, solved in fp32.
-    lower = (kb @ k.transpose(-1, -2)).masked_fill(~causal_mask(C, True, q.device), 0.0)
     eye = torch.eye(C, dtype=q.dtype, device=q.device)
     WU = torch.linalg.solve_triangular(
-        lower + eye, torch.cat([kb, v * beta], dim=-1), upper=False, unitriangular=True
+        (kb @ kT).tril(-1) + eye, torch.cat([kb, v * beta], dim=-1), upper=False, unitriangular=True
     )
-    W, U = WU[..., :K], WU[..., K:]  # (B, H, N, C, K), (B, H, N, C, V)
-    S_in, V_new = [], []
-    for n in range(q.shape[2]):
-        S_in.append(S)
-        vn = U[:, :, n] - W[:, :, n] @ S  # row t = β_t (v_t − S_{t−1}ᵀ k_t), (B, H, C, V)
-        V_new.append(vn)
-        S = S + k[:, :, n].transpose(-1, -2) @ vn
-    S_in, V_new = torch.stack(S_in, dim=2), torch.stack(V_new, dim=2)
-    A = (q @ k.transpose(-1, -2)).masked_fill(~causal_mask(C, False, q.device), 0.0)  # (B, H, N, C, C)
-    o = q @ S_in + A @ V_new  # (B, H, N, C, V)
-    return from_chunks(o, T), S
+    W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
+    # Pseudo-values V_n = U_n − W_n S_n give S_{n+1} = S_n + K_nᵀ V_n = (I − K_nᵀ W_n) S_n + K_nᵀ U_n.
+    kWU = kT @ WU  # (N, B, H, K, K + V)
+    M = torch.eye(K, dtype=q.dtype, device=q.device) - kWU[..., :K]
+    A = (q @ kT).tril() * scale  # (N, B, H, C, C)
+    # o_n = q S_n + A V_n = (q − A W) S_n + A U
+    o, S = scan_affine(S, M, kWU[..., K:], q * scale - A @ W, A @ U, T)  # o [B, T, H, V]
+    return o, S

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
+from ._chunking import factorizable, gated_scores, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -71,17 +71,18 @@ def chunk_gla(
 
 def _chunk_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
     T = q.shape[1]
-    q, k, v, g = (to_chunks(pad_time(t, chunk), chunk) for t in (q, k, v, g))  # (B, H, N, C, ·)
-    q = q * scale
-    G = g.cumsum(-2)  # chunk-local inclusive cumsum, (B, H, N, C, K)
-    A = gated_scores(q, G, k, G, strict=False)  # (B, H, N, C, C)
-    G_end = G[..., -1:, :]  # (B, H, N, 1, K)
-    kv = (k * torch.exp(G_end - G)).transpose(-1, -2) @ v  # (B, H, N, K, V)
-    decay = torch.exp(G_end).transpose(-1, -2)  # (B, H, N, K, 1)
-    S_in = []  # state entering each chunk
-    for n in range(q.shape[2]):
-        S_in.append(S)
-        S = decay[:, :, n] * S + kv[:, :, n]
-    S_in = torch.stack(S_in, dim=2)  # (B, H, N, K, V)
-    o = (q * torch.exp(G)) @ S_in + A @ v  # (B, H, N, C, V)
-    return from_chunks(o, T), S
+    q, k, v, g = (to_chunks(t, chunk) for t in (q, k, v, g))  # (N, B, H, C, ·)
+    C = q.shape[-2]
+    G = g.cumsum(-2)  # chunk-local inclusive cumsum, (N, B, H, C, K)
+    G_end = G[..., -1:, :]  # (N, B, H, 1, K)
+    ref = G[..., C // 2 : C // 2 + 1, :]  # mid-chunk row
+    if factorizable(ref, G_end):
+        q_ref = q * (torch.exp(G - ref) * scale)  # (N, B, H, C, K)
+        A = (q_ref @ (k * torch.exp(ref - G)).transpose(-1, -2)).tril()  # (N, B, H, C, C)
+        q_in = q_ref * torch.exp(ref)  # q·e^{Γ}·scale: what reads the entering state
+    else:
+        A = gated_scores(q * scale, G, k, G, strict=False)
+        q_in = q * (torch.exp(G) * scale)
+    kT = (k * torch.exp(G_end - G)).transpose(-1, -2)  # keys decayed to the chunk end, (N, B, H, K, C)
+    o, S = scan_decay(S, torch.exp(G_end).transpose(-1, -2), kT, v, q_in, A, T)  # o [B, T, H, V]
+    return o, S

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import from_chunks, gated_scores, pad_time, to_chunks
+from ._chunking import factorizable, gated_scores, scan_affine, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -93,32 +93,38 @@ def chunk_rwkv7(
 
 def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
     T = q.shape[1]
-    q, w, k, v, a, b = (to_chunks(pad_time(t, chunk), chunk) for t in (q, w, k, v, a, b))  # (B,H,N,C,·)
-    q = q * scale
+    q, w, k, v, a, b = (to_chunks(t, chunk) for t in (q, w, k, v, a, b))  # (N, B, H, C, ·)
     C, K = q.shape[-2], q.shape[-1]
-    G = w.cumsum(-2)  # inclusive chunk-local log decay, (B, H, N, C, K)
+    G = w.cumsum(-2)  # inclusive chunk-local log decay, (N, B, H, C, K)
     G_ex = G - w  # exclusive: what the rank-1 read at step i sees
-    A_qk = gated_scores(q, G, k, G, strict=False)  # (B, H, N, C, C)
-    A_qb = gated_scores(q, G, b, G, strict=False)
-    A_ak = gated_scores(a, G_ex, k, G, strict=True)
-    A_ab = gated_scores(a, G_ex, b, G, strict=True)
+    G_end = G[..., -1:, :]  # (N, B, H, 1, K)
+    ref = G[..., C // 2 : C // 2 + 1, :]  # mid-chunk row
+    if factorizable(ref, G_end):  # always for RWKV-7 decays at chunk 32
+        q_ref, a_ref = q * (torch.exp(G - ref) * scale), a * torch.exp(G_ex - ref)  # (N, B, H, C, K)
+        to_ref = torch.exp(ref - G)
+        kT, bT = (k * to_ref).transpose(-1, -2), (b * to_ref).transpose(-1, -2)  # (N, B, H, K, C)
+        A_qk, A_qb = (q_ref @ kT).tril(), (q_ref @ bT).tril()  # (N, B, H, C, C)
+        A_ak, A_ab = (a_ref @ kT).tril(-1), (a_ref @ bT).tril(-1)
+        e_ref = torch.exp(ref)
+        q_in, a_in = q_ref * e_ref, a_ref * e_ref  # q·e^{Γ}·scale and a·e^{Γ⁻}
+    else:
+        A_qk = gated_scores(q * scale, G, k, G, strict=False)
+        A_qb = gated_scores(q * scale, G, b, G, strict=False)
+        A_ak = gated_scores(a, G_ex, k, G, strict=True)
+        A_ab = gated_scores(a, G_ex, b, G, strict=True)
+        q_in, a_in = q * (torch.exp(G) * scale), a * torch.exp(G_ex)
     # Readouts u_i = a_iᵀ S_{i-1} solve (I − A_ab) u = (a⊙e^{Γ⁻}) S0 + A_ak V: u = W S0 + U.
     eye = torch.eye(C, dtype=q.dtype, device=q.device)
     WU = torch.linalg.solve_triangular(
-        eye - A_ab, torch.cat([a * torch.exp(G_ex), A_ak @ v], dim=-1), upper=False, unitriangular=True
+        eye - A_ab, torch.cat([a_in, A_ak @ v], dim=-1), upper=False, unitriangular=True
     )
-    W, U = WU[..., :K], WU[..., K:]  # (B, H, N, C, K), (B, H, N, C, V)
-    G_end = G[..., -1:, :]  # (B, H, N, 1, K)
-    to_end = torch.exp(G_end - G)  # (B, H, N, C, K), <= 1
-    kv = (k * to_end).transpose(-1, -2) @ v  # (B, H, N, K, V)
-    b_end = (b * to_end).transpose(-1, -2)  # (B, H, N, K, C)
-    decay = torch.exp(G_end).transpose(-1, -2)  # (B, H, N, K, 1)
-    S_in, reads = [], []
-    for n in range(q.shape[2]):
-        S_in.append(S)
-        u = U[:, :, n] + W[:, :, n] @ S  # (B, H, C, V)
-        reads.append(u)
-        S = decay[:, :, n] * S + kv[:, :, n] + b_end[:, :, n] @ u
-    S_in, reads = torch.stack(S_in, dim=2), torch.stack(reads, dim=2)
-    o = (q * torch.exp(G)) @ S_in + A_qk @ v + A_qb @ reads  # (B, H, N, C, V)
-    return from_chunks(o, T), S
+    W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
+    # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + U), with K̃, B̃ decayed to the chunk end:
+    # an affine map M_n S_n + c_n computed for all chunks at once.
+    to_end = torch.exp(G_end - G)  # (N, B, H, C, K), <= 1
+    bWU = (b * to_end).transpose(-1, -2) @ WU  # (N, B, H, K, K + V)
+    M = bWU[..., :K] + torch.diag_embed(torch.exp(G_end).squeeze(-2))  # (N, B, H, K, K)
+    c = bWU[..., K:] + (k * to_end).transpose(-1, -2) @ v  # (N, B, H, K, V)
+    # o_n = q_in S_n + A_qk V + A_qb (W S_n + U)
+    o, S = scan_affine(S, M, c, q_in + A_qb @ W, A_qk @ v + A_qb @ U, T)  # o [B, T, H, V]
+    return o, S

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import causal_mask, from_chunks, pad_time, to_chunks
+from ._chunking import causal_mask, factorizable, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -82,26 +82,25 @@ def segsum(g: torch.Tensor) -> torch.Tensor:
     Summed directly over (j, i] rather than as Γ_i − Γ_j, which cancels badly when Γ is large.
     """
     C = g.shape[-1]
-    x = g.unsqueeze(-1).expand(*g.shape, C)  # (..., s, j) = g_s
-    x = x.masked_fill(~causal_mask(C, True, g.device), 0.0)  # keep s > j
+    x = g.unsqueeze(-1).expand(*g.shape, C).tril(-1)  # (..., s, j) = g_s where s > j
     x = x.cumsum(dim=-2)  # (..., i, j) = Σ_{j<s<=i} g_s
     return x.masked_fill(~causal_mask(C, False, g.device), float("-inf"))
 
 
 def _chunk_simple_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
     T = q.shape[1]
-    q, k, v = (to_chunks(pad_time(t, chunk), chunk) for t in (q, k, v))  # (B, H, N, C, ·)
-    g = to_chunks(pad_time(g, chunk), chunk)  # (B, H, N, C)
-    q = q * scale
-    G = g.cumsum(-1)  # chunk-local, (B, H, N, C)
-    L = torch.exp(segsum(g))  # (B, H, N, C, C)
-    G_end = G[..., -1:]  # (B, H, N, 1)
-    kv = (k * torch.exp(G_end - G).unsqueeze(-1)).transpose(-1, -2) @ v  # (B, H, N, K, V)
-    decay = torch.exp(G_end).unsqueeze(-1)  # (B, H, N, 1, 1)
-    S_in = []
-    for n in range(q.shape[2]):
-        S_in.append(S)
-        S = decay[:, :, n] * S + kv[:, :, n]
-    S_in = torch.stack(S_in, dim=2)  # (B, H, N, K, V)
-    o = (q * torch.exp(G).unsqueeze(-1)) @ S_in + ((q @ k.transpose(-1, -2)) * L) @ v  # (B, H, N, C, V)
-    return from_chunks(o, T), S
+    q, k, v, g = (to_chunks(t, chunk) for t in (q, k, v, g))  # (N, B, H, C, ·); g (N, B, H, C)
+    C = q.shape[-2]
+    G = g.cumsum(-1)  # chunk-local, (N, B, H, C)
+    G_end = G[..., -1:]  # (N, B, H, 1)
+    ref = G[..., C // 2 : C // 2 + 1]  # mid-chunk row
+    if factorizable(ref, G_end):  # e^{Γ_i − Γ_j} = e^{Γ_i − ref}·e^{ref − Γ_j}, folded into q and k
+        q_ref = q * (torch.exp(G - ref) * scale).unsqueeze(-1)  # (N, B, H, C, K)
+        A = (q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2)).tril()  # (N, B, H, C, C)
+        q_in = q_ref * torch.exp(ref).unsqueeze(-1)  # q·e^{Γ}·scale: what reads the entering state
+    else:
+        A = (q @ k.transpose(-1, -2)) * (torch.exp(segsum(g)) * scale)  # 0 above the diagonal
+        q_in = q * (torch.exp(G) * scale).unsqueeze(-1)
+    kT = (k * torch.exp(G_end - G).unsqueeze(-1)).transpose(-1, -2)  # keys decayed to the chunk end
+    o, S = scan_decay(S, torch.exp(G_end).unsqueeze(-1), kT, v, q_in, A, T)  # o [B, T, H, V]
+    return o, S
