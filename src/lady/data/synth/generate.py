@@ -14,6 +14,7 @@ import json
 import multiprocessing as mp
 import os
 import pickle
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,6 +109,9 @@ def log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
     return man
 
 
+_V3_DTYPES = torch.storage._new_dtypes()
+
+
 class _StablePickler(pickle.Pickler):
     """Pickles tensors as ``pickle.dumps`` does, with one change: torch's legacy storage format keys each
     storage by its memory address; the key is replaced by ``"0"`` so equal tensors give equal bytes."""
@@ -115,6 +119,17 @@ class _StablePickler(pickle.Pickler):
     _prefix: dict[tuple, bytes] = {}  # (dtype, numel) -> the storage file up to its raw data
 
     def reducer_override(self, obj):
+        if type(obj) is torch.Tensor and obj.layout == torch.strided and obj.device.type == "cpu":
+            # what Tensor.__reduce_ex__ returns for a plain dense CPU tensor, without its checks' overhead
+            if obj.dtype in _V3_DTYPES or obj._backward_hooks or torch._utils.get_tensor_metadata(obj):
+                return NotImplemented
+            if obj.is_quantized or torch._utils._get_obj_state(obj):
+                return NotImplemented
+            storage = torch.storage.TypedStorage(
+                wrap_storage=obj.untyped_storage(), dtype=obj.dtype, _internal=True
+            )
+            args = (storage, obj.storage_offset(), tuple(obj.size()), obj.stride(), obj.requires_grad)
+            return torch._utils._rebuild_tensor_v2, (*args, OrderedDict())
         if isinstance(obj, torch.storage.TypedStorage):
             raw_storage = obj._untyped_storage
             nbytes = raw_storage.nbytes()
