@@ -13,8 +13,9 @@ pair and would dominate the scorer. Instead:
    candidates x tracks for both axes, a max, a comparison and one ``nonzero``. It rejects the cars in
    the adjacent lanes alongside the ego (3.5 m apart, 2.15 m of summed half widths), which every
    distance test passes, and traffic moving with the ego costs little more than the summed extents;
-2. narrow phase per offset on the pairs left: a bounding-circle test, then the separating-axis test for
-   oriented rectangles (4 axes) on the few pairs left, from precomputed cos / sin tables.
+2. narrow phase on the pairs left, for all offsets at once: a bounding-circle test, then the
+   separating-axis test for oriented rectangles (4 axes) on the few pairs left, from precomputed cos /
+   sin tables.
 Phase 1 only drops pairs that cannot touch, so the contacts equal the box test on all pairs
 (``tests/metrics/test_collision.py`` checks it against the dense reference).
 
@@ -138,10 +139,9 @@ def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindow
     )
 
 
-def _axis_forms(
-    win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dtype: torch.dtype
-) -> tuple[Tensor, Tensor]:
-    """Track coefficients of the squared lateral and longitudinal axis tests; both (B, T, 13, N).
+def _axis_forms(win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dtype: torch.dtype) -> Tensor:
+    """Track coefficients of the squared lateral and longitudinal axis tests -> (B, T, 13, 2 N): lateral
+    in the first N columns, longitudinal in the last N.
 
     ref (B, T, 2): the origin of the pair's coordinates. The ego feature vector is
     [c^2, c s, s^2, vq s, vq c, vq^2, uq c, uq s, uq^2, tau c, tau s, tau^2, 1] (see ``find_contacts``).
@@ -172,7 +172,7 @@ def _axis_forms(
     lon = [px * px - a * os_ * os_ - k * mx * mx, 2 * (pxpy + a * oco - k * mxy),
            py * py - a * oc * oc - k * my * my, zero, zero, zero,
            -2 * px, -2 * py, one, (2 * k) * mx, (2 * k) * my, -k * one, lon_const]  # fmt: skip
-    return torch.stack(lat, 2), torch.stack(lon, 2)
+    return torch.cat([torch.stack(lat, 2), torch.stack(lon, 2)], -1)
 
 
 def find_contacts(
@@ -215,18 +215,25 @@ def find_contacts(
     ego = torch.stack([cc, cs, ss, vq * sin_a, vq * cos_a, vq * vq, uq * cos_a, uq * sin_a, uq * uq,
                        tau * cos_a, tau * sin_a, tau * tau, torch.ones_like(tau)], -1)  # fmt: skip
     win = _track_windows(objects, valid, horizon)
-    lat, lon = _axis_forms(win, ref, vehicle, dtype)  # (B, T, 13, N)
-    ego = ego.view(b * t, m, 13)
-    q = torch.bmm(ego, lat.view(b * t, 13, n))  # (B*T, M, N)
-    q = torch.maximum(q, torch.bmm(ego, lon.view(b * t, 13, n)), out=q)
-    pairs = (q <= 0).view(b, t, m, n).nonzero()  # (P, 4): b, t, m, n
-    if pairs.numel() == 0:
+    forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 13, 2 * n)
+    q = torch.bmm(ego.view(b * t, m, 13), forms)  # (B*T, M, 2N): one GEMM for both axes
+    near = torch.maximum(q[..., :n], q[..., n:]) <= 0  # (B*T, M, N)
+    lin = near.view(-1).nonzero().squeeze(-1)  # ((b * T + t) * M + m) * N + n
+    if lin.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
-    bi, ti, mi, ni = pairs.unbind(-1)
-    ego_row = (bi * t + ti) * m + mi  # row of (b, t, m) in the time-major ego tables
-    obj_base = (bi * (t + horizon) + ti) * n + ni  # row of (b, t, n) in the padded (B, T+H, N) tables
+    # Decode in int32 where it fits (int64 division is several times slower on CPU).
+    small = near.numel() < 2**31
+    lin_ = lin.int() if small else lin
+    ego_row_ = lin_ // n  # (b * T + t) * M + m
+    ni_ = lin_ - ego_row_ * n
+    bt_ = ego_row_ // m
+    mi_ = ego_row_ - bt_ * m
+    bi_ = bt_ // t
+    ti_ = bt_ - bi_ * t
+    ego_row, bi, ti, mi, ni = (v.long() for v in (ego_row_, bi_, ti_, mi_, ni_))
+    obj_base = (bt_ + bi_ * horizon).long() * n + ni  # row of (b, t, n) in the padded (B, T+H, N) tables
 
-    # ---- narrow phase per offset on the near pairs. Row gathers with index_select (much faster on CPU
+    # ---- narrow phase on the near pairs. Row gathers with index_select (much faster on CPU
     # than multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
     # needs no bounds check; padded and invalid states carry a negative squared reach that nothing passes.
     ex, ey = cx.view(-1).index_select(0, ego_row), cy.view(-1).index_select(0, ego_row)
@@ -247,30 +254,29 @@ def find_contacts(
     }
     tables = {key: v.reshape(-1) for key, v in tables.items()}
     la, wa = vehicle.length / 2, vehicle.width / 2
-    found = []
-    for k, offset in enumerate(offsets):
-        obj_idx = obj_base + offset * n if offset else obj_base
-        qx = ex + offset * sx if offset else ex
-        qy = ey + offset * sy if offset else ey
-        dx = tables["x"].index_select(0, obj_idx).sub_(qx)
-        dy = tables["y"].index_select(0, obj_idx).sub_(qy)
-        d2 = (dx * dx).addcmul_(dy, dy)
-        sel = (d2 <= tables["reach2"].index_select(0, obj_idx)).nonzero().squeeze(-1)
-        if sel.numel() == 0:
-            continue
-        o_sel = obj_idx.index_select(0, sel)
-        hit = separating_axis_test(
-            dx.index_select(0, sel), dy.index_select(0, sel), ec.index_select(0, sel),
-            es.index_select(0, sel), la, wa, tables["cos"].index_select(0, o_sel),
-            tables["sin"].index_select(0, o_sel), tables["half_length"].index_select(0, o_sel),
-            tables["half_width"].index_select(0, o_sel),
-        )  # fmt: skip
-        sel = sel.masked_select(hit)
-        found.append((sel, torch.full_like(sel, k)))
-    if not found:
+    # All offsets at once, offset-major (K, P): a bounding-circle test, then the box test on the rest.
+    koff = torch.tensor(offsets, device=device)
+    obj_idx = (obj_base + (koff * n)[:, None]).view(-1)  # (K * P,)
+    kf = koff.to(dtype)[:, None]
+    num = ego_row.numel()
+    dx = tables["x"].index_select(0, obj_idx).view(-1, num).sub_(ex + kf * sx)  # (K, P) track - ego
+    dy = tables["y"].index_select(0, obj_idx).view(-1, num).sub_(ey + kf * sy)
+    d2 = (dx * dx).addcmul_(dy, dy).view(-1)
+    sel = (d2 <= tables["reach2"].index_select(0, obj_idx)).nonzero().squeeze(-1)  # into (K * P)
+    if sel.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
-    sel, ki = (torch.cat(parts) for parts in zip(*found))
-    return Contacts(bi[sel], mi[sel], ni[sel], ti[sel], ki)
+    sel_ = sel.int() if obj_idx.numel() < 2**31 else sel
+    ki = sel_ // num
+    pair = (sel_ - ki * num).long()
+    o_sel = obj_idx.index_select(0, sel)
+    hit = separating_axis_test(
+        dx.view(-1).index_select(0, sel), dy.view(-1).index_select(0, sel), ec.index_select(0, pair),
+        es.index_select(0, pair), la, wa, tables["cos"].index_select(0, o_sel),
+        tables["sin"].index_select(0, o_sel), tables["half_length"].index_select(0, o_sel),
+        tables["half_width"].index_select(0, o_sel),
+    )  # fmt: skip
+    pair, ki = pair.masked_select(hit), ki.masked_select(hit).long()
+    return Contacts(*(v.index_select(0, pair) for v in (bi, mi, ni, ti)), ki)
 
 
 def first_per_track(track: Tensor, order: Tensor, num_tracks: int) -> Tensor:

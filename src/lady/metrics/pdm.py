@@ -81,29 +81,33 @@ def _compact_objects(metric: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]
     -> objects (B, N, T, 5), valid (B, N, T), type (B, N) with N = the batch's most objects.
     """
     valid = metric["objects_valid"].bool()
+    b, slots, t = valid.shape
     present = valid.any(dim=-1)  # (B, S)
     n = max(int(present.sum(dim=-1).max()), 1)
     order = torch.argsort((~present).to(torch.int8), dim=-1, stable=True)[:, :n]  # (B, N)
-    objects = torch.gather(
-        metric["objects"], 1, order[:, :, None, None].expand(-1, -1, *metric["objects"].shape[2:])
-    )
-    valid = torch.gather(valid, 1, order[:, :, None].expand(-1, -1, valid.shape[-1]))
-    types = torch.gather(metric["objects_type"], 1, order)
+    rows = (order + torch.arange(b, device=order.device)[:, None] * slots).view(-1)  # flat (b, slot) rows
+    objects = metric["objects"].reshape(b * slots, -1).index_select(0, rows).view(b, n, t, -1)
+    valid = valid.reshape(b * slots, t).index_select(0, rows).view(b, n, t)
+    types = metric["objects_type"].reshape(-1).index_select(0, rows).view(b, n)
     return objects.float(), valid, types
 
 
-def _object_speed(objects: Tensor, valid: Tensor, dt: float) -> Tensor:
-    """Speed of each box from finite differences over valid neighbours. (B, N, T, 5) -> (B, N, T)."""
-    p = objects[..., :2]
-    zero = p.new_zeros(p.shape[:2] + (1, 2))
-    fwd = torch.cat([torch.diff(p, dim=2), zero], dim=2) / dt  # (B, N, T, 2) over (t, t+1)
-    bwd = torch.cat([zero, torch.diff(p, dim=2)], dim=2) / dt  # over (t-1, t)
-    vfalse = valid.new_zeros(valid.shape[:2] + (1,))
-    fwd_ok = valid & torch.cat([valid[..., 1:], vfalse], dim=2)
-    bwd_ok = valid & torch.cat([vfalse, valid[..., :-1]], dim=2)
-    both = (fwd_ok & bwd_ok).unsqueeze(-1)
-    vel = torch.where(both, (fwd + bwd) / 2, torch.where(fwd_ok.unsqueeze(-1), fwd, bwd))
-    vel = torch.where((fwd_ok | bwd_ok).unsqueeze(-1), vel, torch.zeros_like(vel))
+def _object_speed_at(objects: Tensor, valid: Tensor, rows: Tensor, t: Tensor, dt: float) -> Tensor:
+    """Speed of boxes from finite differences over valid neighbours, at the flat rows (b N + n) T + t of
+    (B, N, T); t (P,) their states -> (P,). Central where both neighbours are valid, else one-sided."""
+    num_states = objects.shape[2]
+    xy = objects[..., :2].reshape(-1, 2)
+    ok = valid.reshape(-1)
+    has_prev, has_next = t > 0, t < num_states - 1
+    prev = torch.where(has_prev, rows - 1, rows)
+    after = torch.where(has_next, rows + 1, rows)
+    here, ok_here = xy.index_select(0, rows), ok.index_select(0, rows)
+    fwd_ok = (ok_here & ok.index_select(0, after) & has_next).unsqueeze(-1)
+    bwd_ok = (ok_here & ok.index_select(0, prev) & has_prev).unsqueeze(-1)
+    fwd = (xy.index_select(0, after) - here) / dt  # over (t, t + 1)
+    bwd = (here - xy.index_select(0, prev)) / dt  # over (t - 1, t)
+    vel = torch.where(fwd_ok & bwd_ok, (fwd + bwd) / 2, torch.where(fwd_ok, fwd, bwd))
+    vel = torch.where(fwd_ok | bwd_ok, vel, torch.zeros_like(vel))
     return torch.linalg.vector_norm(vel, dim=-1)
 
 
@@ -184,12 +188,10 @@ class PDMScorer:
         multiple_lanes = lateral.abs() > (self.lane_width_m - veh.width) / 2
         off_lane_or_road = multiple_lanes | ~drivable  # (B, M, T): widens at-fault for lateral contacts
 
-        obj_speed = _object_speed(objects, valid, STATE_DT)  # (B, N, T)
-        obj_stopped = (obj_speed <= STOPPED_SPEED) | (types == ObjectType.STATIC).unsqueeze(-1)
         contacts = find_contacts(
             center, states.heading, states.speed, objects, valid, veh, TTC_OFFSETS, STATE_DT
         )
-        nc = self._no_collision(states, contacts, off_lane_or_road, objects, types, obj_stopped)
+        nc = self._no_collision(states, contacts, off_lane_or_road, objects, valid, types)
         ttc = self._time_to_collision(states, contacts, off_lane_or_road, objects)
         c = comfort_score(states.a_lon, states.a_lat, states.heading, STATE_DT)
 
@@ -215,8 +217,8 @@ class PDMScorer:
         contacts: Contacts,
         off_lane_or_road: Tensor,
         objects: Tensor,
+        valid: Tensor,
         types: Tensor,
-        obj_stopped: Tensor,
     ) -> Tensor:
         """NC per candidate (B, M): the first contact with each track decides whether it is at fault.
 
@@ -238,7 +240,8 @@ class PDMScorer:
         ego = (bi * m + mi) * t + ti  # rows of the flat (B, M, T) state tables
         obj = (bi * n + ni) * t + ti  # rows of the flat (B, N, T) track tables
         ego_stopped = _take(states.speed, ego) <= STOPPED_SPEED
-        track_stopped = _take(obj_stopped, obj)
+        is_static = types.reshape(-1).index_select(0, bi * n + ni) == ObjectType.STATIC
+        track_stopped = (_object_speed_at(objects, valid, obj, ti, STATE_DT) <= STOPPED_SPEED) | is_static
         box = objects.reshape(-1, objects.shape[-1]).index_select(0, obj)  # (P, 5)
         heading = _take(states.heading, ego)
         direction = torch.stack([torch.cos(heading), torch.sin(heading)], dim=-1)
@@ -251,7 +254,7 @@ class PDMScorer:
         lateral_at_fault = _take(off_lane_or_road, ego)
         # nuPlan's order: stopped ego (no fault), stopped track (fault), rear (no), front (fault), lateral.
         at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault)))
-        penalty = torch.where(types.reshape(-1).index_select(0, bi * n + ni) == ObjectType.STATIC, 0.5, 0.0)
+        penalty = torch.where(is_static, 0.5, 0.0)
         value = torch.where(at_fault, penalty, torch.ones_like(penalty))
         return nc.scatter_reduce(0, bi * m + mi, value, reduce="amin").reshape(b, m)
 
