@@ -140,8 +140,8 @@ def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindow
 
 
 def _axis_forms(win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dtype: torch.dtype) -> Tensor:
-    """Track coefficients of the squared lateral and longitudinal axis tests -> (B, T, 13, 2 N): lateral
-    in the first N columns, longitudinal in the last N.
+    """Track coefficients of the squared lateral and longitudinal axis tests -> (B, T, 2 N, 13): lateral
+    in the first N rows, longitudinal in the last N.
 
     ref (B, T, 2): the origin of the pair's coordinates. The ego feature vector is
     [c^2, c s, s^2, vq s, vq c, vq^2, uq c, uq s, uq^2, tau c, tau s, tau^2, 1] (see ``find_contacts``).
@@ -172,7 +172,7 @@ def _axis_forms(win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dty
     lon = [px * px - a * os_ * os_ - k * mx * mx, 2 * (pxpy + a * oco - k * mxy),
            py * py - a * oc * oc - k * my * my, zero, zero, zero,
            -2 * px, -2 * py, one, (2 * k) * mx, (2 * k) * my, -k * one, lon_const]  # fmt: skip
-    return torch.cat([torch.stack(lat, 2), torch.stack(lon, 2)], -1)
+    return torch.cat([torch.stack(lat, -1), torch.stack(lon, -1)], 2)
 
 
 def find_contacts(
@@ -213,28 +213,30 @@ def find_contacts(
     uq = (cos_a * rx).addcmul_(sin_a, ry).add_(tau, alpha=0.5)  # u . q at the window's middle
     cc, cs, ss = cos_a * cos_a, cos_a * sin_a, sin_a * sin_a
     ego = torch.stack([cc, cs, ss, vq * sin_a, vq * cos_a, vq * vq, uq * cos_a, uq * sin_a, uq * uq,
-                       tau * cos_a, tau * sin_a, tau * tau, torch.ones_like(tau)], -1)  # fmt: skip
+                       tau * cos_a, tau * sin_a, tau * tau, torch.ones_like(tau)], 2)  # fmt: skip
     win = _track_windows(objects, valid, horizon)
-    forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 13, 2 * n)
-    q = torch.bmm(ego.view(b * t, m, 13), forms)  # (B*T, M, 2N): one GEMM for both axes
-    near = torch.maximum(q[..., :n], q[..., n:]) <= 0  # (B*T, M, N)
-    lin = near.view(-1).nonzero().squeeze(-1)  # ((b * T + t) * M + m) * N + n
+    forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 2 * n, 13)
+    # Feature-major ego (B*T, 13, M), so the GEMM's two halves (both axes) are contiguous blocks.
+    q = torch.bmm(forms, ego.view(b * t, 13, m))  # (B*T, 2N, M)
+    near = torch.maximum(q[:, :n], q[:, n:], out=q[:, :n]) <= 0  # (B*T, N, M)
+    lin = near.view(-1).nonzero().squeeze(-1)  # ((b * T + t) * N + n) * M + m
     if lin.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
-    # Decode in int32 where it fits (int64 division is several times slower on CPU).
-    small = near.numel() < 2**31
-    lin_ = lin.int() if small else lin
-    ego_row_ = lin_ // n  # (b * T + t) * M + m
-    ni_ = lin_ - ego_row_ * n
-    bt_ = ego_row_ // m
-    mi_ = ego_row_ - bt_ * m
-    bi_ = bt_ // t
-    ti_ = bt_ - bi_ * t
-    ego_row, bi, ti, mi, ni = (v.long() for v in (ego_row_, bi_, ti_, mi_, ni_))
-    obj_base = (bt_ + bi_ * horizon).long() * n + ni  # row of (b, t, n) in the padded (B, T+H, N) tables
+    # Index arithmetic in int32 where it fits (int64 division is several times slower on CPU); the
+    # padded track tables have B (T + H) N rows.
+    index = torch.int32 if max(near.numel(), b * (t + horizon) * n * len(offsets)) < 2**31 else torch.long
+    lin = lin.to(index)
+    obj_row = lin // m  # (b * T + t) * N + n
+    mi = lin - obj_row * m
+    bt = obj_row // n
+    ni = obj_row - bt * n
+    bi = bt // t
+    ti = bt - bi * t
+    ego_row = bt * m + mi  # row of (b, t, m) in the time-major ego tables
+    obj_base = obj_row + bi * (horizon * n)  # row of (b, t, n) in the padded (B, T+H, N) tables
 
-    # ---- narrow phase on the near pairs. Row gathers with index_select (much faster on CPU
-    # than multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
+    # ---- narrow phase on the near pairs. Row gathers with index_select (much faster on CPU than
+    # multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
     # needs no bounds check; padded and invalid states carry a negative squared reach that nothing passes.
     ex, ey = cx.view(-1).index_select(0, ego_row), cy.view(-1).index_select(0, ego_row)
     ec, es = cos_a.view(-1).index_select(0, ego_row), sin_a.view(-1).index_select(0, ego_row)
@@ -256,27 +258,29 @@ def find_contacts(
     la, wa = vehicle.length / 2, vehicle.width / 2
     # All offsets at once, offset-major (K, P): a bounding-circle test, then the box test on the rest.
     koff = torch.tensor(offsets, device=device)
-    obj_idx = (obj_base + (koff * n)[:, None]).view(-1)  # (K * P,)
+    obj_idx = (obj_base + (koff * n).to(index)[:, None]).view(-1)  # (K * P,)
     kf = koff.to(dtype)[:, None]
-    num = ego_row.numel()
+    num = lin.numel()
     dx = tables["x"].index_select(0, obj_idx).view(-1, num).sub_(ex + kf * sx)  # (K, P) track - ego
     dy = tables["y"].index_select(0, obj_idx).view(-1, num).sub_(ey + kf * sy)
-    d2 = (dx * dx).addcmul_(dy, dy).view(-1)
+    d2 = dx.view(-1).square().addcmul_(dy.view(-1), dy.view(-1))
     sel = (d2 <= tables["reach2"].index_select(0, obj_idx)).nonzero().squeeze(-1)  # into (K * P)
     if sel.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
-    sel_ = sel.int() if obj_idx.numel() < 2**31 else sel
-    ki = sel_ // num
-    pair = (sel_ - ki * num).long()
+    sel = sel.to(index)
+    ki = sel // num
+    pair = sel - ki * num
     o_sel = obj_idx.index_select(0, sel)
     hit = separating_axis_test(
         dx.view(-1).index_select(0, sel), dy.view(-1).index_select(0, sel), ec.index_select(0, pair),
         es.index_select(0, pair), la, wa, tables["cos"].index_select(0, o_sel),
         tables["sin"].index_select(0, o_sel), tables["half_length"].index_select(0, o_sel),
         tables["half_width"].index_select(0, o_sel),
-    )  # fmt: skip
-    pair, ki = pair.masked_select(hit), ki.masked_select(hit).long()
-    return Contacts(*(v.index_select(0, pair) for v in (bi, mi, ni, ti)), ki)
+    ).nonzero().squeeze(-1)  # fmt: skip
+    pair = pair.index_select(0, hit)
+    return Contacts(
+        *(v.index_select(0, pair).long() for v in (bi, mi, ni, ti)), ki.index_select(0, hit).long()
+    )
 
 
 def first_per_track(track: Tensor, order: Tensor, num_tracks: int) -> Tensor:

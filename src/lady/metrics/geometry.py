@@ -98,19 +98,22 @@ def separating_axis_test(
 ) -> Tensor:
     """``oriented_boxes_intersect`` from precomputed cos / sin of both headings: box a with half extents
     (la, wa), box b with (lb, wb) at offset (dx, dy) = centre_b - centre_a. All broadcast -> bool (...)."""
-    c = (cos_a * cos_b + sin_a * sin_b).abs()  # |cos(h_b - h_a)|
-    s = (sin_b * cos_a - cos_b * sin_a).abs()  # |sin(h_b - h_a)|
-    # Projections of the centre offset on the four candidate axes (a's and b's own axes).
-    d_ua = (dx * cos_a + dy * sin_a).abs()
-    d_va = (dy * cos_a - dx * sin_a).abs()
-    d_ub = (dx * cos_b + dy * sin_b).abs()
-    d_vb = (dy * cos_b - dx * sin_b).abs()
-    return (
-        (d_ua <= la + lb * c + wb * s)
-        & (d_va <= wa + lb * s + wb * c)
-        & (d_ub <= lb + la * c + wa * s)
-        & (d_vb <= wb + la * s + wa * c)
+    dx, dy, cos_a, sin_a, cos_b, sin_b, la, wa, lb, wb = torch.broadcast_tensors(
+        *(
+            torch.as_tensor(v, dtype=dx.dtype, device=dx.device)
+            for v in (dx, dy, cos_a, sin_a, cos_b, sin_b, la, wa, lb, wb)
+        )
     )
+    # Every intermediate has the broadcast shape, so the in-place updates below are safe.
+    c = (cos_a * cos_b).add_(sin_a * sin_b).abs_()  # |cos(h_b - h_a)|
+    s = (sin_b * cos_a).sub_(cos_b * sin_a).abs_()  # |sin(h_b - h_a)|
+    # Projections of the centre offset on the four candidate axes (a's and b's own axes), each against
+    # the two half extents projected on it.
+    hit = (dx * cos_a).add_(dy * sin_a).abs_() <= (lb * c).add_(wb * s).add_(la)
+    hit &= (dy * cos_a).sub_(dx * sin_a).abs_() <= (lb * s).add_(wb * c).add_(wa)
+    hit &= (dx * cos_b).add_(dy * sin_b).abs_() <= (la * c).add_(wa * s).add_(lb)
+    hit &= (dy * cos_b).sub_(dx * sin_b).abs_() <= (la * s).add_(wa * c).add_(wb)
+    return hit
 
 
 def raster_lookup(raster: Tensor, origin_res: Tensor, points: Tensor) -> Tensor:
