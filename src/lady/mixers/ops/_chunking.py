@@ -17,6 +17,30 @@ from ._common import acc
 # float32 limit (e^88), so neither factor nor any masked product overflows.
 _FACTOR_SPREAD = 30.0
 _SUB_CHUNK = 16
+# Input bytes per segment: the chunked forms run the sequence in segments of about this much input
+# (carrying the state), so that a segment's dozen intermediates of the same size stay in cache instead of
+# streaming through memory. Measured on one CPU core (B=2, H=4): 2-3x faster than one pass over 3200
+# tokens, with a broad optimum at 2-4 MiB.
+_SEGMENT_BYTES = 3 * 2**20
+
+
+def by_segments(core, chunk: int, S: torch.Tensor, *tensors: torch.Tensor, scale: float):
+    """Run ``core(*tensors[:, segment], scale, S) -> (o, S)`` over consecutive time segments.
+
+    tensors: the op's [B, T, H, ·] inputs; each segment is a whole number of chunks holding about
+    ``_SEGMENT_BYTES`` of input. Returns (o [B, T, H, V], final state).
+    """
+    T = tensors[0].shape[1]
+    per_token = sum(t[:, :1].numel() for t in tensors) * 4
+    seg = max(1, _SEGMENT_BYTES // (per_token * chunk)) * chunk
+    if seg >= T:
+        return core(*tensors, scale, S)
+    outs = []
+    # split (not slicing) so the backward is one cat rather than a full-size zero tensor per segment
+    for parts in zip(*(t.split(seg, dim=1) for t in tensors)):
+        o, S = core(*parts, scale, S)
+        outs.append(o)
+    return torch.cat(outs, dim=1), S
 
 
 def to_chunks(x: torch.Tensor, chunk: int) -> torch.Tensor:
@@ -79,6 +103,15 @@ def scan_decay(
         outs.append(torch.baddbmm(An @ vn, Qn, S))
         S = torch.baddbmm(S * dn, kn, vn)
     return _time_major(outs, B, H, T), S.view(B, H, K, V)
+
+
+def solve_unit_lower(L: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    """X = L⁻¹ R for unit lower-triangular L (..., C, C) and R (..., C, M); X row-major (..., C, M).
+
+    Solved as the transposed right-sided system Xᵀ Lᵀ = Rᵀ: LAPACK hands back column-major results,
+    so this is the layout in which both the solve and the matmuls that read X run fastest.
+    """
+    return torch.linalg.solve_triangular(L.mT, R.mT, upper=True, left=False, unitriangular=True).mT
 
 
 def factorizable(ref: torch.Tensor, g_end: torch.Tensor) -> bool:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import scan_affine, to_chunks
+from ._chunking import by_segments, scan_affine, solve_unit_lower, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -76,7 +76,9 @@ def chunk_delta_rule(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(q.dtype), ht
-    o, S = _chunk_delta_rule_torch(q, k, v, beta, scale, zero_state(q, v, initial_state))
+    o, S = by_segments(
+        _chunk_delta_rule_torch, CHUNK, zero_state(q, v, initial_state), q, k, v, beta, scale=scale
+    )
     return o.to(q.dtype), (S if output_final_state else None)
 
 
@@ -89,9 +91,7 @@ def _chunk_delta_rule_torch(q, k, v, beta, scale, S, chunk=CHUNK):
     kT = k.transpose(-1, -2)  # (N, B, H, K, C)
     # (I + strict_tril(diag(β) K Kᵀ)) [W | U] = [βK | βV]: unit lower-triangular, solved in fp32.
     eye = torch.eye(C, dtype=q.dtype, device=q.device)
-    WU = torch.linalg.solve_triangular(
-        (kb @ kT).tril(-1) + eye, torch.cat([kb, v * beta], dim=-1), upper=False, unitriangular=True
-    )
+    WU = solve_unit_lower((kb @ kT).tril(-1) + eye, torch.cat([kb, v * beta], dim=-1))
     W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
     # Pseudo-values V_n = U_n − W_n S_n give S_{n+1} = S_n + K_nᵀ V_n = (I − K_nᵀ W_n) S_n + K_nᵀ U_n.
     kWU = kT @ WU  # (N, B, H, K, K + V)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import factorizable, gated_scores, scan_affine, to_chunks
+from ._chunking import by_segments, factorizable, gated_scores, scan_affine, solve_unit_lower, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -87,7 +87,9 @@ def chunk_rwkv7(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(r.dtype), ht
-    o, S = _chunk_rwkv7_torch(r, w, k, v, a, b, scale, zero_state(r, v, initial_state))
+    o, S = by_segments(
+        _chunk_rwkv7_torch, CHUNK, zero_state(r, v, initial_state), r, w, k, v, a, b, scale=scale
+    )
     return o.to(r.dtype), (S if output_final_state else None)
 
 
@@ -115,9 +117,7 @@ def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
         q_in, a_in = q * (torch.exp(G) * scale), a * torch.exp(G_ex)
     # Readouts u_i = a_iᵀ S_{i-1} solve (I − A_ab) u = (a⊙e^{Γ⁻}) S0 + A_ak V: u = W S0 + U.
     eye = torch.eye(C, dtype=q.dtype, device=q.device)
-    WU = torch.linalg.solve_triangular(
-        eye - A_ab, torch.cat([a_in, A_ak @ v], dim=-1), upper=False, unitriangular=True
-    )
+    WU = solve_unit_lower(eye - A_ab, torch.cat([a_in, A_ak @ v], dim=-1))
     W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
     # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + U), with K̃, B̃ decayed to the chunk end:
     # an affine map M_n S_n + c_n computed for all chunks at once.
