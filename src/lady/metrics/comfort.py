@@ -3,7 +3,8 @@
 A Savitzky-Golay filter with scipy's default ``mode="interp"`` is linear in its input, so over a fixed
 number of states it is one (T, T) matrix: a band of convolution coefficients in the interior and, for
 the first and last ``window // 2`` outputs, the polynomial fitted to the first / last window evaluated at
-each position. ``savgol_matrix`` builds that matrix once (cached); the filter is then ``y @ A.T``.
+each position. ``savgol_matrix`` builds that matrix once (cached); the filter is then ``y @ A.T``, and
+the comfort checks run all six filters as two matrix products.
 ``tests/metrics/test_comfort.py`` checks it against ``scipy.signal.savgol_filter``.
 """
 
@@ -78,34 +79,58 @@ def _unwrap(heading: Tensor) -> Tensor:
     return torch.cat([heading[..., :1], heading[..., :1] + torch.cumsum(step, dim=-1)], dim=-1)
 
 
-def comfort_checks(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> Tensor:
-    """The six NAVSIM comfort checks, each over all states.
+@lru_cache(maxsize=16)
+def _comfort_filters(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2n) [smooth | jerk] filters for accelerations and (n, 2n) [yaw rate | yaw accel] for headings,
+    transposed for ``signal @ filters``. The jerk filter is the SG derivative (window n) composed with
+    the window-8 pre-smoothing, multiplied out in float64."""
+    smooth = savgol_matrix(n, n, 2)
+    jerk = savgol_matrix(n, n, 2, deriv=1, delta=dt) @ savgol_matrix(n, 8, 2)
+    yaw = (savgol_matrix(n, 5, 2, deriv=1, delta=dt), savgol_matrix(n, 5, 3, deriv=2, delta=dt))
+    return np.concatenate([smooth, jerk]).T, np.concatenate(yaw).T
 
-    a_lon, a_lat (..., T) body-frame accelerations in m/s^2, heading (..., T) rad, dt the state interval
-    -> bool (..., 6) in the order of ``COMFORT_CHECKS``.
-    """
+
+def _comfort_signals(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> tuple[Tensor, ...]:
+    """The six filtered signals, (..., T) each, in the order of ``COMFORT_CHECKS``: two matrix products."""
     n = a_lon.shape[-1]
-    lon = savgol(a_lon, n, 2)  # NAVSIM smooths accelerations with window = n_time
-    lat = savgol(a_lat, n, 2)
-    # Jerk: SG derivative (window n_time) of the acceleration pre-smoothed with NAVSIM's default window 8.
+    accel, yaw = (torch.as_tensor(f, dtype=a_lon.dtype, device=a_lon.device) for f in _comfort_filters(n, dt))
+    # NAVSIM smooths accelerations with window = n_time; jerk is the SG derivative (window n_time) of the
+    # acceleration pre-smoothed with NAVSIM's default window 8.
     mag = torch.hypot(a_lon, a_lat)
-    jerk = savgol(savgol(mag, 8, 2), n, 2, deriv=1, delta=dt)
-    lon_jerk = savgol(savgol(a_lon, 8, 2), n, 2, deriv=1, delta=dt)
+    filtered = torch.stack([a_lon, a_lat, mag]) @ accel  # (3, ..., 2T); a_lat's jerk and mag's smooth unused
+    lon, lon_jerk = filtered[0, ..., :n], filtered[0, ..., n:]
+    lat, jerk = filtered[1, ..., :n], filtered[2, ..., n:]
     # Yaw: NAVSIM does not forward the window here, so its default 5 applies (poly order 3 for yaw accel).
-    unwrapped = _unwrap(heading)
-    yaw_rate = savgol(unwrapped, 5, 2, deriv=1, delta=dt)
-    yaw_accel = savgol(unwrapped, 5, 3, deriv=2, delta=dt)
-    checks = [
-        ((lon > MIN_LON_ACCEL) & (lon < MAX_LON_ACCEL)),
+    yaw_rate, yaw_accel = (_unwrap(heading) @ yaw).split(n, dim=-1)
+    return lon, lat, jerk, lon_jerk, yaw_accel, yaw_rate
+
+
+def _check_bounds(lon, lat, jerk, lon_jerk, yaw_accel, yaw_rate) -> list[Tensor]:
+    """Per-state bounds of the six signals -> six bool (..., T)."""
+    return [
+        (lon > MIN_LON_ACCEL) & (lon < MAX_LON_ACCEL),
         lat.abs() < MAX_ABS_LAT_ACCEL,
         jerk.abs() < MAX_ABS_MAG_JERK,
         lon_jerk.abs() < MAX_ABS_LON_JERK,
         yaw_accel.abs() < MAX_ABS_YAW_ACCEL,
         yaw_rate.abs() < MAX_ABS_YAW_RATE,
     ]
+
+
+def comfort_checks(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> Tensor:
+    """The six NAVSIM comfort checks, each over all states.
+
+    a_lon, a_lat (..., T) body-frame accelerations in m/s^2, heading (..., T) rad, dt the state interval
+    -> bool (..., 6) in the order of ``COMFORT_CHECKS``.
+    """
+    checks = _check_bounds(*_comfort_signals(a_lon, a_lat, heading, dt))
     return torch.stack([c.all(dim=-1) for c in checks], dim=-1)
 
 
 def comfort_score(a_lon: Tensor, a_lat: Tensor, heading: Tensor, dt: float) -> Tensor:
     """1.0 where all six checks hold at every state, else 0.0. Shapes as ``comfort_checks`` -> (...)."""
-    return comfort_checks(a_lon, a_lat, heading, dt).all(dim=-1).to(a_lon.dtype)
+    checks = _check_bounds(*_comfort_signals(a_lon, a_lat, heading, dt))
+    ok = checks[0]
+    for c in checks[1:]:
+        ok &= c
+    return ok.all(dim=-1).to(a_lon.dtype)

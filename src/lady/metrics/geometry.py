@@ -146,40 +146,42 @@ def project_to_centerline(
     tangent's estimate of the arc position, then the nearest of the 2 * refine + 1 vertices around that
     estimate; the point is projected on that vertex's tangent. At 1 m spacing this is exact on straight
     stretches and within millimetres on smooth curves; points beyond either end extrapolate linearly.
-    Candidate vertices run along dim 1 of (B, V, P) tensors (the faster GEMM layout on CPU).
     """
     b = points.shape[0]
     lead = points.shape[1:-1]
     pts = points.reshape(b, -1, 2)  # (B, P, 2)
-    px, py = pts[..., 0].contiguous(), pts[..., 1].contiguous()  # (B, P)
+    px, py = pts[..., 0].reshape(-1), pts[..., 1].reshape(-1)  # (B * P,)
     c = centerline.shape[1]
-    cx, cy, ch = (centerline[..., i].reshape(-1) for i in range(3))  # (B * C,) flat vertices
-    cos, sin = torch.cos(ch), torch.sin(ch)
-    base = (torch.arange(b, device=pts.device) * c)[:, None]  # (B, 1) offsets into the flat vertices
+    heading = centerline[..., 2]
+    # Field-major vertex tables (F, B * C), read with one index_select along dim 1 per lookup.
+    vertices = torch.stack([centerline[..., 0], centerline[..., 1], torch.cos(heading), torch.sin(heading)])
+    vertices = vertices.reshape(4, -1)  # x, y, cos, sin
+    base = torch.arange(b, device=pts.device)[:, None] * c  # (B, 1) offsets into the flat vertices
+    # The window of vertex i: x and y of vertices clamp(i - refine ... i + refine) of the same sample.
+    shift = torch.arange(-refine, refine + 1, device=pts.device)  # (W,)
+    around = (torch.arange(c, device=pts.device)[:, None] + shift).clamp(0, c - 1) + base[:, :, None]
+    window_xy = vertices[:2][:, around.reshape(-1)].view(2, b * c, -1).permute(0, 2, 1).reshape(-1, b * c)
 
-    def gather(index: Tensor, *tables: Tensor) -> list[Tensor]:
-        flat = (index + base.view(b, *([1] * (index.ndim - 1)))).reshape(-1)
-        return [v.index_select(0, flat).view(index.shape) for v in tables]
+    def rows(index: Tensor) -> Tensor:
+        return (index + base).view(-1)  # (B, P) vertex indices -> flat rows
 
     def along_lateral(index: Tensor) -> tuple[Tensor, Tensor]:
-        vx, vy, vc, vs = gather(index, cx, cy, cos, sin)
+        vx, vy, vc, vs = vertices.index_select(1, rows(index))  # (B * P,) each
         dx, dy = px - vx, py - vy
         return dx * vc + dy * vs, -dx * vs + dy * vc
 
     # Nearest of every coarse-th vertex: argmin of |v|^2 - 2 p.v, one GEMM (B, V, 3) x (B, 3, P).
-    vertices = centerline[:, ::coarse, :2]
-    rhs = torch.cat([-2 * vertices, (vertices**2).sum(-1, keepdim=True)], dim=-1)  # (B, V, 3)
-    lhs = torch.stack([px, py, torch.ones_like(px)], dim=1)  # (B, 3, P)
+    sparse = centerline[:, ::coarse, :2]
+    rhs = torch.cat([-2 * sparse, (sparse**2).sum(-1, keepdim=True)], dim=-1)  # (B, V, 3)
+    lhs = torch.stack([pts[..., 0], pts[..., 1], torch.ones_like(pts[..., 0])], dim=1)  # (B, 3, P)
     coarse_idx = torch.bmm(rhs, lhs).min(dim=1).indices * coarse  # (B, P); min: the first of ties, as argmin
     along, _ = along_lateral(coarse_idx)
-    guess = (coarse_idx + torch.round(along / s_step).long()).clamp(0, c - 1)  # (B, P)
-    shift = torch.arange(-refine, refine + 1, device=pts.device)[:, None]  # (W, 1)
-    window = (guess.unsqueeze(1) + shift).clamp(0, c - 1)  # (B, W, P)
-    wx, wy = gather(window, cx, cy)
-    d2 = (px.unsqueeze(1) - wx) ** 2 + (py.unsqueeze(1) - wy) ** 2
-    nearest = (guess + d2.min(dim=1).indices - refine).clamp(0, c - 1)  # = window[argmin]
+    guess = (coarse_idx + torch.round(along / s_step).long().view(b, -1)).clamp(0, c - 1)  # (B, P)
+    wx, wy = window_xy.index_select(1, rows(guess)).view(2, len(shift), -1)  # (W, B * P) each
+    d2 = (px - wx) ** 2 + (py - wy) ** 2
+    nearest = (guess + d2.min(dim=0).indices.view(b, -1) - refine).clamp(0, c - 1)  # = window[argmin]
     along, lateral = along_lateral(nearest)
-    s = s_start + nearest.to(pts.dtype) * s_step + along
+    s = s_start + nearest.view(-1).to(pts.dtype) * s_step + along
     return s.reshape(b, *lead), lateral.reshape(b, *lead)
 
 
