@@ -140,8 +140,8 @@ def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindow
 
 
 def _axis_forms(win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dtype: torch.dtype) -> Tensor:
-    """Track coefficients of the squared lateral and longitudinal axis tests -> (B, T, 2 N, 13): lateral
-    in the first N rows, longitudinal in the last N.
+    """Track coefficients of the squared lateral and longitudinal axis tests -> (B, T, 13, 2 N): lateral
+    in the first N columns, longitudinal in the last N.
 
     ref (B, T, 2): the origin of the pair's coordinates. The ego feature vector is
     [c^2, c s, s^2, vq s, vq c, vq^2, uq c, uq s, uq^2, tau c, tau s, tau^2, 1] (see ``find_contacts``).
@@ -172,7 +172,7 @@ def _axis_forms(win: _TrackWindows, ref: Tensor, vehicle: VehicleParameters, dty
     lon = [px * px - a * os_ * os_ - k * mx * mx, 2 * (pxpy + a * oco - k * mxy),
            py * py - a * oc * oc - k * my * my, zero, zero, zero,
            -2 * px, -2 * py, one, (2 * k) * mx, (2 * k) * my, -k * one, lon_const]  # fmt: skip
-    return torch.cat([torch.stack(lat, -1), torch.stack(lon, -1)], 2)
+    return torch.stack([torch.cat([a, o], -1) for a, o in zip(lat, lon)], 2)
 
 
 def find_contacts(
@@ -215,7 +215,7 @@ def find_contacts(
     ego = torch.stack([cc, cs, ss, vq * sin_a, vq * cos_a, vq * vq, uq * cos_a, uq * sin_a, uq * uq,
                        tau * cos_a, tau * sin_a, tau * tau, torch.ones_like(tau)], 2)  # fmt: skip
     win = _track_windows(objects, valid, horizon)
-    forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 2 * n, 13)
+    forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 13, 2 * n).transpose(1, 2)  # (B*T, 2N, 13)
     # Feature-major ego (B*T, 13, M), so the GEMM's two halves (both axes) are contiguous blocks.
     q = torch.bmm(forms, ego.view(b * t, 13, m))  # (B*T, 2N, M)
     near = torch.maximum(q[:, :n], q[:, n:], out=q[:, :n]) <= 0  # (B*T, N, M)
@@ -291,4 +291,4 @@ def first_per_track(track: Tensor, order: Tensor, num_tracks: int) -> Tensor:
     """
     first = torch.full((num_tracks,), torch.iinfo(torch.int64).max, dtype=torch.int64, device=track.device)
     first = first.scatter_reduce(0, track, order, reduce="amin")
-    return order == first[track]
+    return order == first.index_select(0, track)

@@ -71,6 +71,18 @@ def interpolate_poses(trajectories: Tensor) -> Tensor:
     return torch.einsum("tp,bmpc->bmtc", w, knots)  # (B, M, T, 3)
 
 
+def _interpolate_channels(trajectories: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``interpolate_poses`` as three contiguous (B, M, 5 P + 1) tensors x, y, heading."""
+    b, m, p, _ = trajectories.shape
+    knots = torch.cat([trajectories.new_zeros(b, m, 1, 3), trajectories], dim=2)  # (B, M, P + 1, 3)
+    step = wrap_angle(torch.diff(knots[..., 2], dim=-1))
+    heading = torch.cat([knots[..., :1, 2], torch.cumsum(step, dim=-1)], dim=-1)  # unwrapped
+    knots = torch.stack([knots[..., 0], knots[..., 1], heading])  # (3, B, M, P + 1)
+    w = _interp_matrix(p, round(POSE_DT / STATE_DT)).to(trajectories)  # (T, P + 1)
+    x, y, h = knots @ w.T  # (B, M, T) each
+    return x, y, h
+
+
 def interpolate_states(trajectories: Tensor, ego_dynamics: Tensor) -> EgoStates:
     """``tracker="none"``: the interpolated poses with finite-difference dynamics.
 
@@ -79,15 +91,15 @@ def interpolate_states(trajectories: Tensor, ego_dynamics: Tensor) -> EgoStates:
     (k - 1, k). Lateral acceleration is v_lon * yaw rate (the centripetal term), so a tight turn at speed
     fails comfort as it would after tracking.
     """
-    poses = interpolate_poses(trajectories)  # (B, M, T, 3)
-    b, m, t, _ = poses.shape
+    x, y, h = _interpolate_channels(trajectories)  # (B, M, T) each
+    b, m, t = x.shape
     dyn = ego_dynamics[:, None, None, :].expand(b, m, 1, 4)  # (B, M, 1, 4)
-    x, y, h = poses[..., 0], poses[..., 1], poses[..., 2]
-    vel = torch.diff(poses[..., :2], dim=2) / STATE_DT  # (B, M, T-1, 2) world frame
-    vel = torch.cat([dyn[..., :2], vel], dim=2)  # (B, M, T, 2); t = 0 frame is the ego frame
+    # Velocities over (k - 1, k) in the world frame; state 0 carries the measured one (ego frame).
+    vx = torch.cat([dyn[..., 0], torch.diff(x, dim=2) / STATE_DT], dim=2)
+    vy = torch.cat([dyn[..., 1], torch.diff(y, dim=2) / STATE_DT], dim=2)
     cos, sin = torch.cos(h), torch.sin(h)
-    v_lon = vel[..., 0] * cos + vel[..., 1] * sin
-    speed = torch.linalg.vector_norm(vel, dim=-1)
+    v_lon = vx * cos + vy * sin
+    speed = torch.hypot(vx, vy)
     a_lon = torch.cat([dyn[..., 0, 2:3], torch.diff(v_lon, dim=2) / STATE_DT], dim=2)
     yaw_rate = torch.cat([h.new_zeros(b, m, 1), torch.diff(h, dim=2) / STATE_DT], dim=2)
     a_lat = v_lon * yaw_rate
