@@ -49,7 +49,16 @@ class ShortConv(nn.Module):
         if cache is None:
             cache = x.new_zeros(B, self.kernel - 1, D)
         xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
-        y = self.conv(xin.transpose(1, 2)).transpose(1, 2)  # (B, L, D)
+        # The depthwise conv as W shifted multiply-adds in the (B, L, D) layout: the same sum as
+        # nn.Conv1d, without transposing the whole activation to (B, D, L) and back.
+        w = self.conv.weight[:, 0]  # (D, W)
+        y = (
+            xin[:, :L] * w[:, 0]
+            if self.conv.bias is None
+            else torch.addcmul(self.conv.bias, xin[:, :L], w[:, 0])
+        )
+        for i in range(1, self.kernel):
+            y = y.addcmul_(xin[:, i : i + L], w[:, i])  # (B, L, D)
         # clone: the cache must not be a view that keeps the whole (B, W-1+L, D) input alive
         return (F.silu(y) if self.activation else y), xin[:, xin.shape[1] - (self.kernel - 1) :].clone()
 

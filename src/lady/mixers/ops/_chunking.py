@@ -8,6 +8,8 @@ for the state scan and every (…, C, ·) matrix is contiguous for the batched m
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 
@@ -45,12 +47,19 @@ def by_segments(core, chunk: int, S: torch.Tensor, *tensors: torch.Tensor, scale
 
 def to_chunks(x: torch.Tensor, chunk: int) -> torch.Tensor:
     """[B, T, H, ...] -> (N, B, H, C, ...) contiguous in accumulation precision, zero-padded to N·C >= T."""
-    B, T, H = x.shape[:3]
+    return chunk_rows([x], chunk)
+
+
+def chunk_rows(xs: list[torch.Tensor], chunk: int) -> torch.Tensor:
+    """Several [B, T, H, ...] inputs -> (N, B, H, len(xs)·C, ...): each chunk's rows of xs[0], then of
+    xs[1], ... stacked along the row axis (one copy), so one matmul can serve all of them."""
+    B, T, H = xs[0].shape[:3]
     pad = (-T) % chunk
     if pad:
-        x = F.pad(x, [0, 0] * (x.dim() - 2) + [0, pad])
-    x = acc(x).reshape(B, (T + pad) // chunk, chunk, H, *x.shape[3:])  # (B, N, C, H, ...)
-    return x.movedim(1, 0).transpose(2, 3).contiguous()  # (N, B, H, C, ...)
+        xs = [F.pad(x, [0, 0] * (x.dim() - 2) + [0, pad]) for x in xs]
+    N = (T + pad) // chunk
+    rows = [acc(x).reshape(B, N, chunk, H, *x.shape[3:]).movedim(1, 0).transpose(2, 3) for x in xs]
+    return torch.stack(rows, dim=3).flatten(3, 4)  # (N, B, H, len(xs)·C, ...)
 
 
 def _per_chunk(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -66,19 +75,27 @@ def _time_major(outs: list[torch.Tensor], B: int, H: int, T: int) -> torch.Tenso
 
 
 def scan_affine(
-    S: torch.Tensor, M: torch.Tensor, c: torch.Tensor, Q: torch.Tensor, O: torch.Tensor, T: int
+    S: torch.Tensor,
+    M: torch.Tensor,
+    c: torch.Tensor,
+    Q: torch.Tensor,
+    O: torch.Tensor,
+    T: int,
+    decay: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The inter-chunk loop for S_{n+1} = M_n S_n + c_n with outputs o_n = O_n + Q_n S_n.
+    """The inter-chunk loop for S_{n+1} = (diag(decay_n) + M_n) S_n + c_n with outputs o_n = O_n + Q_n S_n.
 
-    S (B, H, K, V) entering chunk 0; M (N, B, H, K, K); c (N, B, H, K, V); Q (N, B, H, C, K) reads the
-    entering state; O (N, B, H, C, V) the intra-chunk outputs. Two batched matmuls per chunk, on data
-    that stays in cache. Returns (o [B, T, H, V], final state (B, H, K, V)).
+    S (B, H, K, V) entering chunk 0; M (N, B, H, K, K); c (N, B, H, K, V); decay (N, B, H, K, 1) or None
+    (no diagonal term); Q (N, B, H, C, K) reads the entering state; O (N, B, H, C, V) the intra-chunk
+    outputs. Two batched matmuls per chunk, on data that stays in cache.
+    Returns (o [B, T, H, V], final state (B, H, K, V)).
     """
     B, H, K, V = S.shape
     S, outs = S.reshape(B * H, K, V), []
-    for Mn, cn, Qn, On in zip(*map(_per_chunk, (M, c, Q, O))):
+    ds = _per_chunk(decay) if decay is not None else [None] * M.shape[0]
+    for Mn, cn, Qn, On, dn in zip(*map(_per_chunk, (M, c, Q, O)), ds):
         outs.append(torch.baddbmm(On, Qn, S))
-        S = torch.baddbmm(cn, Mn, S)
+        S = torch.baddbmm(cn if dn is None else torch.addcmul(cn, dn, S), Mn, S)
     return _time_major(outs, B, H, T), S.view(B, H, K, V)
 
 
@@ -112,6 +129,18 @@ def solve_unit_lower(L: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     so this is the layout in which both the solve and the matmuls that read X run fastest.
     """
     return torch.linalg.solve_triangular(L.mT, R.mT, upper=True, left=False, unitriangular=True).mT
+
+
+@functools.cache
+def _causal_float(C: int, diagonal: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.ones(C, C, dtype=dtype, device=device).tril(diagonal)
+
+
+def causal_(A: torch.Tensor, strict: bool = False) -> torch.Tensor:
+    """Zero A (..., C, C) above the diagonal (and on it if strict), in place: a multiply by a cached
+    0/1 mask, several times faster than tril on CPU. A must not be needed by its producer's backward
+    (matmul outputs are not)."""
+    return A.mul_(_causal_float(A.shape[-1], -1 if strict else 0, A.dtype, A.device))
 
 
 def factorizable(ref: torch.Tensor, g_end: torch.Tensor) -> bool:

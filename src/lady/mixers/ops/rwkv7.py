@@ -8,9 +8,19 @@ the official V×K state).
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
-from ._chunking import by_segments, factorizable, gated_scores, scan_affine, solve_unit_lower, to_chunks
+from ._chunking import (
+    by_segments,
+    chunk_rows,
+    factorizable,
+    gated_scores,
+    scan_affine,
+    solve_unit_lower,
+    to_chunks,
+)
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -95,36 +105,56 @@ def chunk_rwkv7(
 
 def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
     T = q.shape[1]
-    q, w, k, v, a, b = (to_chunks(t, chunk) for t in (q, w, k, v, a, b))  # (N, B, H, C, ·)
-    C, K = q.shape[-2], q.shape[-1]
+    if scale != 1.0:
+        q = q * scale
+    # Rows [q; a] and [k; b] of each chunk stacked, so one matmul gives all four score blocks.
+    qa, kb = chunk_rows([q, a], chunk), chunk_rows([k, b], chunk)  # (N, B, H, 2C, K)
+    w, v = to_chunks(w, chunk), to_chunks(v, chunk)  # (N, B, H, C, ·)
+    C, K = w.shape[-2], w.shape[-1]
     G = w.cumsum(-2)  # inclusive chunk-local log decay, (N, B, H, C, K)
     G_ex = G - w  # exclusive: what the rank-1 read at step i sees
     G_end = G[..., -1:, :]  # (N, B, H, 1, K)
     ref = G[..., C // 2 : C // 2 + 1, :]  # mid-chunk row
+    g_qa = torch.cat([G, G_ex], dim=-2)  # the decay each row of qa reads at, (N, B, H, 2C, K)
+
+    def per_half(x, f):  # x (N, B, H, 2C, K) times f (N, B, H, C, K) on both halves
+        return (x.unflatten(-2, (2, C)) * f.unsqueeze(-3)).flatten(-3, -2)
+
     if factorizable(ref, G_end):  # always for RWKV-7 decays at chunk 32
-        q_ref, a_ref = q * (torch.exp(G - ref) * scale), a * torch.exp(G_ex - ref)  # (N, B, H, C, K)
-        to_ref = torch.exp(ref - G)
-        kT, bT = (k * to_ref).transpose(-1, -2), (b * to_ref).transpose(-1, -2)  # (N, B, H, K, C)
-        A_qk, A_qb = (q_ref @ kT).tril(), (q_ref @ bT).tril()  # (N, B, H, C, C)
-        A_ak, A_ab = (a_ref @ kT).tril(-1), (a_ref @ bT).tril(-1)
-        e_ref = torch.exp(ref)
-        q_in, a_in = q_ref * e_ref, a_ref * e_ref  # q·e^{Γ}·scale and a·e^{Γ⁻}
+        qa_ref = qa * torch.exp(g_qa - ref)
+        A = qa_ref @ per_half(kb, torch.exp(ref - G)).mT  # (N, B, H, 2C, 2C): [[qk, qb], [ak, ab]]
+        A.mul_(_score_mask(C, A.dtype, A.device))
+        qa_in = qa_ref * torch.exp(ref)  # q·e^{Γ} and a·e^{Γ⁻}
     else:
-        A_qk = gated_scores(q * scale, G, k, G, strict=False)
-        A_qb = gated_scores(q * scale, G, b, G, strict=False)
-        A_ak = gated_scores(a, G_ex, k, G, strict=True)
-        A_ab = gated_scores(a, G_ex, b, G, strict=True)
-        q_in, a_in = q * (torch.exp(G) * scale), a * torch.exp(G_ex)
+        (q, a), (k, b) = qa.unflatten(-2, (2, C)).unbind(-3), kb.unflatten(-2, (2, C)).unbind(-3)
+        A = torch.cat(
+            [
+                torch.cat([gated_scores(q, G, k, G, False), gated_scores(q, G, b, G, False)], dim=-1),
+                torch.cat([gated_scores(a, G_ex, k, G, True), gated_scores(a, G_ex, b, G, True)], dim=-1),
+            ],
+            dim=-2,
+        )
+        qa_in = qa * torch.exp(g_qa)
+    A_q, A_ak, A_ab = A[..., :C, :], A[..., C:, :C], A[..., C:, C:]  # [A_qk | A_qb], A_ak, A_ab
     # Readouts u_i = a_iᵀ S_{i-1} solve (I − A_ab) u = (a⊙e^{Γ⁻}) S0 + A_ak V: u = W S0 + U.
-    eye = torch.eye(C, dtype=q.dtype, device=q.device)
-    WU = solve_unit_lower(eye - A_ab, torch.cat([a_in, A_ak @ v], dim=-1))
+    eye = torch.eye(C, dtype=w.dtype, device=w.device)
+    WU = solve_unit_lower(eye - A_ab, torch.cat([qa_in[..., C:, :], A_ak @ v], dim=-1))
     W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
-    # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + U), with K̃, B̃ decayed to the chunk end:
-    # an affine map M_n S_n + c_n computed for all chunks at once.
-    to_end = torch.exp(G_end - G)  # (N, B, H, C, K), <= 1
-    bWU = (b * to_end).transpose(-1, -2) @ WU  # (N, B, H, K, K + V)
-    M = bWU[..., :K] + torch.diag_embed(torch.exp(G_end).squeeze(-2))  # (N, B, H, K, K)
-    c = bWU[..., K:] + (k * to_end).transpose(-1, -2) @ v  # (N, B, H, K, V)
-    # o_n = q_in S_n + A_qk V + A_qb (W S_n + U)
-    o, S = scan_affine(S, M, c, q_in + A_qb @ W, A_qk @ v + A_qb @ U, T)  # o [B, T, H, V]
+    vU = torch.cat([v, U], dim=-2)  # (N, B, H, 2C, V)
+    # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + U), with K̃, B̃ decayed to the chunk end.
+    kb_end = per_half(kb, torch.exp(G_end - G))  # (N, B, H, 2C, K), factors <= 1
+    M = kb_end[..., C:, :].mT @ W  # B̃ᵀ W, (N, B, H, K, K)
+    c = kb_end.mT @ vU  # K̃ᵀ V + B̃ᵀ U, (N, B, H, K, V)
+    # o_n = q_in S_n + A_qk V + A_qb (W S_n + U) = (q_in + A_qb W) S_n + [A_qk | A_qb] [V; U]
+    Q = qa_in[..., :C, :] + A_q[..., C:] @ W
+    decay = torch.exp(G_end).mT  # (N, B, H, K, 1)
+    o, S = scan_affine(S, M, c, Q, A_q @ vU, T, decay=decay)  # o [B, T, H, V]
     return o, S
+
+
+@functools.cache
+def _score_mask(C: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(2C, 2C) 0/1 mask of the stacked scores: q rows see keys j <= i, a rows (reads before the
+    token's own write) j < i."""
+    ones = torch.ones(C, C, dtype=dtype, device=device)
+    return torch.cat([ones.tril(), ones.tril(-1)], dim=0).repeat(1, 2)
