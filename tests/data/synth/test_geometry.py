@@ -63,6 +63,9 @@ class _FlatGround:
     def sample(self, xy, layer="surface"):
         return np.full(xy.shape[:-1], 0 if layer == "centerline" else 1, np.uint8)
 
+    def sample_local(self, x, y, pose, layer="surface"):
+        return np.full(np.shape(x), 0 if layer == "centerline" else 1, np.uint8)
+
 
 @pytest.mark.parametrize("profile", ["tiny", "navsim"])
 def test_lidar_histogram_layout(profile):

@@ -44,20 +44,53 @@ BEV_STATIC, BEV_VEHICLE, BEV_PED = 4, 5, 6
 
 
 def _interval_hits(
-    t_in: np.ndarray, t_out: np.ndarray, h: float, slope: np.ndarray, z0: float, z1: float
+    t_in: np.ndarray,
+    t_out: np.ndarray,
+    h: float,
+    slope: np.ndarray,
+    z0: np.ndarray | float,
+    z1: np.ndarray | float,
+    up: np.ndarray | None = None,
 ) -> np.ndarray:
     """Horizontal distance where a ray z = h + slope * t first lies inside [z0, z1] within [t_in, t_out].
 
-    Broadcasts; inf where it never does.
+    Broadcasts; inf where it never does. ``up``: ``slope > 0``, for slopes none of which is 0 (the
+    sensors' fixed rays; then the two ends need no test for level rays).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
-        a = (z0 - h) / slope
-        b = (z1 - h) / slope
-    lo = np.where(slope > 0, a, np.where(slope < 0, b, np.where((h >= z0) & (h <= z1), -np.inf, np.inf)))
-    hi = np.where(slope > 0, b, np.where(slope < 0, a, np.where((h >= z0) & (h <= z1), np.inf, -np.inf)))
-    start = np.maximum(t_in, lo)
-    end = np.minimum(t_out, hi)
-    return np.where(start <= end, start, np.inf)
+        a = np.subtract(z0, h) / slope
+        b = np.subtract(z1, h) / slope
+    if up is None:
+        level_in = (h >= z0) & (h <= z1)
+        lo = np.where(slope > 0, a, np.where(slope < 0, b, np.where(level_in, -np.inf, np.inf)))
+        hi = np.where(slope > 0, b, np.where(slope < 0, a, np.where(level_in, np.inf, -np.inf)))
+    else:
+        lo = np.where(up, a, b)
+        hi = np.where(up, b, a)
+    start = np.maximum(t_in, lo, out=lo)
+    end = np.minimum(t_out, hi, out=hi)
+    np.copyto(start, np.inf, where=~(start <= end))
+    return start
+
+
+def _column_boxes(
+    t_in: np.ndarray, t_out: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The boxes each ray meets, padded: rays (C,) that meet any box, their boxes' indices (C, K) in
+    increasing order and their entry and exit distances (C, K), inf for the padding.
+
+    t_in, t_out (R, B) from :func:`ray_box_distances` (t_in = inf where a ray misses a box).
+    """
+    met = np.isfinite(t_in)
+    counts = met.sum(1)
+    rays = np.flatnonzero(counts)
+    met, counts = met[rays], counts[rays]
+    k = int(counts.max()) if len(rays) else 0
+    idx = np.argsort(~met, axis=1, kind="stable")[:, :k]  # the met boxes first, in index order
+    pad = np.arange(k) >= counts[:, None]
+    t_in = np.where(pad, np.inf, np.take_along_axis(t_in[rays], idx, 1))
+    t_out = np.where(pad, np.inf, np.take_along_axis(t_out[rays], idx, 1))
+    return rays, idx, t_in, t_out
 
 
 class Renderer:
@@ -81,6 +114,7 @@ class Renderer:
             dist = np.where(self.cam_slope < 0, CAM_POS[2] / -self.cam_slope, np.inf)
         self.ground_mask = dist < CAM_FAR_M
         self.ground_dist = dist
+        self.ground_depth = np.where(self.ground_mask, dist, np.inf)  # what a box must be nearer than
         gd = np.where(self.ground_mask, dist, 0.0)
         self.ground_xy = np.stack(
             [CAM_POS[0] + gd * self.cam_dirs[None, :, 0], CAM_POS[1] + gd * self.cam_dirs[None, :, 1]], -1
@@ -92,11 +126,24 @@ class Renderer:
         haze_px = self.haze.reshape(-1, 1)[self._ground_px]
         self._keep_px = 1 - haze_px
         self._haze_px = HAZE_RGB * haze_px
+        self._ground_x = np.ascontiguousarray(self._ground_xy_px[:, 0])
+        self._ground_y = np.ascontiguousarray(self._ground_xy_px[:, 1])
+        # the colour of each ground pixel for each distinct surface colour, hazed and rounded to float32
+        # once (the frame only picks one per pixel): (3, P * S), column p * S + slot
+        palette, slot = np.unique(SURFACE_RGB, axis=0, return_inverse=True)  # (S, 3), (256,)
+        self._surface_slot = slot.reshape(-1).astype(np.intp)
+        lut = palette[None] * self._keep_px[:, None] + self._haze_px[:, None]  # (P, S, 3)
+        self._ground_lut = np.ascontiguousarray(lut.reshape(-1, 3).T, dtype=np.float32)
+        self._ground_lut_row = np.arange(len(self._ground_px), dtype=np.intp) * len(palette)
+        self._sky = np.empty((3, h * w), np.float32)
+        self._sky[:] = SKY_RGB[:, None]
+        self._cam_up = self.cam_slope > 0 if np.all(self.cam_slope != 0) else None
         # LiDAR beams
         n_az, n_el = (2048, 32) if max(p.lidar_hw) >= 128 else (720, 16)
         az = np.linspace(-np.pi, np.pi, n_az, endpoint=False)
         self.lidar_dirs = np.stack([np.cos(az), np.sin(az)], 1)
         self.lidar_slope = np.tan(np.deg2rad(np.linspace(*LIDAR_ELEVATION_DEG, n_el)))  # (E,)
+        self._lidar_up = self.lidar_slope > 0 if np.all(self.lidar_slope != 0) else None
         # BEV pixel centres: row = floor(x / px), col = floor(y / px + W / 2)
         bh, bw = p.bev_hw
         px = p.bev_pixel_size_m
@@ -122,11 +169,10 @@ class Renderer:
         """(3, H, W) float32 RGB in [0, 1]; with ``return_ids`` also (H, W) int64 object ids (-1 none)."""
         pose = snap.ego_pose
         cam_w = to_world(np.array(CAM_POS[:2]), pose)
-        code = ground.sample(to_world(self._ground_xy_px, pose))
-        img = np.empty((*self.ground_mask.shape, 3))
-        img[:] = SKY_RGB
-        flat = img.reshape(-1, 3)
-        flat[self._ground_px] = SURFACE_RGB[code] * self._keep_px + self._haze_px
+        code = ground.sample_local(self._ground_x, self._ground_y, pose)
+        img = self._sky.copy()  # (3, H * W)
+        img[:, self._ground_px] = self._ground_lut.take(self._ground_lut_row + self._surface_slot[code], 1)
+        img = img.reshape(3, *self.ground_mask.shape)
         boxes = np.concatenate([snap.boxes, snap.extras_boxes])
         z = np.concatenate([snap.z, snap.extras_z])
         colours = np.concatenate([snap.colours, snap.extras_colours]).astype(np.float32) / 255.0
@@ -137,30 +183,22 @@ class Renderer:
         if len(boxes):
             dirs = to_world(self.cam_dirs, np.array([0.0, 0.0, pose[2]]))
             t_in, t_out = ray_box_distances(cam_w, dirs, boxes)  # (W, B)
-            depth = np.where(self.ground_mask, self.ground_dist, np.inf)
-            for b in range(len(boxes)):
-                cols = np.flatnonzero(np.isfinite(t_in[:, b]))
-                if len(cols) == 0:
-                    continue
+            cols, idx, ti, to = _column_boxes(t_in, t_out)  # (C,), (C, K): the boxes each column meets
+            if len(cols):
+                # all boxes at once: a pixel shows the first nearest box that is nearer than the ground
+                up = None if self._cam_up is None else self._cam_up[:, cols, None]
                 hit = _interval_hits(
-                    t_in[cols, b][None],
-                    t_out[cols, b][None],
-                    CAM_POS[2],
-                    self.cam_slope[:, cols],
-                    z[b, 0],
-                    z[b, 1],
-                )
-                sub = depth[:, cols]
-                m = hit < sub
-                if not m.any():
-                    continue
-                depth[:, cols] = np.where(m, hit, sub)
+                    ti, to, CAM_POS[2], self.cam_slope[:, cols, None], z[idx, 0], z[idx, 1], up
+                )  # (H, C, K)
+                k = hit.argmin(2)  # first minimum: the lowest box index wins a tie, as drawn in order
+                best = np.take_along_axis(hit, k[..., None], 2)[..., 0]
+                r, c = np.nonzero(best < self.ground_depth[:, cols])
+                b = idx[c, k[r, c]]
                 # shade by the angle between the ray and the box axis, a cheap stand-in for face normals
-                shade = 0.65 + 0.35 * np.abs(np.cos(self.cam_az[cols] + pose[2] - boxes[b, 2]))
-                col_rgb = colours[b][None, None] * shade[None, :, None]
-                img[:, cols] = np.where(m[..., None], col_rgb, img[:, cols])
-                id_buf[:, cols] = np.where(m, ids[b], id_buf[:, cols])
-        out = np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32)
+                shade = 0.65 + 0.35 * np.abs(np.cos(self.cam_az[cols[c]] + pose[2] - boxes[b, 2]))
+                img[:, r, cols[c]] = (colours[b] * shade[:, None]).T  # rounded to float32 here
+                id_buf[r, cols[c]] = ids[b]
+        out = img
         return (out, id_buf) if return_ids else out
 
     # ------------------------------------------------------------------ lidar
@@ -178,24 +216,22 @@ class Renderer:
             return np.zeros((0, 3)), np.zeros(0, np.int64)
         dirs = to_world(self.lidar_dirs, np.array([0.0, 0.0, pose[2]]))
         t_in, t_out = ray_box_distances(origin, dirs, boxes)  # (A, B)
-        best = np.full((len(dirs), len(self.lidar_slope)), np.inf)
+        best = np.full((len(dirs), len(self.lidar_slope)), np.inf)  # (A, E)
         owner = np.full(best.shape, -1, np.int64)
-        for b in range(len(boxes)):
-            rows = np.flatnonzero(np.isfinite(t_in[:, b]))
-            if len(rows) == 0:
-                continue
+        rows, idx, ti, to = _column_boxes(t_in, t_out)  # (R,), (R, K): the boxes each azimuth meets
+        if len(rows):
             hit = _interval_hits(
-                t_in[rows, b][:, None],
-                t_out[rows, b][:, None],
+                ti[..., None],
+                to[..., None],
                 LIDAR_POS[2],
-                self.lidar_slope[None],
-                z[b, 0],
-                z[b, 1],
-            )
-            sub = best[rows]
-            m = hit < sub
-            best[rows] = np.where(m, hit, sub)
-            owner[rows] = np.where(m, ids[b], owner[rows])
+                self.lidar_slope,
+                z[idx, 0, None],
+                z[idx, 1, None],
+                self._lidar_up,
+            )  # (R, K, E)
+            k = hit.argmin(1)  # first minimum: the lowest box index wins a tie
+            best[rows] = np.take_along_axis(hit, k[:, None], 1)[:, 0]
+            owner[rows] = np.where(np.isfinite(best[rows]), ids[np.take_along_axis(idx, k, 1)], -1)
         a, e = np.nonzero(np.isfinite(best))
         t = best[a, e]
         xy_local = np.array(LIDAR_POS[:2]) + t[:, None] * self.lidar_dirs[a]

@@ -326,12 +326,35 @@ class GroundMap:
 
         Looked up in a copy of the layer with a border of zeros: indices are clipped onto the border.
         """
+        return self._lookup(xy[..., 0] - self.x0, xy[..., 1] - self.y0, layer)
+
+    def sample_local(
+        self, x: np.ndarray, y: np.ndarray, pose: np.ndarray, layer: str = "surface"
+    ) -> np.ndarray:
+        """``sample`` at points given in the frame of ``pose`` (3,) by their coordinates x, y (...).
+
+        The same values as ``sample(geometry.to_world(stack([x, y], -1), pose), layer)`` (the same
+        arithmetic, in place, without the stacked copies).
+        """
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        wx = np.multiply(c, x)
+        wx += pose[0]
+        wx -= s * y
+        wx -= self.x0
+        wy = np.multiply(s, x)
+        wy += pose[1]
+        wy += c * y
+        wy -= self.y0
+        return self._lookup(wx, wy, layer)
+
+    def _lookup(self, dx: np.ndarray, dy: np.ndarray, layer: str) -> np.ndarray:
+        # dx, dy: world offsets from the raster origin (x0, y0); consumed when they are temporaries
         flat = self._padded.get(layer)
         if flat is None:
             flat = self._padded[layer] = np.pad(getattr(self, layer), 1).ravel()
         nx, ny = self.surface.shape
-        i = np.floor((xy[..., 0] - self.x0) / self.res)
-        j = np.floor((xy[..., 1] - self.y0) / self.res)
+        i = np.floor(dx / self.res)
+        j = np.floor(dy / self.res)
         np.clip(i, -1, nx, out=i)
         np.clip(j, -1, ny, out=j)
         i += 1
