@@ -129,11 +129,12 @@ def _point_at_arc(points: Tensor, arc: Tensor, query: Tensor) -> Tensor:
     """
     n, t, _ = points.shape
     idx = torch.searchsorted(arc, query.unsqueeze(-1)).squeeze(-1).clamp(1, t - 1)  # (N,)
-    i0 = idx - 1
-    a0 = arc.gather(1, i0[:, None]).squeeze(1)
-    a1 = arc.gather(1, idx[:, None]).squeeze(1)
-    p0 = points[torch.arange(n, device=points.device), i0]
-    p1 = points[torch.arange(n, device=points.device), idx]
+    # Flat rows of (N, T) with index_select (faster on CPU than two-dimensional indexing).
+    row1 = idx + torch.arange(0, n * t, t, device=points.device)
+    row0 = row1 - 1
+    flat_arc, flat_points = arc.reshape(-1), points.reshape(-1, 2)
+    a0, a1 = flat_arc.index_select(0, row0), flat_arc.index_select(0, row1)
+    p0, p1 = flat_points.index_select(0, row0), flat_points.index_select(0, row1)
     seg = (a1 - a0).clamp_min(1e-6)
     r = (query - a0) / seg  # > 1 past the end: extrapolate
     return p0 + r.unsqueeze(-1) * (p1 - p0)
@@ -177,8 +178,9 @@ def bicycle_rollout(
     steer = ref.new_zeros(n)
     progress = ref.new_zeros(n)  # arc position of the ego along the reference
     out = {k: [] for k in ("x", "y", "heading", "speed", "a_lon", "a_lat")}
+    tan_steer = torch.tan(steer)
     for k in range(t):
-        yaw_rate = v * torch.tan(steer) / wb
+        yaw_rate = v * tan_steer / wb
         for key, val in zip(out, (x, y, h, v, accel, v * yaw_rate)):
             out[key].append(val)
         if k == t - 1:
@@ -191,15 +193,17 @@ def bicycle_rollout(
         lookahead = torch.clamp(v * cfg.lookahead_time, min=cfg.min_lookahead)
         target = _point_at_arc(ref_xy, arc, progress + lookahead)  # (N, 2)
         dx, dy = target[:, 0] - x, target[:, 1] - y
-        local_y = -dx * torch.sin(h) + dy * torch.cos(h)
+        cos_h, sin_h = torch.cos(h), torch.sin(h)
+        local_y = -dx * sin_h + dy * cos_h
         dist2 = (dx**2 + dy**2).clamp_min(1e-6)
         ideal_steer = torch.atan(2.0 * wb * local_y / dist2).clamp(-cfg.max_steer, cfg.max_steer)
         # NAVSIM's first-order actuator lags, then forward-Euler propagation of the bicycle model.
         accel = accel + dt / (dt + cfg.accel_time_constant) * (ideal_accel - accel)
         steer = steer + dt / (dt + cfg.steer_time_constant) * (ideal_steer - steer)
-        x = x + v * torch.cos(h) * dt
-        y = y + v * torch.sin(h) * dt
-        h = h + v * torch.tan(steer) / wb * dt
+        x = x + v * cos_h * dt
+        y = y + v * sin_h * dt
+        tan_steer = torch.tan(steer)
+        h = h + v * tan_steer / wb * dt
         progress = progress + v * dt
         v_next = (v + accel * dt).clamp_min(0.0)
         accel = torch.where(v_next <= 0.0, (v_next - v) / dt, accel)
