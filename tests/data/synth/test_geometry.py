@@ -64,7 +64,9 @@ class _FlatGround:
         return np.full(xy.shape[:-1], 0 if layer == "centerline" else 1, np.uint8)
 
     def sample_local(self, x, y, pose, layer="surface"):
-        return np.full(np.shape(x), 0 if layer == "centerline" else 1, np.uint8)
+        return np.full(
+            np.broadcast_shapes(np.shape(x), np.shape(y)), 0 if layer == "centerline" else 1, np.uint8
+        )
 
 
 @pytest.mark.parametrize("profile", ["tiny", "navsim"])

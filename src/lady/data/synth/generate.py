@@ -31,7 +31,7 @@ from lady.data.schema import (
 )
 from lady.data.synth.render import Renderer
 from lady.data.synth.scenarios import make_route, route_families, short_log_plan
-from lady.data.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, token_builders
+from lady.data.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, token_builders
 from lady.data.synth.world import World, goal_for_frames, size_route
 
 LOG_MANIFEST = "log.json"
@@ -209,11 +209,13 @@ def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
             "completed_at_s": round(snaps[k_done].t, 3),
         }
     renderer = Renderer.get(profile)
+    recording = Recording(snaps) if metric else None
     tokens, stamps, tags = [], [], []
     for f in range(job.frames):
         k = f * STEPS_PER_FRAME
         tok = token_name(job.name, f)
-        write_token_fast(out, job.name, tok, token_builders(snaps, k, renderer, world, with_metric=metric))
+        files = token_builders(snaps, k, renderer, world, with_metric=metric, recording=recording)
+        write_token_fast(out, job.name, tok, files)
         tokens.append(tok)
         stamps.append(TIMESTAMP_BASE_US + int(round(snaps[k].t * 1e6)))
         tags.append(snaps[k].family)

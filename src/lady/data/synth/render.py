@@ -153,11 +153,17 @@ class Renderer:
         off = (np.arange(k) + 0.5) / k * px - px / 2
         sub = np.stack(np.meshgrid(off, off, indexing="ij"), -1).reshape(-1, 2)
         self.bev_sub = self.bev_xy[:, :, None, :] + sub[None, None]  # (Hb, Wb, k*k, 2)
+        # the same points as grids of broadcasting coordinates: x (Hb, 1), y (1, Wb); sub-samples
+        # x (Hb, 1, k, 1), y (1, Wb, 1, k)
+        self._bev_x, self._bev_y = self.bev_xy[:, :1, 0], self.bev_xy[:1, :, 1]
+        self._bev_sub_x = (self._bev_x[:, 0, None] + off)[:, None, :, None]
+        self._bev_sub_y = (self._bev_y[0, :, None] + off)[None, :, None, :]
         dh, dw = p.drivable_hw
         x0, y0 = p.drivable_origin_m
         res = p.drivable_resolution_m
         i, j = np.meshgrid(np.arange(dh), np.arange(dw), indexing="ij")
         self.drivable_xy = np.stack([x0 + (i + 0.5) * res, y0 + (j + 0.5) * res], -1)
+        self._drivable_x, self._drivable_y = self.drivable_xy[:, :1, 0], self.drivable_xy[:1, :, 1]
 
     @staticmethod
     @lru_cache(maxsize=4)
@@ -258,11 +264,11 @@ class Renderer:
     def bev_semantic(self, snap, ground) -> np.ndarray:
         """(Hb, Wb) int64 NAVSIM BEV classes; later classes overwrite earlier ones."""
         pose = snap.ego_pose
-        code = ground.sample(to_world(self.bev_xy, pose))
+        code = ground.sample_local(self._bev_x, self._bev_y, pose)
         bev = np.zeros(code.shape, np.int64)
         bev[np.isin(code, (ROAD, MARK_WHITE, MARK_YELLOW, STRIPE))] = 1
         bev[code == SIDEWALK] = 2
-        bev[ground.sample(to_world(self.bev_sub, pose), "centerline").any(-1)] = 3
+        bev[ground.sample_local(self._bev_sub_x, self._bev_sub_y, pose, "centerline").any((-2, -1))] = 3
         if len(snap.boxes):
             local = snap.boxes.copy()
             local[:, :2] = _to_local(snap.boxes[:, :2], pose)
@@ -299,7 +305,7 @@ class Renderer:
 
     def drivable(self, snap, ground) -> np.ndarray:
         """(Hd, Wd) bool drivable area of the metric record."""
-        return ground.sample(to_world(self.drivable_xy, snap.ego_pose), "drivable").astype(bool)
+        return ground.sample_local(self._drivable_x, self._drivable_y, snap.ego_pose, "drivable").astype(bool)
 
     def features(self, snap, world) -> dict:
         """transfuser_feature of the current state (torch tensors), as a planner in the loop sees it."""

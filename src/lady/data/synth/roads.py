@@ -331,19 +331,20 @@ class GroundMap:
     def sample_local(
         self, x: np.ndarray, y: np.ndarray, pose: np.ndarray, layer: str = "surface"
     ) -> np.ndarray:
-        """``sample`` at points given in the frame of ``pose`` (3,) by their coordinates x, y (...).
+        """``sample`` at points given in the frame of ``pose`` (3,) by their coordinates x, y, which
+        broadcast (a grid: x (H, 1), y (1, W)).
 
-        The same values as ``sample(geometry.to_world(stack([x, y], -1), pose), layer)`` (the same
-        arithmetic, in place, without the stacked copies).
+        The same values as ``sample(geometry.to_world(stack(broadcast_arrays(x, y), -1), pose), layer)``
+        (the same arithmetic, without the stacked copies, and each product only once on a grid).
         """
         c, s = np.cos(pose[2]), np.sin(pose[2])
         wx = np.multiply(c, x)
         wx += pose[0]
-        wx -= s * y
+        wx = wx - s * y
         wx -= self.x0
         wy = np.multiply(s, x)
         wy += pose[1]
-        wy += c * y
+        wy = wy + c * y
         wy -= self.y0
         return self._lookup(wx, wy, layer)
 

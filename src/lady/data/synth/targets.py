@@ -38,9 +38,17 @@ def status_vector(snap, route: Route) -> np.ndarray:
 
 
 def token_builders(
-    snaps: list, k: int, renderer: Renderer, world, with_metric: bool = True
+    snaps: list,
+    k: int,
+    renderer: Renderer,
+    world,
+    with_metric: bool = True,
+    recording: Recording | None = None,
 ) -> dict[str, dict]:
-    """``{builder: {key: tensor}}`` for the token at step ``k`` of ``snaps`` (needs ``k + 40`` recorded)."""
+    """``{builder: {key: tensor}}`` for the token at step ``k`` of ``snaps`` (needs ``k + 40`` recorded).
+
+    ``recording``: ``Recording(snaps)``, built once for all the tokens of a run (else per token).
+    """
     snap = snaps[k]
     ground, route = world.ground, world.route
     pose = snap.ego_pose
@@ -59,20 +67,42 @@ def token_builders(
     }
     out = {FEATURE_BUILDER: feats, TARGET_BUILDER: targets}
     if with_metric:
-        out[METRIC_BUILDER] = metric_record(snaps, k, renderer, world)
+        out[METRIC_BUILDER] = metric_record(snaps, k, renderer, world, recording)
     return out
 
 
-def _id_lookup(snap) -> tuple[np.ndarray, np.ndarray]:
-    """(sorted ids, their rows) of a snapshot, cached on it: each snapshot serves ~8 tokens."""
-    if getattr(snap, "_ids_sorted", None) is None:
-        order = np.argsort(snap.ids, kind="stable")
-        snap._ids_sorted = (snap.ids[order], order)
-    return snap._ids_sorted
+class Recording:
+    """The object boxes of a recorded run indexed by (step, id), so that a token's future boxes over its
+    41 steps are one lookup: ``boxes_of(ids, k0, k1)``."""
+
+    def __init__(self, snaps: list, k0: int = 0):
+        self.k0 = k0  # snaps[0] is step k0 of the run
+        n = np.array([len(sn.ids) for sn in snaps])
+        ids = np.concatenate([sn.ids for sn in snaps]).astype(np.int64)
+        self.span = int(ids.max()) + 1 if len(ids) else 1
+        key = np.repeat(np.arange(len(snaps)), n) * self.span + ids
+        order = np.argsort(key, kind="stable")  # equal ids in a step: the first row, as searchsorted
+        self.keys = key[order]
+        self.boxes = np.concatenate([sn.boxes for sn in snaps]).reshape(-1, 5)[order]
+
+    def boxes_of(self, ids: np.ndarray, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+        """World boxes (C, T, 5) of objects ``ids`` (C,) at steps k0 .. k1 - 1 and whether each exists then
+        (C, T) (the boxes of missing ones are arbitrary)."""
+        if len(self.keys) == 0 or len(ids) == 0:
+            return np.zeros((len(ids), k1 - k0, 5)), np.zeros((len(ids), k1 - k0), bool)
+        q = np.arange(k0 - self.k0, k1 - self.k0) * self.span + ids[:, None]  # (C, T)
+        pos = np.minimum(np.searchsorted(self.keys, q), len(self.keys) - 1)
+        return self.boxes[pos], self.keys[pos] == q
 
 
-def metric_record(snaps: list, k: int, renderer: Renderer, world) -> dict[str, torch.Tensor]:
-    """The scorer's record (schema.py): drivable raster, centerline, 64 objects' future boxes, progress."""
+def metric_record(
+    snaps: list, k: int, renderer: Renderer, world, recording: Recording | None = None
+) -> dict[str, torch.Tensor]:
+    """The scorer's record (schema.py): drivable raster, centerline, 64 objects' future boxes, progress.
+
+    ``recording``: ``Recording(snaps)`` of the whole run, shared by its tokens (else built for these 41
+    steps).
+    """
     snap = snaps[k]
     pose = snap.ego_pose
     p = renderer.profile
@@ -91,14 +121,9 @@ def metric_record(snaps: list, k: int, renderer: Renderer, world) -> dict[str, t
         order = order[dist[order] < 100.0]
         chosen = snap.ids[order]
         otype[: len(order)] = snap.types[order]
-        world_boxes = np.zeros((len(chosen), METRIC_NUM_STATES, 5))
-        for t in range(METRIC_NUM_STATES):
-            sorted_ids, order_t = _id_lookup(snaps[k + t])
-            if len(sorted_ids) == 0:
-                continue
-            pos = np.minimum(np.searchsorted(sorted_ids, chosen), len(sorted_ids) - 1)
-            valid[: len(chosen), t] = sorted_ids[pos] == chosen
-            world_boxes[:, t] = snaps[k + t].boxes[order_t[pos]]
+        if recording is None:
+            recording = Recording(snaps[k : k + METRIC_NUM_STATES], k)
+        world_boxes, valid[: len(chosen)] = recording.boxes_of(chosen, k, k + METRIC_NUM_STATES)
         loc = np.concatenate([poses_to_local(world_boxes[..., :3], pose), world_boxes[..., 3:]], -1)
         objects[: len(chosen)] = np.where(valid[: len(chosen), :, None], loc, 0.0)
     x0, y0 = p.drivable_origin_m
