@@ -176,3 +176,34 @@ def test_mamba2_follows_the_reference_init():
     A = torch.exp(b.A_log)
     assert A.min() >= 1 and A.max() <= 16
     assert torch.all(b.D == 1)
+
+
+@pytest.mark.parametrize("bias", [False, True])
+def test_short_conv_equals_a_causal_depthwise_conv1d(bias):
+    from lady.mixers.layers import ShortConv
+
+    torch.manual_seed(0)
+    conv = ShortConv(6, 4, bias=bias, activation=False)
+    if bias:
+        torch.nn.init.normal_(conv.conv.bias)
+    x, cache = torch.randn(2, 9, 6), torch.randn(2, 3, 6)
+    y, new_cache = conv(x, cache)
+    xin = torch.cat([cache, x], dim=1)
+    ref = torch.nn.functional.conv1d(xin.transpose(1, 2), conv.conv.weight, conv.conv.bias, groups=6)
+    assert rel_err(y, ref.transpose(1, 2)) < 1e-6
+    assert torch.equal(new_cache, xin[:, -3:])
+
+
+@pytest.mark.parametrize("norm_before_gate", [True, False])
+def test_gated_rms_norm_matches_its_formula(norm_before_gate):
+    from lady.mixers.layers import GatedRMSNorm
+
+    torch.manual_seed(0)
+    norm = GatedRMSNorm(8, group=4, eps=1e-5, norm_before_gate=norm_before_gate)
+    torch.nn.init.normal_(norm.weight)
+    x, z = torch.randn(3, 5, 8), torch.randn(3, 5, 8)
+    xin = x if norm_before_gate else x * torch.nn.functional.silu(z)
+    xg = xin.view(3, 5, 2, 4)
+    ref = (xg * torch.rsqrt(xg.pow(2).mean(-1, keepdim=True) + 1e-5)).view(3, 5, 8) * norm.weight
+    ref = ref * torch.nn.functional.silu(z) if norm_before_gate else ref
+    assert rel_err(norm(x, z), ref) < 1e-6

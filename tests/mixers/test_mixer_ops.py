@@ -34,7 +34,7 @@ def make_inputs(family: str, B=2, T=75, H=2, K=16, V=8, harsh=1.0, dtype=torch.f
     if family == "rwkv7":
         kk = F.normalize(rn(B, T, H, K), dim=-1)
         a_icl = torch.rand(B, T, H, K, generator=g, dtype=dtype)
-        w = -0.6065306597 * torch.sigmoid(rn(B, T, H, K) * 2)
+        w = -0.6065306597 * torch.sigmoid(rn(B, T, H, K) * 2) * harsh  # harsh > 1: beyond RWKV-7's range
         return dict(r=q, w=w, k=k * 0.5, v=v, a=-kk, b=kk * a_icl, initial_state=h0)
     if family == "gla":
         return dict(q=q, k=k, v=v, g=F.logsigmoid(rn(B, T, H, K)) * harsh, initial_state=h0)
@@ -83,9 +83,10 @@ def fla_oracle(family, inp):
 
 
 @pytest.mark.parametrize("family", sorted(CHUNK))
-@pytest.mark.parametrize("harsh", [1.0, 8.0])
+@pytest.mark.parametrize("harsh", [0.1, 1.0, 8.0])
 def test_chunk_matches_step_definition(family, harsh):
-    # harsh = 8 pushes GLA's log gates past the factorized range, onto the sub-chunked path.
+    # harsh = 8 pushes the log decays past the factorized range (GLA and RWKV-7: sub-chunked scores;
+    # simple GLA: segment sums); 0.1 keeps every chunk on the factorized path.
     inp = make_inputs(family, harsh=harsh)
     o1, s1 = CHUNK[family](**inp, output_final_state=True)
     o2, s2 = RECURRENT[family](**inp, output_final_state=True)
@@ -122,8 +123,8 @@ def test_chunk_matches_fla_oracle_forward_state_and_grads(family):
 @pytest.mark.parametrize("family", sorted(CHUNK))
 @pytest.mark.parametrize("harsh", [1.0, 12.0])
 def test_gradcheck_chunked_float64(family, harsh):
-    if family in ("rwkv7", "delta_rule") and harsh != 1.0:
-        pytest.skip("harsh gates only change the GLA-family paths")
+    if family == "delta_rule" and harsh != 1.0:
+        pytest.skip("the delta rule has no decay")
     inp = make_inputs(
         family, B=1, T=20 if harsh == 1.0 else 36, H=1, K=4, V=3, harsh=harsh, dtype=torch.float64
     )
@@ -136,6 +137,40 @@ def test_gradcheck_chunked_float64(family, harsh):
 
     # fast_mode checks random projections of the Jacobian: the same test, far fewer evaluations.
     assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
+
+
+@pytest.mark.parametrize("family", sorted(CHUNK))
+def test_segmented_run_matches_step_definition(family, monkeypatch):
+    # A small segment budget splits T = 75 into several segments that carry the state between them.
+    from lady.mixers.ops import _chunking
+
+    monkeypatch.setattr(_chunking, "_SEGMENT_BYTES", 1)
+    inp = make_inputs(family)
+    for t in inp.values():
+        t.requires_grad_(True)
+    o1, s1 = CHUNK[family](**inp, output_final_state=True)
+    ref = {n: t.detach().clone().requires_grad_(True) for n, t in inp.items()}
+    o2, s2 = RECURRENT[family](**ref, output_final_state=True)
+    assert rel_err(o1, o2) < 1e-5 and rel_err(s1, s2) < 1e-5
+    (o1.square().sum() + s1.sum()).backward()
+    (o2.square().sum() + s2.sum()).backward()
+    for n in inp:
+        assert rel_err(inp[n].grad, ref[n].grad) < 1e-4, n
+
+
+def test_factorized_paths_are_taken_at_mild_decays(monkeypatch):
+    # Guard the fast path: mild decays must not fall back to the sub-chunked / segment-sum forms.
+    from lady.mixers.ops import rwkv7, simple_gla
+
+    def fail(*a, **k):
+        raise AssertionError("fallback path taken")
+
+    monkeypatch.setattr(rwkv7, "gated_scores", fail)
+    monkeypatch.setattr(simple_gla, "segsum", fail)
+    monkeypatch.setattr("lady.mixers.ops.gla.gated_scores", fail)
+    for family in ("rwkv7", "gla", "simple_gla"):
+        o, _ = CHUNK[family](**make_inputs(family, harsh=0.1))
+        assert torch.isfinite(o).all()
 
 
 def test_step_is_one_token_of_chunk():

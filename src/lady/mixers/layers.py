@@ -81,8 +81,9 @@ class GatedRMSNorm(nn.Module):
             x = x * F.silu(z)
         shape = x.shape
         xg = x.reshape(*shape[:-1], shape[-1] // self.group, self.group)
-        xg = xg * torch.rsqrt(xg.pow(2).mean(-1, keepdim=True) + self.eps)
-        y = xg.reshape(shape) * self.weight
+        y = (
+            F.rms_norm(xg, (self.group,), eps=self.eps).reshape(shape) * self.weight
+        )  # fused x·rsqrt(mean x² + eps)
         return y * F.silu(z) if self.norm_before_gate else y
 
 

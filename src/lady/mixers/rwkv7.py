@@ -129,8 +129,8 @@ class RWKV7Block(MixerBlock):
         prev, shift = token_shift(x, shift)
         xx = prev - x  # (B, L, C)
         xr, xw, xk, xv, xa, xg = (
-            x + xx * m for m in (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
-        )
+            torch.addcmul(x, xx, m) for m in (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
+        )  # x + xx·μ
         r = self.receptance(xr)
         log_w = -_LOG_DECAY_SCALE * torch.sigmoid(self.w_lora(xw))  # (B, L, C), in (−0.61, 0)
         k = self.key(xk)
@@ -156,5 +156,5 @@ class RWKV7Block(MixerBlock):
 
     def _channel_mix(self, x, shift):
         prev, shift = token_shift(x, shift)
-        k = x + (prev - x) * self.ffn_x_k
-        return self.ffn_value(torch.relu(self.ffn_key(k)) ** 2), shift
+        k = torch.addcmul(x, prev - x, self.ffn_x_k)
+        return self.ffn_value(torch.relu(self.ffn_key(k)).square()), shift
