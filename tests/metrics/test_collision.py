@@ -90,3 +90,35 @@ def test_sparse_search_equals_dense_reference_with_turning_tracks_and_adjacent_l
     assert len(got_set) == len(got)
     # Alongside (3.2 m and more apart, 2.15 m of half widths) the neighbours never touch the ego itself.
     assert not any(c[:2] == (0, 0) and c[2] >= n - 4 and c[4] == 0 for c in want)
+
+
+def test_sparse_search_equals_dense_reference_in_dense_traffic():
+    """Many overlaps: candidates fanning into tracks packed around them (stopped, slow, crossing and
+    oncoming ones, odd sizes, gaps in validity), so most broad-phase pairs are real contacts."""
+    g = torch.Generator().manual_seed(7)
+    b, m, n, t = 3, 12, 16, 41
+    times = torch.arange(t) * 0.1
+    speed = (torch.rand(b, m, 1, generator=g) * 14).expand(b, m, t).contiguous()
+    speed[:, :2] = 0.0  # candidates at rest: no TTC projection, contacts at every offset
+    lateral = (torch.rand(b, m, 1, generator=g) - 0.5) * 8
+    heading = torch.atan2(lateral * 2 * times / 16, speed.clamp_min(0.1))
+    center = torch.stack([speed * times, lateral * (times / 4) ** 2], -1)
+    objects = torch.zeros(b, n, t, 5)
+    kind = torch.arange(n) % 4  # 0 stopped, 1 following, 2 crossing, 3 oncoming
+    obj_speed = torch.where(kind == 0, 0.0, 2 + torch.rand(n, generator=g) * 10)
+    obj_heading = torch.where(kind == 2, torch.pi / 2, torch.where(kind == 3, torch.pi, 0.0))[:, None]
+    obj_heading = obj_heading + (torch.rand(b, n, 1, generator=g) - 0.5) * 0.4  # (B, N, 1)
+    start_x = torch.rand(b, n, 1, generator=g) * 40 - 5
+    start_y = (torch.rand(b, n, 1, generator=g) - 0.5) * 7 - torch.where(kind == 2, 10.0, 0.0)[:, None]
+    objects[..., 0] = start_x + (obj_speed[:, None] * torch.cos(obj_heading)) * times
+    objects[..., 1] = start_y + (obj_speed[:, None] * torch.sin(obj_heading)) * times
+    objects[..., 2] = obj_heading
+    objects[..., 3] = 0.5 + torch.rand(b, n, 1, generator=g) * 6
+    objects[..., 4] = 0.5 + torch.rand(b, n, 1, generator=g) * 2
+    valid = torch.rand(b, n, t, generator=g) > 0.05
+    got = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
+    got_set = set(zip(got.b.tolist(), got.m.tolist(), got.n.tolist(), got.t.tolist(), got.k.tolist()))
+    want = _dense_contacts(center, heading, speed, objects, valid)
+    assert len(want) > 2000
+    assert got_set == want
+    assert len(got_set) == len(got)

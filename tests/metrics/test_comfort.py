@@ -57,3 +57,25 @@ def test_comfort_bounds():
         zip(COMFORT_CHECKS, comfort_checks((t - 2) * 5.0, torch.zeros(41), torch.zeros(41), 0.1).tolist())
     )
     assert not jerk["lon_jerk"]  # 5 > 4.13
+
+
+def test_fused_comfort_filters_equal_the_filter_chain():
+    """comfort_checks runs the six filters as two matrix products (the jerk filters multiplied out);
+    the signals must equal the plain chain of savgol calls."""
+    from lady.metrics.comfort import _comfort_signals, _unwrap
+
+    g = torch.Generator().manual_seed(0)
+    a_lon, a_lat = torch.randn(2, 6, 41, generator=g) * 2
+    heading = torch.cumsum(torch.randn(6, 41, generator=g) * 0.2, -1)
+    n, dt = 41, 0.1
+    unwrapped = _unwrap(heading)
+    want = (
+        savgol(a_lon, n, 2),
+        savgol(a_lat, n, 2),
+        savgol(savgol(torch.hypot(a_lon, a_lat), 8, 2), n, 2, deriv=1, delta=dt),
+        savgol(savgol(a_lon, 8, 2), n, 2, deriv=1, delta=dt),
+        savgol(unwrapped, 5, 3, deriv=2, delta=dt),
+        savgol(unwrapped, 5, 2, deriv=1, delta=dt),
+    )
+    for got, ref in zip(_comfort_signals(a_lon, a_lat, heading, dt), want):
+        torch.testing.assert_close(got, ref, atol=1e-4, rtol=1e-5)

@@ -87,3 +87,52 @@ def test_centerline_projection_straight_and_corner():
     arc, lateral = project_to_centerline(inner[None], circle, -10.0, 1.0)
     assert torch.allclose(arc, q[None], atol=0.05)
     assert torch.allclose(lateral, torch.ones(1, 2), atol=0.02)
+
+
+def test_raster_lookup_non_finite_points_read_off_raster():
+    raster = torch.ones(1, 4, 6, dtype=torch.bool)
+    origin = torch.tensor([[-2.0, -2.0, 1.0]])
+    nan, inf = float("nan"), float("inf")
+    pts = torch.tensor([[[nan, 0.5], [0.5, inf], [-inf, 0.5], [0.5, 0.5], [1.99, 3.99], [2.0, 0.0]]])
+    assert raster_lookup(raster, origin, pts).tolist() == [[False, False, False, True, True, False]]
+
+
+def _reference_projection(points, centerline, s_start, s_step, coarse=5, refine=2):
+    """The coarse-to-fine projection written plainly with advanced indexing, one point layout."""
+    b = points.shape[0]
+    pts = points.reshape(b, -1, 2)
+    c = centerline.shape[1]
+    rows = torch.arange(b)[:, None]
+    sparse = centerline[:, ::coarse, :2]
+    d2 = ((pts[:, :, None] - sparse[:, None]) ** 2).sum(-1)  # (B, P, V)
+    coarse_idx = d2.argmin(-1) * coarse
+
+    def along_lateral(index):
+        v = centerline[rows, index]  # (B, P, 3)
+        dx, dy = pts[..., 0] - v[..., 0], pts[..., 1] - v[..., 1]
+        cos, sin = torch.cos(v[..., 2]), torch.sin(v[..., 2])
+        return dx * cos + dy * sin, -dx * sin + dy * cos
+
+    along, _ = along_lateral(coarse_idx)
+    guess = (coarse_idx + torch.round(along / s_step).long()).clamp(0, c - 1)
+    window = (guess[..., None] + torch.arange(-refine, refine + 1)).clamp(0, c - 1)  # (B, P, W)
+    w = centerline[rows[..., None], window]
+    d2 = (pts[..., 0:1] - w[..., 0]) ** 2 + (pts[..., 1:2] - w[..., 1]) ** 2
+    nearest = window.gather(-1, d2.argmin(-1, keepdim=True)).squeeze(-1)
+    along, lateral = along_lateral(nearest)
+    return s_start + nearest.float() * s_step + along, lateral
+
+
+def test_centerline_projection_equals_plain_reference():
+    g = torch.Generator().manual_seed(1)
+    s = -10 + torch.arange(101.0)
+    curvature = torch.tensor([0.0, 1 / 30, -1 / 15])[:, None]  # straight, left and right bends
+    theta = s * curvature  # (3, 101)
+    x = torch.cumsum(torch.cos(theta), -1) - 10
+    y = torch.cumsum(torch.sin(theta), -1)
+    centerline = torch.stack([x, y, theta], -1)  # (3, 101, 3)
+    pts = torch.rand(3, 7, 41, 2, generator=g) * torch.tensor([90.0, 20.0]) - torch.tensor([15.0, 10.0])
+    arc, lateral = project_to_centerline(pts, centerline, -10.0, 1.0)
+    want_arc, want_lateral = _reference_projection(pts, centerline, -10.0, 1.0)
+    torch.testing.assert_close(arc, want_arc.view(3, 7, 41), atol=1e-4, rtol=0)
+    torch.testing.assert_close(lateral, want_lateral.view(3, 7, 41), atol=1e-4, rtol=0)

@@ -196,3 +196,27 @@ def test_smooth_human_like_drive_is_comfortable(road, tracker):
     s = score(torch.tensor(poses), road.batch(speed=8.0, accel=1.5, expert_progress=35.0, half_width=20.0),
               PDMScorer(tracker=tracker))  # fmt: skip
     assert s["c"] == 1 and s["nc"] == 1 and s["dac"] == 1 and s["pdms"] > 0.95
+
+
+def test_track_speed_at_contacts_equals_dense_finite_differences():
+    """Speeds are computed only where NC needs them; they must equal central / one-sided differences
+    over valid neighbours on the whole (B, N, T) grid."""
+    from lady.metrics.pdm import _object_speed_at
+
+    g = torch.Generator().manual_seed(0)
+    b, n, t, dt = 2, 5, 41, 0.1
+    objects = torch.randn(b, n, t, 5, generator=g).cumsum(2)
+    valid = torch.rand(b, n, t, generator=g) > 0.3
+    p = objects[..., :2]
+    want = torch.zeros(b, n, t)
+    for bi, ni, i in valid.nonzero().tolist():
+        fwd = i + 1 < t and bool(valid[bi, ni, i + 1])
+        bwd = i > 0 and bool(valid[bi, ni, i - 1])
+        v_fwd = (p[bi, ni, i + 1] - p[bi, ni, i]) / dt if fwd else None
+        v_bwd = (p[bi, ni, i] - p[bi, ni, i - 1]) / dt if bwd else None
+        v = (v_fwd + v_bwd) / 2 if fwd and bwd else v_fwd if fwd else v_bwd
+        want[bi, ni, i] = 0.0 if v is None else float(torch.linalg.vector_norm(v))
+    rows = torch.arange(b * n * t)
+    got = _object_speed_at(objects, valid, rows, rows % t, dt).view(b, n, t)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    assert (want > 0).float().mean() > 0.3 and (want == 0).any()
