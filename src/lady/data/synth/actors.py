@@ -8,7 +8,7 @@ green or, on the minor road of a priority junction, when cross traffic is near.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -90,21 +90,29 @@ class Pedestrian:
     trigger_s: float
     trigger_tta: float | None = None  # start when the ego is this many seconds from trigger_s instead
     t_start: float | None = None
+    # per leg k (waypoint k to k + 1): (vector, walking time, heading), computed on first use
+    _legs: list | None = field(default=None, init=False, repr=False, compare=False)
+
+    def _leg_table(self) -> list[tuple[np.ndarray, float, float]]:
+        if self._legs is None:
+            wp = self.waypoints
+            self._legs = []
+            for k in range(len(wp) - 1):
+                seg = wp[k + 1] - wp[k]
+                self._legs.append((seg, np.linalg.norm(seg) / self.speed, float(np.arctan2(seg[1], seg[0]))))
+        return self._legs
 
     def position(self, t: float) -> tuple[np.ndarray, float]:
         """World position and heading at time ``t`` (standing at the first waypoint before the start)."""
         wp = self.waypoints
-        heading = float(np.arctan2(*(wp[1] - wp[0])[::-1]))
+        legs = self._leg_table()
         if self.t_start is None or t <= self.t_start:
-            return wp[0].copy(), heading
+            return wp[0].copy(), legs[0][2]
         tau = t - self.t_start
-        for k in range(len(wp) - 1):
+        for k, (seg, dur, heading) in enumerate(legs):
             tau -= self.waits[k]
             if tau <= 0:
-                return wp[k].copy(), float(np.arctan2(*(wp[k + 1] - wp[k])[::-1]))
-            seg = wp[k + 1] - wp[k]
-            dur = np.linalg.norm(seg) / self.speed
-            heading = float(np.arctan2(seg[1], seg[0]))
+                return wp[k].copy(), heading
             if tau <= dur:
                 return wp[k] + seg * (tau / dur), heading
             tau -= dur
@@ -186,8 +194,13 @@ class Traffic:
             setattr(self, f, np.append(getattr(self, f), row[f]))
 
     def keep(self, mask: np.ndarray) -> None:
+        if mask.all():
+            return  # nobody leaves: the arrays (and the cached poses) stay as they are
+        cached = self._poses is not None and self._poses[0] is self.s and self._poses[1] is self.lane
         for f in self.FIELDS:
             setattr(self, f, getattr(self, f)[mask])
+        if cached:
+            self._poses = (self.s, self.lane, self._poses[2][mask])
 
     def poses(self) -> np.ndarray:
         """(V, 3) world poses from (lane, s) (cached until the vehicles move, come or go)."""
@@ -231,7 +244,8 @@ class Traffic:
         if len(self) == 0:
             return
         pose = self.poses()
-        vel = self.v[:, None] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], 1)
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        vel = self.v[:, None] * np.stack([c, s], 1)
         boxes = np.concatenate(
             [np.concatenate([pose, self.length[:, None], self.width[:, None]], 1), obstacles]
         )
@@ -239,7 +253,6 @@ class Traffic:
         lead_any = np.concatenate([np.zeros(len(self), bool), always])
         n = len(self)
         # forward corridor of each vehicle: everything in its frame with 0 < x < 40 and |y| small
-        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
         d = boxes[None, :, :2] - pose[:, None, :2]  # (V, O', 2)
         lx = d[..., 0] * c[:, None] + d[..., 1] * s[:, None]
         ly = -d[..., 0] * s[:, None] + d[..., 1] * c[:, None]

@@ -136,6 +136,10 @@ class World:
         self._waves: dict[int, tuple[float, float, float]] = {}
         self._target_ids: set[int] = set()
         self._objects_cache: tuple | None = None
+        self._statics_cache: tuple | None = None
+        self._lights_cache: tuple | None = None
+        self._lights_states: tuple | None = None
+        self._lights_colours: np.ndarray | None = None
         self._ego_wait = 0.0  # how long the ego has been standing still, s
         self._spawn()
 
@@ -329,12 +333,8 @@ class World:
             z.append(np.tile([0.0, PED_SIZE_M[2]], (len(pb), 1)))
             colours.append(np.tile(PED_COLOUR, (len(pb), 1)))
         if self.statics:
-            ids.append(np.array([o.id for o in self.statics]))
-            types.append(np.array([int(o.type) for o in self.statics]))
-            boxes.append(np.stack([o.box for o in self.statics]))
-            vels.append(np.zeros((len(self.statics), 2)))
-            z.append(np.array([[0.0, o.height] for o in self.statics]))
-            colours.append(np.stack([o.colour for o in self.statics]))
+            for part, rows in zip((ids, types, boxes, vels, z, colours), self._static_rows()):
+                part.append(rows)
         return (
             np.concatenate(ids).astype(np.int64),
             np.concatenate(types).astype(np.int64),
@@ -344,22 +344,52 @@ class World:
             np.concatenate(colours).reshape(-1, 3).astype(np.uint8),
         )
 
+    def _static_rows(self) -> tuple[np.ndarray, ...]:
+        """ids, types, boxes, velocities, z ranges and colours of the static objects (which never move
+        and are only ever appended to ``statics``: cached by their count)."""
+        if self._statics_cache is None or self._statics_cache[0] != len(self.statics):
+            rows = (
+                np.array([o.id for o in self.statics]),
+                np.array([int(o.type) for o in self.statics]),
+                np.stack([o.box for o in self.statics]),
+                np.zeros((len(self.statics), 2)),
+                np.array([[0.0, o.height] for o in self.statics]),
+                np.stack([o.colour for o in self.statics]),
+            )
+            self._statics_cache = (len(self.statics), rows)
+        return self._statics_cache[1]
+
     def _light_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        boxes, z, colours = [], [], []
+        """Camera-only boxes of the traffic lights: (M, 5) boxes, (M, 2) z ranges, (M, 3) colours. The
+        geometry is built once; only the heads' colours follow the light states."""
+        if self._lights_cache is None:
+            self._lights_cache = self._light_geometry()
+        boxes, z, colours, heads = self._lights_cache
+        states = tuple(light_state(self.route, ji, 0, self.t) for ji, _ in heads)
+        if states != self._lights_states:
+            colours = colours.copy()
+            for (_, rows), st in zip(heads, states):
+                colours[rows] = LIGHT_COLOURS[st]
+            self._lights_states, self._lights_colours = states, colours
+        return boxes, z, self._lights_colours
+
+    def _light_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, list[int]]]]:
+        # boxes, z ranges, colours with every head green, and (junction, rows of its heads)
+        boxes, z, colours, heads = [], [], [], []
         hw = self.route.half_width
         for ji, j in enumerate(self.route.junctions):
             if j.control != "signal":
                 continue
-            st = light_state(self.route, ji, 0, self.t)
             u = np.array([np.cos(j.heading), np.sin(j.heading)])
             left = np.array([-u[1], u[0]])
             d_lanes = -(self.route.n_lanes * LANE_WIDTH_M) / 2
             far = j.center + (j.half + 1.0) * u
             near = j.center - (j.half + CROSSWALK_M + 1.5) * u - (hw + 0.6) * left
+            heads.append((ji, [len(boxes), len(boxes) + 1]))
             for c, head_d in ((far, d_lanes), (near, 0.0)):
                 boxes.append([*(c + head_d * left), j.heading, 0.5, 0.9])
                 z.append(LIGHT_HEAD_Z)
-                colours.append(LIGHT_COLOURS[st])
+                colours.append(LIGHT_COLOURS[0])
             pole = far - (hw + 0.6) * left
             boxes += [
                 [*pole, j.heading, 0.3, 0.3],
@@ -379,6 +409,7 @@ class World:
             np.array(boxes).reshape(-1, 5),
             np.array(z).reshape(-1, 2),
             np.array(colours, np.uint8).reshape(-1, 3),
+            heads,
         )
 
     def snapshot(self) -> Snapshot:
