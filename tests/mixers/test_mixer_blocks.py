@@ -207,3 +207,11 @@ def test_gated_rms_norm_matches_its_formula(norm_before_gate):
     ref = (xg * torch.rsqrt(xg.pow(2).mean(-1, keepdim=True) + 1e-5)).view(3, 5, 8) * norm.weight
     ref = ref * torch.nn.functional.silu(z) if norm_before_gate else ref
     assert rel_err(norm(x, z), ref) < 1e-6
+
+
+def test_deltanet_l2norm_is_flas_form():
+    from lady.mixers.deltanet import _l2norm
+
+    x = torch.randn(3, 5, 2, 16) * torch.logspace(-4, 1, 16)
+    ref = x * torch.rsqrt(x.pow(2).sum(-1, keepdim=True) + 1e-6)
+    assert rel_err(_l2norm(x), ref) < 1e-6

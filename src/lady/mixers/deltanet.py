@@ -11,6 +11,7 @@ import dataclasses
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from .base import MixerBlock
 from .layers import ShortConv, SwiGLU, init_normal_, run_core, split_heads
@@ -29,8 +30,10 @@ class DeltaNetState(MixerState):
 
 
 def _l2norm(x: torch.Tensor) -> torch.Tensor:
-    # FLA's in-kernel form x/√(Σx² + 1e-6) rather than F.normalize's max(‖x‖, eps).
-    return x * torch.rsqrt(x.pow(2).sum(-1, keepdim=True) + 1e-6)
+    # FLA's in-kernel form x/√(Σx² + 1e-6) rather than F.normalize's max(‖x‖, eps), written as the
+    # fused RMS norm x/√(mean x² + 1e-6/K) divided by √K.
+    K = x.shape[-1]
+    return F.rms_norm(x, (K,), eps=1e-6 / K) * K**-0.5
 
 
 class DeltaNetBlock(MixerBlock):
