@@ -40,6 +40,7 @@ BROAD_MARGIN = 0.05
 # over the window can be as large as the extents (an ego closing in on a stopped car).
 LATERAL_WEIGHTS = (0.8, 0.1, 0.1)
 LONGITUDINAL_WEIGHTS = (0.6, 0.1, 0.3)
+_BLOCK_ELEMENTS = 1 << 20  # float products per block of the broad-phase GEMM
 
 
 @dataclass
@@ -217,8 +218,13 @@ def find_contacts(
     win = _track_windows(objects, valid, horizon)
     forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 13, 2 * n).transpose(1, 2)  # (B*T, 2N, 13)
     # Feature-major ego (B*T, 13, M), so the GEMM's two halves (both axes) are contiguous blocks.
-    q = torch.bmm(forms, ego.view(b * t, 13, m))  # (B*T, 2N, M)
-    near = torch.maximum(q[:, :n], q[:, n:], out=q[:, :n]) <= 0  # (B*T, N, M)
+    ego = ego.view(b * t, 13, m)
+    near = torch.empty(b * t, n, m, dtype=torch.bool, device=device)  # (B*T, N, M)
+    # In blocks of (sample, state) rows, so the float products stay a few MB (one reused allocation).
+    block = max(1, _BLOCK_ELEMENTS // (2 * n * m))
+    for i in range(0, b * t, block):
+        q = torch.bmm(forms[i : i + block], ego[i : i + block])  # (rows, 2N, M)
+        torch.le(torch.maximum(q[:, :n], q[:, n:], out=q[:, :n]), 0, out=near[i : i + block])
     lin = near.view(-1).nonzero().squeeze(-1)  # ((b * T + t) * N + n) * M + m
     if lin.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
