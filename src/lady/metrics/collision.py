@@ -212,9 +212,15 @@ def find_contacts(
     tau = step * horizon  # ego travel over the window
     vq = cos_a * ry - sin_a * rx  # v . q (the ego moves along u, so v . q is fixed over the window)
     uq = (cos_a * rx).addcmul_(sin_a, ry).add_(tau, alpha=0.5)  # u . q at the window's middle
-    cc, cs, ss = cos_a * cos_a, cos_a * sin_a, sin_a * sin_a
-    ego = torch.stack([cc, cs, ss, vq * sin_a, vq * cos_a, vq * vq, uq * cos_a, uq * sin_a, uq * uq,
-                       tau * cos_a, tau * sin_a, tau * tau, torch.ones_like(tau)], 2)  # fmt: skip
+    # Feature-major (B, T, 13, M), written in place: [c^2, c s, s^2, vq s, vq c, vq^2, uq c, uq s, uq^2,
+    # tau c, tau s, tau^2, 1].
+    ego = cx.new_empty(b, t, 13, m)
+    for row, (left, right) in enumerate(
+        [(cos_a, cos_a), (cos_a, sin_a), (sin_a, sin_a), (vq, sin_a), (vq, cos_a), (vq, vq), (uq, cos_a),
+         (uq, sin_a), (uq, uq), (tau, cos_a), (tau, sin_a), (tau, tau)]
+    ):  # fmt: skip
+        torch.mul(left, right, out=ego[:, :, row])
+    ego[:, :, 12] = 1.0
     win = _track_windows(objects, valid, horizon)
     forms = _axis_forms(win, ref, vehicle, dtype).view(b * t, 13, 2 * n).transpose(1, 2)  # (B*T, 2N, 13)
     # Feature-major ego (B*T, 13, M), so the GEMM's two halves (both axes) are contiguous blocks.
