@@ -15,6 +15,7 @@ import numpy as np
 
 from lady.data.schema import ObjectType
 from lady.data.synth.actors import DT, IDM_A, idm, light_state, light_wait
+from lady.data.synth.geometry import clip_scalar
 from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M
 
 if TYPE_CHECKING:
@@ -70,7 +71,7 @@ class Expert:
 
     def apply_bicycle(self, accel: float, steer: float, wheelbase: float) -> None:
         """One kinematic-bicycle step at the rear axle (steer clipped to +-pi/3, as NAVSIM)."""
-        steer = float(np.clip(steer, -np.pi / 3, np.pi / 3))
+        steer = float(clip_scalar(steer, -np.pi / 3, np.pi / 3))
         x, y, h = self.pose
         v = self.v
         pose = np.array(
@@ -265,10 +266,10 @@ class Expert:
             acc = min(
                 float(acc), float(idm(self.v, v_target, g, sp, a_max=1.5, b=2.0, headway=1.5, s0=3.0).min())
             )
-        acc = float(np.clip(acc, -6.0, 1.5))
+        acc = float(clip_scalar(acc, -6.0, 1.5))
         # jerk limit (NAVSIM comfort): change the acceleration by at most JERK_MAX * DT per step
         acc = float(
-            np.clip(acc, self.a - JERK_MAX * DT * (2.0 if acc < -3.0 else 1.0), self.a + JERK_MAX * DT)
+            clip_scalar(acc, self.a - JERK_MAX * DT * (2.0 if acc < -3.0 else 1.0), self.a + JERK_MAX * DT)
         )
         v = max(self.v + acc * DT, 0.0)
         if v == 0.0:
@@ -276,8 +277,8 @@ class Expert:
         # lateral: critically damped motion to the target offset, slower at low speed
         dd = LAT_OMEGA**2 * (self.d_target - self.d) - 2 * LAT_OMEGA * self.d_rate
         # sideways at most half the forward speed (~27 degrees), or creeping out of a standstill
-        self.d_rate = float(np.clip(self.d_rate + dd * DT, -0.5 * max(v, 0.6), 0.5 * max(v, 0.6)))
-        self.d_rate = float(np.clip(self.d_rate, -1.2, 1.2))
+        self.d_rate = float(clip_scalar(self.d_rate + dd * DT, -0.5 * max(v, 0.6), 0.5 * max(v, 0.6)))
+        self.d_rate = float(clip_scalar(self.d_rate, -1.2, 1.2))
         self.d += self.d_rate * DT
         kappa = float(np.interp(self.s, ref.s, ref.curvature()))
         self.s += 0.5 * (self.v + v) * DT / max(1.0 - kappa * self.d, 0.2)

@@ -6,10 +6,21 @@ A box is ``(x, y, heading, length, width)`` about its centre.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 COMMAND_LOOKAHEAD_M = 20.0  # OpenScene's driving-command rule (reference/navsim.md §1)
 COMMAND_LATERAL_M = 2.0
+
+
+def clip_scalar(x: float, lo: float, hi: float) -> float:
+    """``np.clip(x, lo, hi)`` of float scalars (the same result, signed zeros and NaN included) without
+    the ufunc's overhead, for the per-step scalar arithmetic."""
+    if x != x or lo != lo or hi != hi:
+        return float("nan")
+    m = lo if lo > x else x
+    return hi if hi < m else m
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -127,6 +138,8 @@ class Polyline:
 
     def interp(self, s: np.ndarray | float) -> np.ndarray:
         """Poses (..., 3) at arc lengths ``s``; linear extrapolation along the end headings."""
+        if isinstance(s, float):  # Python and numpy float scalars: the same arithmetic, element by element
+            return self._interp_scalar(s)
         s = np.asarray(s, dtype=np.float64)
         f = np.clip(s / self.ds, 0, len(self.s) - 1.000001)
         i = np.floor(f).astype(np.int64)
@@ -136,6 +149,17 @@ class Polyline:
         extra = s - np.clip(s, 0, self.length)  # beyond the ends: continue straight
         p = p + extra[..., None] * np.stack([np.cos(h), np.sin(h)], -1)
         return np.concatenate([p, h[..., None]], -1)
+
+    def _interp_scalar(self, s: float) -> np.ndarray:
+        f = clip_scalar(s / self.ds, 0, len(self.s) - 1.000001)
+        i = math.floor(f)
+        w = f - i
+        pts, hd = self.points, self.heading
+        x = pts[i, 0] * (1 - w) + pts[i + 1, 0] * w
+        y = pts[i, 1] * (1 - w) + pts[i + 1, 1] * w
+        h = hd[i] * (1 - w) + hd[i + 1] * w  # a numpy scalar, as in the array path
+        extra = s - clip_scalar(s, 0, self.length)
+        return np.array([x + extra * np.cos(h), y + extra * np.sin(h), h])
 
     def curvature(self) -> np.ndarray:
         """(N,) signed curvature, 1/m (computed once)."""

@@ -17,7 +17,7 @@ from functools import lru_cache
 import numpy as np
 
 from lady.data.schema import NUM_AGENTS, ObjectType, Profile, get_profile
-from lady.data.synth.geometry import ray_box_distances, to_world
+from lady.data.synth.geometry import points_in_boxes, ray_box_distances, to_world
 from lady.data.synth.roads import GRASS, MARK_WHITE, MARK_YELLOW, ROAD, SIDEWALK, STRIPE
 
 # nuPlan camera geometry (1920x1080 images, NAVSIM crops rows 28:-28 and the side views' columns 416:-416)
@@ -41,6 +41,16 @@ SURFACE_RGB /= 255.0
 SKY_RGB = np.array([150, 190, 235], np.float32) / 255.0
 HAZE_RGB = np.array([170, 180, 185], np.float32) / 255.0
 BEV_STATIC, BEV_VEHICLE, BEV_PED = 4, 5, 6
+BEV_OF_SURFACE = np.zeros(256, np.int64)  # ground code -> BEV class (road 1, walkway 2, else 0)
+BEV_OF_SURFACE[[ROAD, MARK_WHITE, MARK_YELLOW, STRIPE]] = 1
+BEV_OF_SURFACE[SIDEWALK] = 2
+BEV_OF_TYPE = np.zeros(max(ObjectType) + 1, np.int64)  # ObjectType -> BEV class of its boxes
+BEV_OF_TYPE[[ObjectType.STATIC, ObjectType.VEHICLE, ObjectType.PEDESTRIAN, ObjectType.BICYCLE]] = (
+    BEV_STATIC,
+    BEV_VEHICLE,
+    BEV_PED,
+    BEV_PED,
+)
 
 
 def _interval_hits(
@@ -265,9 +275,7 @@ class Renderer:
         """(Hb, Wb) int64 NAVSIM BEV classes; later classes overwrite earlier ones."""
         pose = snap.ego_pose
         code = ground.sample_local(self._bev_x, self._bev_y, pose)
-        bev = np.zeros(code.shape, np.int64)
-        bev[np.isin(code, (ROAD, MARK_WHITE, MARK_YELLOW, STRIPE))] = 1
-        bev[code == SIDEWALK] = 2
+        bev = BEV_OF_SURFACE[code]
         bev[ground.sample_local(self._bev_sub_x, self._bev_sub_y, pose, "centerline").any((-2, -1))] = 3
         if len(snap.boxes):
             local = snap.boxes.copy()
@@ -275,15 +283,10 @@ class Renderer:
             local[:, 2] = snap.boxes[:, 2] - pose[2]
             near = (np.abs(local[:, 0] - 16) < 24) & (np.abs(local[:, 1]) < 40)
             flat = self.bev_xy.reshape(-1, 2)
-            for cls, types in (
-                (BEV_STATIC, (ObjectType.STATIC,)),
-                (BEV_VEHICLE, (ObjectType.VEHICLE,)),
-                (BEV_PED, (ObjectType.PEDESTRIAN, ObjectType.BICYCLE)),
-            ):
-                sel = near & np.isin(snap.types, [int(t) for t in types])
+            box_cls = BEV_OF_TYPE[snap.types]
+            for cls in (BEV_STATIC, BEV_VEHICLE, BEV_PED):  # later classes overwrite earlier ones
+                sel = near & (box_cls == cls)
                 if sel.any():
-                    from lady.data.synth.geometry import points_in_boxes
-
                     inside = points_in_boxes(flat, local[sel]).any(1).reshape(bev.shape)
                     bev[inside] = cls
         return bev

@@ -34,7 +34,7 @@ from lady.data.synth.actors import (
     light_state,
 )
 from lady.data.synth.expert import EGO_FRONT_M, EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
-from lady.data.synth.geometry import boxes_overlap, wrap_angle
+from lady.data.synth.geometry import boxes_overlap, clip_scalar, wrap_angle
 from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
 from lady.data.synth.scenarios import GOAL_AT, RoutePlan, make_route
 
@@ -520,7 +520,7 @@ class World:
             ):
                 ev.red_light.append(ji)
         start = self.plan.ego_start_s
-        ev.route_progress = float(np.clip((self.expert.s - start) / max(self.goal_s - start, 1.0), 0, 1))
+        ev.route_progress = float(clip_scalar((self.expert.s - start) / max(self.goal_s - start, 1.0), 0, 1))
         ev.route_completed = self.expert.s >= self.goal_s
         return ev
 
