@@ -122,3 +122,29 @@ def test_sparse_search_equals_dense_reference_in_dense_traffic():
     assert len(want) > 2000
     assert got_set == want
     assert len(got_set) == len(got)
+
+
+def test_int64_index_path_and_small_gemm_blocks_give_the_same_contacts(monkeypatch):
+    import lady.metrics.collision as collision
+
+    g = torch.Generator().manual_seed(5)
+    b, m, n, t = 2, 6, 8, 41
+    times = torch.arange(t) * 0.1
+    speed = (torch.rand(b, m, 1, generator=g) * 10).expand(b, m, t)
+    heading = ((torch.rand(b, m, 1, generator=g) - 0.5) * 0.4).expand(b, m, t)
+    center = torch.stack([speed * times * torch.cos(heading), speed * times * torch.sin(heading)], -1)
+    objects = torch.zeros(b, n, t, 5)
+    objects[..., 0] = torch.rand(b, n, 1, generator=g) * 40 + torch.rand(b, n, 1, generator=g) * 6 * times
+    objects[..., 1] = (torch.rand(b, n, 1, generator=g) - 0.5) * 6
+    objects[..., 3:5] = torch.tensor([4.5, 2.0])
+    valid = torch.ones(b, n, t, dtype=torch.bool)
+
+    def contacts():
+        c = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
+        return torch.stack([c.b, c.m, c.n, c.t, c.k], -1)
+
+    want = contacts()
+    assert len(want) > 20 and want.dtype == torch.int64
+    monkeypatch.setattr(collision, "_INT32_INDEX_LIMIT", 0)
+    monkeypatch.setattr(collision, "_BLOCK_ELEMENTS", 1)  # one (sample, state) row per GEMM block
+    assert torch.equal(contacts(), want)

@@ -41,6 +41,7 @@ BROAD_MARGIN = 0.05
 LATERAL_WEIGHTS = (0.8, 0.1, 0.1)
 LONGITUDINAL_WEIGHTS = (0.6, 0.1, 0.3)
 _BLOCK_ELEMENTS = 1 << 20  # float products per block of the broad-phase GEMM
+_INT32_INDEX_LIMIT = 2**31  # pair and table indices below this use int32 arithmetic
 
 
 @dataclass
@@ -236,7 +237,8 @@ def find_contacts(
         return Contacts(empty, empty, empty, empty, empty)
     # Index arithmetic in int32 where it fits (int64 division is several times slower on CPU); the
     # padded track tables have B (T + H) N rows.
-    index = torch.int32 if max(near.numel(), b * (t + horizon) * n * len(offsets)) < 2**31 else torch.long
+    largest = max(near.numel() * len(offsets), b * (t + horizon) * n)  # (K, P) offsets, padded tables
+    index = torch.int32 if largest < _INT32_INDEX_LIMIT else torch.long
     lin = lin.to(index)
     obj_row = lin // m  # (b * T + t) * N + n
     mi = lin - obj_row * m
