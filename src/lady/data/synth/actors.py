@@ -253,17 +253,21 @@ class Traffic:
         lead_any = np.concatenate([np.zeros(len(self), bool), always])
         n = len(self)
         # forward corridor of each vehicle: everything in its frame with 0 < x < 40 and |y| small
-        d = boxes[None, :, :2] - pose[:, None, :2]  # (V, O', 2)
-        lx = d[..., 0] * c[:, None] + d[..., 1] * s[:, None]
-        ly = -d[..., 0] * s[:, None] + d[..., 1] * c[:, None]
-        along = vels[None, :, 0] * c[:, None] + vels[None, :, 1] * s[:, None]  # leader speed along heading
-        dh = boxes[None, :, 2] - pose[:, None, 2]
-        cos_dh, sin_dh = np.abs(np.cos(dh)), np.abs(np.sin(dh))
-        aligned = np.cos(dh) > 0.5
+        cv, sv = c[:, None], s[:, None]
+        dx = boxes[:, 0] - pose[:, 0, None]  # (V, O')
+        dy = boxes[:, 1] - pose[:, 1, None]
+        lx = dx * cv + dy * sv
+        ly = -dx * sv + dy * cv
+        along = vels[:, 0] * cv + vels[:, 1] * sv  # leader speed along heading
+        dh = boxes[:, 2] - pose[:, 2, None]
+        cos_raw = np.cos(dh)
+        cos_dh, sin_dh = np.abs(cos_raw), np.abs(np.sin(dh))
+        aligned = cos_raw > 0.5
         # half extents of each box along and across the follower's heading: a box turned across the
         # lane (the ego swinging out, a car entering from a junction) reaches further sideways
-        ext_x = boxes[None, :, 3] / 2 * cos_dh + boxes[None, :, 4] / 2 * sin_dh
-        ext_y = boxes[None, :, 3] / 2 * sin_dh + boxes[None, :, 4] / 2 * cos_dh
+        hl, hw = boxes[:, 3] / 2, boxes[:, 4] / 2
+        ext_x = hl * cos_dh + hw * sin_dh
+        ext_y = hl * sin_dh + hw * cos_dh
         in_corr = (lx > 0) & (lx < 40) & (np.abs(ly) < CORRIDOR_HALF_M + ext_y - 0.6)
         in_corr &= aligned | lead_any[None]
         in_corr[np.arange(n), np.arange(n)] = False

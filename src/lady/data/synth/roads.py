@@ -9,6 +9,7 @@ Junctions are 4-way or T; a cross road runs through each. The ground is painted 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -326,7 +327,9 @@ class GroundMap:
 
         Looked up in a copy of the layer with a border of zeros: indices are clipped onto the border.
         """
-        return self._lookup(xy[..., 0] - self.x0, xy[..., 1] - self.y0, layer)
+        dx = np.asarray(xy[..., 0] - self.x0)
+        dy = np.asarray(xy[..., 1] - self.y0)
+        return self._lookup(dx, dy, layer)
 
     def sample_local(
         self, x: np.ndarray, y: np.ndarray, pose: np.ndarray, layer: str = "surface"
@@ -346,20 +349,25 @@ class GroundMap:
         wy += pose[1]
         wy = wy + c * y
         wy -= self.y0
-        return self._lookup(wx, wy, layer)
+        return self._lookup(np.asarray(wx), np.asarray(wy), layer)
 
     def _lookup(self, dx: np.ndarray, dy: np.ndarray, layer: str) -> np.ndarray:
-        # dx, dy: world offsets from the raster origin (x0, y0); consumed when they are temporaries
+        # dx, dy: world offsets from the raster origin (x0, y0), fresh arrays (overwritten)
         flat = self._padded.get(layer)
         if flat is None:
             flat = self._padded[layer] = np.pad(getattr(self, layer), 1).ravel()
         nx, ny = self.surface.shape
-        i = np.floor(dx / self.res)
-        j = np.floor(dy / self.res)
+        if math.frexp(self.res)[0] == 0.5:  # a power of two: dividing by it is multiplying by its inverse
+            i = np.multiply(dx, 1.0 / self.res, out=dx)
+            j = np.multiply(dy, 1.0 / self.res, out=dy)
+        else:
+            i = np.divide(dx, self.res, out=dx)
+            j = np.divide(dy, self.res, out=dy)
+        np.floor(i, out=i)
+        np.floor(j, out=j)
         np.clip(i, -1, nx, out=i)
         np.clip(j, -1, ny, out=j)
-        i += 1
-        i *= ny + 2
+        i *= ny + 2  # flat index (i + 1) * (ny + 2) + j + 1 in the padded layer
         i += j
-        i += 1
+        i += ny + 3
         return flat.take(i.astype(np.intp))
