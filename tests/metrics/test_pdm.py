@@ -220,3 +220,12 @@ def test_track_speed_at_contacts_equals_dense_finite_differences():
     got = _object_speed_at(objects, valid, rows, rows % t, dt).view(b, n, t)
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
     assert (want > 0).float().mean() > 0.3 and (want == 0).any()
+
+
+def test_scores_are_ordinary_tensors_usable_as_loss_targets(road):
+    out = SCORER(road.plan(5.0)[None, None], road.batch(speed=5.0))
+    assert not out["pdms"].is_inference() and not out["pdms"].requires_grad
+    logits = torch.zeros(1, 1, requires_grad=True)
+    loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, out["pdms"])
+    loss.backward()  # the target is saved for backward: an inference tensor would raise here
+    assert logits.grad is not None

@@ -142,9 +142,15 @@ class PDMScorer:
         self.max_pairs = max_pairs
 
     # ------------------------------------------------------------------ entry point
-    @torch.no_grad()
     def __call__(self, trajectories: Tensor, metric: dict[str, Tensor]) -> dict[str, Tensor]:
         """trajectories (B, M, P, 3) at 2 Hz, rear-axle frame; metric: batched record -> {key: (B, M)}."""
+        # inference_mode (less per-op bookkeeping than no_grad); the outputs are cloned outside it, so
+        # callers can use them like any tensor (e.g. as loss targets saved for backward).
+        with torch.inference_mode():
+            scores = self._score(trajectories, metric)
+        return {k: v.clone() for k, v in scores.items()}
+
+    def _score(self, trajectories: Tensor, metric: dict[str, Tensor]) -> dict[str, Tensor]:
         _check_metric(trajectories, metric)
         trajectories = trajectories.float()
         metric = {k: metric[k].to(trajectories.device) for k in METRIC_KEYS}
