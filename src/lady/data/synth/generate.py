@@ -150,11 +150,86 @@ class _StablePickler(pickle.Pickler):
         return NotImplemented
 
 
-def stable_dumps(data: dict) -> bytes:
-    """``pickle.dumps(data)`` with process-independent bytes (see :class:`_StablePickler`)."""
+def _pickle_stable(data: dict) -> bytes:
     buf = io.BytesIO()
     _StablePickler(buf, protocol=pickle.DEFAULT_PROTOCOL).dump(data)
     return buf.getvalue()
+
+
+_BYTES_OPS = {"SHORT_BINBYTES": 1, "BINBYTES": 4, "BINBYTES8": 8}  # opcode -> size of its length field
+_TEMPLATES: dict[tuple, list[bytes] | None] = {}  # layout of a builder dict -> its stream around the data
+
+
+def _plain_tensors(data: dict) -> tuple | None:
+    """The layout of a dict of distinct, non-empty, contiguous plain CPU tensors without grad (each its
+    own whole storage): (key, dtype, shape) per item, else None. Dicts of one layout pickle to
+    the same stream except for the tensors' raw bytes."""
+    layout = []
+    for k, v in data.items():
+        if type(k) is not str or type(v) is not torch.Tensor or v.layout != torch.strided:
+            return None
+        if v.device.type != "cpu" or v.dtype in _V3_DTYPES or v.is_quantized or v.requires_grad:
+            return None
+        if v._backward_hooks or v.is_conj() or v.is_neg():
+            return None
+        if torch._utils.get_tensor_metadata(v) or torch._utils._get_obj_state(v):
+            return None
+        if v.storage_offset() or not v.is_contiguous() or not v.numel():
+            return None
+        if v.untyped_storage().nbytes() != v.numel() * v.element_size():
+            return None
+        layout.append((k, v.dtype, tuple(v.shape)))
+    if len({id(v) for v in data.values()}) != len(data):
+        return None
+    return tuple(layout)
+
+
+def _split_template(raw: bytes, payloads: list[bytes]) -> list[bytes] | None:
+    """The pieces of pickle stream ``raw`` between the tensors' raw bytes ``payloads`` (each the end of
+    one bytes opcode's argument, in order), or None where the stream is not laid out so."""
+    import pickletools
+
+    cuts = []
+    ops = [(op, arg, pos) for op, arg, pos in pickletools.genops(raw) if op.name in _BYTES_OPS]
+    if len(ops) != len(payloads):
+        return None
+    for (op, arg, pos), data in zip(ops, payloads):
+        if not arg.endswith(data):
+            return None
+        start = pos + 1 + _BYTES_OPS[op.name] + len(arg) - len(data)
+        cuts.append((start, start + len(data)))
+    pieces, prev = [], 0
+    for a, b in cuts:
+        pieces.append(raw[prev:a])
+        prev = b
+    pieces.append(raw[prev:])
+    return pieces if _join(pieces, payloads) == raw else None
+
+
+def _join(pieces: list[bytes], payloads: list[bytes]) -> bytes:
+    out = [pieces[0]]
+    for data, piece in zip(payloads, pieces[1:]):
+        out += (data, piece)
+    return b"".join(out)
+
+
+def stable_dumps(data: dict) -> bytes:
+    """``pickle.dumps(data)`` with process-independent bytes (see :class:`_StablePickler`).
+
+    A dict of plain tensors is written from the stream of the first dict of its layout with the raw
+    bytes swapped in (what the pickler would write; it costs more than the builders' compression).
+    """
+    layout = _plain_tensors(data)
+    if layout is None:
+        return _pickle_stable(data)
+    payloads = [v.numpy().tobytes() for v in data.values()]
+    pieces = _TEMPLATES.get(layout)
+    if pieces is None:
+        raw = _pickle_stable(data)
+        if layout not in _TEMPLATES:
+            _TEMPLATES[layout] = _split_template(raw, payloads)
+        return raw
+    return _join(pieces, payloads)
 
 
 def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict]) -> None:

@@ -77,8 +77,8 @@ def _interval_hits(
     else:
         lo = np.where(up, a, b)
         hi = np.where(up, b, a)
-    start = np.maximum(t_in, lo, out=lo)
-    end = np.minimum(t_out, hi, out=hi)
+    start = np.maximum(t_in, lo)
+    end = np.minimum(t_out, hi)
     np.copyto(start, np.inf, where=~(start <= end))
     return start
 
