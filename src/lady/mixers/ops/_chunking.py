@@ -21,8 +21,8 @@ _FACTOR_SPREAD = 30.0
 _SUB_CHUNK = 16
 # Input bytes per segment: the chunked forms run the sequence in segments of about this much input
 # (carrying the state), so that a segment's dozen intermediates of the same size stay in cache instead of
-# streaming through memory. Measured on one CPU core (B=2, H=4): 2-3x faster than one pass over 3200
-# tokens, with a broad optimum at 2-4 MiB.
+# streaming through memory. Measured on one CPU core (B=2, L=3200, H=4): forward 1.1-1.3x faster than
+# one pass, with a broad optimum at 2-4 MiB.
 _SEGMENT_BYTES = 3 * 2**20
 
 

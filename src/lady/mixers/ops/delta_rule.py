@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import by_segments, scan_affine, solve_unit_lower, to_chunks
+from ._chunking import by_segments, causal_, scan_affine, solve_unit_lower, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -91,12 +91,12 @@ def _chunk_delta_rule_torch(q, k, v, beta, scale, S, chunk=CHUNK):
     kT = k.transpose(-1, -2)  # (N, B, H, K, C)
     # (I + strict_tril(diag(β) K Kᵀ)) [W | U] = [βK | βV]: unit lower-triangular, solved in fp32.
     eye = torch.eye(C, dtype=q.dtype, device=q.device)
-    WU = solve_unit_lower((kb @ kT).tril(-1) + eye, torch.cat([kb, v * beta], dim=-1))
+    WU = solve_unit_lower(causal_(kb @ kT, strict=True) + eye, torch.cat([kb, v * beta], dim=-1))
     W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
     # Pseudo-values V_n = U_n − W_n S_n give S_{n+1} = S_n + K_nᵀ V_n = (I − K_nᵀ W_n) S_n + K_nᵀ U_n.
     kWU = kT @ WU  # (N, B, H, K, K + V)
     M = torch.eye(K, dtype=q.dtype, device=q.device) - kWU[..., :K]
-    A = (q @ kT).tril() * scale  # (N, B, H, C, C)
+    A = causal_(q @ kT) * scale  # (N, B, H, C, C)
     # o_n = q S_n + A V_n = (q − A W) S_n + A U
     o, S = scan_affine(S, M, kWU[..., K:], q * scale - A @ W, A @ U, T)  # o [B, T, H, V]
     return o, S

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import by_segments, factorizable, gated_scores, scan_decay, to_chunks
+from ._chunking import by_segments, causal_, factorizable, gated_scores, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -78,7 +78,7 @@ def _chunk_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
     ref = G[..., C // 2 : C // 2 + 1, :]  # mid-chunk row
     if factorizable(ref, G_end):
         q_ref = q * (torch.exp(G - ref) * scale)  # (N, B, H, C, K)
-        A = (q_ref @ (k * torch.exp(ref - G)).transpose(-1, -2)).tril()  # (N, B, H, C, C)
+        A = causal_(q_ref @ (k * torch.exp(ref - G)).transpose(-1, -2))  # (N, B, H, C, C)
         q_in = q_ref * torch.exp(ref)  # q·e^{Γ}·scale: what reads the entering state
     else:
         A = gated_scores(q * scale, G, k, G, strict=False)

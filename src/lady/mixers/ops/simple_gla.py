@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import by_segments, causal_mask, factorizable, scan_decay, to_chunks
+from ._chunking import by_segments, causal_, causal_mask, factorizable, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -98,7 +98,7 @@ def _chunk_simple_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
     ref = G[..., C // 2 : C // 2 + 1]  # mid-chunk row
     if factorizable(ref, G_end):  # e^{Γ_i − Γ_j} = e^{Γ_i − ref}·e^{ref − Γ_j}, folded into q and k
         q_ref = q * (torch.exp(G - ref) * scale).unsqueeze(-1)  # (N, B, H, C, K)
-        A = (q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2)).tril()  # (N, B, H, C, C)
+        A = causal_(q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2))  # (N, B, H, C, C)
         q_in = q_ref * torch.exp(ref).unsqueeze(-1)  # q·e^{Γ}·scale: what reads the entering state
     else:
         A = (q @ k.transpose(-1, -2)) * (torch.exp(segsum(g)) * scale)  # 0 above the diagonal
