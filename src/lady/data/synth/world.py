@@ -317,7 +317,7 @@ class World:
         ids = [self.traffic.id]
         types = [np.full(len(tb), int(ObjectType.VEHICLE))]
         boxes, vels = [tb], [tv]
-        z = [np.tile([0.0, VEHICLE_HEIGHT_M], (len(tb), 1))]
+        z = [np.broadcast_to((0.0, VEHICLE_HEIGHT_M), (len(tb), 2))]
         colours = [CAR_COLOURS[self.traffic.colour]]
         if self.peds:
             pb, pv = [], []
@@ -330,8 +330,8 @@ class World:
             types.append(np.full(len(pb), int(ObjectType.PEDESTRIAN)))
             boxes.append(np.array(pb))
             vels.append(np.array(pv))
-            z.append(np.tile([0.0, PED_SIZE_M[2]], (len(pb), 1)))
-            colours.append(np.tile(PED_COLOUR, (len(pb), 1)))
+            z.append(np.broadcast_to((0.0, PED_SIZE_M[2]), (len(pb), 2)))
+            colours.append(np.broadcast_to(PED_COLOUR, (len(pb), 3)))
         if self.statics:
             for part, rows in zip((ids, types, boxes, vels, z, colours), self._static_rows()):
                 part.append(rows)
