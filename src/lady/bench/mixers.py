@@ -3,7 +3,8 @@
     python -m lady.benchmark mixers                    # B=2, L=3200, d=256, 4 heads (the paper's 10×320)
     python -m lady.benchmark mixers --quick --out DIR  # tiny sizes, seconds
 
-Throughput is tokens/s (B·L / wall time; best of --repeats) for forward-only (no grad) and
+Throughput is tokens/s (B·L / wall time; best of --repeats rounds, each round running the forms of a
+level in turn so that load changes hit them alike) for forward-only (no grad) and
 forward+backward, at two levels: the whole block (``block(x)`` vs a loop of one-token
 ``block(x_t, state)`` calls) and its core op (``chunk_*`` vs ``fused_recurrent_*`` vs FLA's naive
 chunked function where one exists). The step loops are timed on --step-length tokens (a loop's cost
@@ -34,14 +35,29 @@ from lady.mixers.ops import kernel_path
 LINEAR = ("rwkv7", "gla", "mamba2", "deltanet")
 
 
-def _best_time(fn: Callable[[], object], repeats: int) -> float:
-    fn()  # warm-up
-    best = float("inf")
+def _best_times(fns: dict[tuple, Callable[[], object]], repeats: int) -> dict[tuple, float]:
+    """Best wall time of each callable over ``repeats`` rounds that run every callable once, in turn.
+
+    Interleaving the forms that are compared with each other makes a change in the machine's load
+    (other jobs on a shared CPU) hit all of them alike instead of whichever happened to run then.
+    """
+    for fn in fns.values():
+        fn()  # warm-up
+    best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
+        for key, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t0)
     return best
+
+
+def _no_grad(fn: Callable[[], object]) -> Callable[[], object]:
+    def run():
+        with torch.no_grad():
+            return fn()
+
+    return run
 
 
 def _fwd_bwd(fn: Callable[[], torch.Tensor], params: list[torch.Tensor]) -> Callable[[], None]:
@@ -148,41 +164,37 @@ def bench_mixer(name: str, args, gen: torch.Generator) -> tuple[list[dict], list
     params = [p for p in block.parameters() if p.requires_grad]
     x = torch.randn(B, L, D, generator=gen)
     xs = x[:, :Ls]
-    rows: list[dict] = []
 
-    def add(level, form, mode, length, seconds):
-        rows.append(dict(mixer=name, level=level, form=form, mode=mode, length=length,
-                         tokens_per_s=B * length / seconds))  # fmt: skip
-
-    with torch.no_grad():
-        add("block", "chunked", "fwd", L, _best_time(lambda: block(x), args.repeats))
-        add("block", "step_loop", "fwd", Ls, _best_time(lambda: _step_loop(block, xs), args.repeats))
-    add("block", "chunked", "fwd_bwd", L, _best_time(_fwd_bwd(lambda: block(x)[0], params), args.repeats))
-    add(
-        "block",
-        "step_loop",
-        "fwd_bwd",
-        Ls,
-        _best_time(_fwd_bwd(lambda: _step_loop(block, xs), params), args.repeats),
-    )
-
+    # (level, form, mode) -> (callable, tokens per batch row); each level's forms are timed interleaved
+    block_fns = {
+        ("block", "chunked", "fwd"): (_no_grad(lambda: block(x)), L),
+        ("block", "step_loop", "fwd"): (_no_grad(lambda: _step_loop(block, xs)), Ls),
+        ("block", "chunked", "fwd_bwd"): (_fwd_bwd(lambda: block(x)[0], params), L),
+        ("block", "step_loop", "fwd_bwd"): (_fwd_bwd(lambda: _step_loop(block, xs), params), Ls),
+    }
+    levels = [block_fns]
     if name in LINEAR:
         inp = _op_inputs(name, block, B, L, gen)
         inp_s = {n: t[:, :Ls] for n, t in inp.items()}
         chunk, rec, naive = _op_calls(name)
-        leaves = list(inp.values())
         forms = [("chunked", chunk, inp, L), ("step_loop", rec, inp_s, Ls)]
         if naive is not None and L % 32 == 0:
             forms.append(("fla_naive", naive, inp, L))
+        op_fns = {}
         for form, fn, data, length in forms:
-            with torch.no_grad():
-                add("op", form, "fwd", length, _best_time(lambda fn=fn, data=data: fn(data), args.repeats))
-            for t in data.values():
-                t.requires_grad_(True)
-            run = _fwd_bwd(lambda fn=fn, data=data: fn(data), list(data.values()))
-            add("op", form, "fwd_bwd", length, _best_time(run, args.repeats))
-            for t in leaves:
-                t.requires_grad_(False)
+            leaves = {n: t.clone().requires_grad_(True) for n, t in data.items()}
+            op_fns["op", form, "fwd"] = (_no_grad(lambda fn=fn, data=data: fn(data)), length)
+            op_fns["op", form, "fwd_bwd"] = (
+                _fwd_bwd(lambda fn=fn, leaves=leaves: fn(leaves), list(leaves.values())),
+                length,
+            )
+        levels.append(op_fns)
+    rows: list[dict] = []
+    for fns in levels:
+        best = _best_times({k: fn for k, (fn, _) in fns.items()}, args.repeats)
+        for (level, form, mode), (_, length) in fns.items():
+            rows.append(dict(mixer=name, level=level, form=form, mode=mode, length=length,
+                             tokens_per_s=B * length / best[level, form, mode]))  # fmt: skip
     return rows, _latency_and_state(name, block, args, gen)
 
 
