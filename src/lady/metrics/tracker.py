@@ -122,22 +122,30 @@ class BicycleConfig:
     max_decel: float = 8.0
 
 
-def _point_at_arc(points: Tensor, arc: Tensor, query: Tensor) -> Tensor:
+def _point_at_arc(
+    points: Tensor, arc: Tensor, query: Tensor, table: tuple[Tensor, Tensor] | None = None
+) -> Tensor:
     """Point at arc length `query` on polylines, extrapolated along the last segment's direction.
 
-    points (N, T, 2), arc (N, T) non-decreasing, query (N,) -> (N, 2).
+    points (N, T, 2), arc (N, T) non-decreasing, query (N,) -> (N, 2). table: ``_arc_table(points, arc)``
+    when the same polylines are queried repeatedly.
     """
     n, t, _ = points.shape
-    idx = torch.searchsorted(arc, query.unsqueeze(-1)).squeeze(-1).clamp(1, t - 1)  # (N,)
+    table = _arc_table(points, arc) if table is None else table
+    idx = torch.searchsorted(arc, query.unsqueeze(-1)).squeeze(-1).clamp_(1, t - 1)  # (N,)
     # Flat rows of (N, T) with index_select (faster on CPU than two-dimensional indexing).
-    row1 = idx + torch.arange(0, n * t, t, device=points.device)
-    row0 = row1 - 1
-    flat_arc, flat_points = arc.reshape(-1), points.reshape(-1, 2)
-    a0, a1 = flat_arc.index_select(0, row0), flat_arc.index_select(0, row1)
-    p0, p1 = flat_points.index_select(0, row0), flat_points.index_select(0, row1)
-    seg = (a1 - a0).clamp_min(1e-6)
-    r = (query - a0) / seg  # > 1 past the end: extrapolate
-    return p0 + r.unsqueeze(-1) * (p1 - p0)
+    row1 = idx.add_(table[1])
+    start, end = table[0].index_select(0, row1 - 1), table[0].index_select(0, row1)  # (N, 3) arc, x, y
+    seg = (end[:, 0] - start[:, 0]).clamp_min(1e-6)
+    r = (query - start[:, 0]) / seg  # > 1 past the end: extrapolate
+    return start[:, 1:] + r.unsqueeze(-1) * (end[:, 1:] - start[:, 1:])
+
+
+def _arc_table(points: Tensor, arc: Tensor) -> tuple[Tensor, Tensor]:
+    """(N T, 3) rows of (arc, x, y) and the (N,) offsets of each polyline's first row."""
+    n, t, _ = points.shape
+    rows = torch.cat([arc.unsqueeze(-1), points], dim=-1).reshape(n * t, 3)
+    return rows, torch.arange(0, n * t, t, device=points.device)
 
 
 def bicycle_rollout(
@@ -179,6 +187,7 @@ def bicycle_rollout(
     progress = ref.new_zeros(n)  # arc position of the ego along the reference
     out = {k: [] for k in ("x", "y", "heading", "speed", "a_lon", "a_lat")}
     tan_steer = torch.tan(steer)
+    table = _arc_table(ref_xy, arc)
     for k in range(t):
         yaw_rate = v * tan_steer / wb
         for key, val in zip(out, (x, y, h, v, accel, v * yaw_rate)):
@@ -186,16 +195,17 @@ def bicycle_rollout(
         if k == t - 1:
             break
         # Longitudinal: reach the reference speed of the next interval, correcting the along-track lag.
-        pos_err = arc[:, k + 1] - (progress + v * dt)
+        ahead = progress + v * dt  # the arc position after this step
+        pos_err = arc[:, k + 1] - ahead
         ideal_accel = cfg.speed_gain * (ref_speed[:, k + 1] - v) + cfg.position_gain * pos_err
         ideal_accel = ideal_accel.clamp(-cfg.max_decel, cfg.max_accel)
         # Lateral: pure pursuit towards the reference point one look-ahead distance ahead.
         lookahead = torch.clamp(v * cfg.lookahead_time, min=cfg.min_lookahead)
-        target = _point_at_arc(ref_xy, arc, progress + lookahead)  # (N, 2)
+        target = _point_at_arc(ref_xy, arc, progress + lookahead, table)  # (N, 2)
         dx, dy = target[:, 0] - x, target[:, 1] - y
         cos_h, sin_h = torch.cos(h), torch.sin(h)
-        local_y = -dx * sin_h + dy * cos_h
-        dist2 = (dx**2 + dy**2).clamp_min(1e-6)
+        local_y = dy * cos_h - dx * sin_h
+        dist2 = (dx * dx + dy * dy).clamp_min_(1e-6)
         ideal_steer = torch.atan(2.0 * wb * local_y / dist2).clamp(-cfg.max_steer, cfg.max_steer)
         # NAVSIM's first-order actuator lags, then forward-Euler propagation of the bicycle model.
         accel = accel + dt / (dt + cfg.accel_time_constant) * (ideal_accel - accel)
@@ -204,7 +214,7 @@ def bicycle_rollout(
         y = y + v * sin_h * dt
         tan_steer = torch.tan(steer)
         h = h + v * tan_steer / wb * dt
-        progress = progress + v * dt
+        progress = ahead
         v_next = (v + accel * dt).clamp_min(0.0)
         accel = torch.where(v_next <= 0.0, (v_next - v) / dt, accel)
         v = v_next
