@@ -116,8 +116,8 @@ def scan_decay(
     """
     B, H, K, V = S.shape
     S, outs = S.reshape(B * H, K, V), []
-    for dn, kn, vn, Qn, An in zip(*map(_per_chunk, (decay, kT, v, Q, A))):
-        outs.append(torch.baddbmm(An @ vn, Qn, S))
+    for dn, kn, vn, Qn, On in zip(*map(_per_chunk, (decay, kT, v, Q, A @ v))):
+        outs.append(torch.baddbmm(On, Qn, S))
         S = torch.baddbmm(S * dn, kn, vn)
     return _time_major(outs, B, H, T), S.view(B, H, K, V)
 
