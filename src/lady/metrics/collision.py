@@ -91,8 +91,9 @@ def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindow
     """Bounds of each track over the windows t ... t + horizon. objects (B, N, T, 5), valid (B, N, T).
 
     Where the window's first or last state is missing, motion = 0 and the anchor is the window's middle
-    (or current) position, so the deviation is the plain spread. One pass per window offset over
-    contiguous time slices (the windows of all t at once), never a (T, horizon + 1) unfolded tensor.
+    (or current) position, so the deviation is the plain spread. The deviation takes one pass per window
+    offset over contiguous time slices (the windows of all t at once, faster here than arithmetic on an
+    unfolded (T, horizon + 1) view); the maxima are an ``unfold`` view reduced by ``amax``.
     """
     t = objects.shape[2]
     mid = horizon // 2

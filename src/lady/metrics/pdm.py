@@ -116,9 +116,9 @@ class PDMScorer:
 
     ``__call__(trajectories, metric) -> {key: (B, M)}`` for ``SCORE_KEYS``: nc, dac, ttc, ep, c, pdms,
     progress (raw centerline progress in metres, before the NC * DAC factor), on_route (every state's
-    centre within ``route_tolerance_m`` of the route centerline), on_road (= dac). Runs under no_grad on
-    the device of the inputs; candidates are scored in chunks of M so that the (B, m, N, 41) pair
-    tensors stay below ``max_pairs`` elements.
+    centre within ``route_tolerance_m`` of the route centerline), on_road (= dac). Runs under
+    inference_mode on the device of the inputs and returns ordinary tensors (no grad); candidates are
+    scored in chunks of M so that the (B, m, N, 41) pair tensors stay below ``max_pairs`` elements.
     """
 
     def __init__(
