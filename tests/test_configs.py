@@ -33,6 +33,10 @@ def test_default_is_the_demo(tmp_path):
     assert cfg.tags == ["demo"] and cfg.model.net.size == "tiny" and cfg.trainer.accelerator == "cpu"
     assert cfg.model.net.backbone == "rwkv7" and cfg.model.net.cross == "lica"
     assert Path(cfg.data.cache_dir).parent == Path(cfg.paths.data_dir)
+    # The world's version is part of the cache name: a changed world never reuses an old cache.
+    from lady.data.synth.generate import WORLD_VERSION
+
+    assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_70x30_seed0_w{WORLD_VERSION}"
     assert cfg.callbacks.model_checkpoint.monitor == "val/pdms"
     assert cfg.callbacks.model_checkpoint.dirpath == str(tmp_path / "checkpoints")
     assert cfg.logger.tensorboard.save_dir == str(tmp_path / "tensorboard")

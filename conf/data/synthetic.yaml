@@ -1,8 +1,9 @@
 # The built-in synthetic driving world (NAVSIM cache layout, `tiny` profile). The cache is generated
 # on first use by `prepare_cache` (lady.data.synth); its directory name carries the generator
-# settings, so changing them writes a new cache instead of reusing a stale one.
+# settings and the world's version (lady.data.synth.generate.WORLD_VERSION), so changing either writes a
+# new cache instead of reusing a stale one.
 _target_: lady.data.DrivingDataModule
-cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}
+cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}
 expected_profile: tiny
 mode: windows
 history_frames: 4

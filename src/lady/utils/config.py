@@ -58,6 +58,13 @@ def basename(path: str) -> str:
     return Path(str(path).rstrip("/")).name
 
 
+def synth_world_version() -> int:
+    """``lady.data.synth.generate.WORLD_VERSION``: part of the default synthetic cache's name."""
+    from lady.data.synth.generate import WORLD_VERSION
+
+    return WORLD_VERSION
+
+
 def register_resolvers() -> None:
     """Register the ``lady.*`` resolvers once (idempotent)."""
     resolvers = (
@@ -65,6 +72,7 @@ def register_resolvers() -> None:
         ("lady.rank_suffix", rank_suffix),
         ("lady.project_root", project_root),
         ("lady.basename", basename),
+        ("lady.synth_world_version", synth_world_version),
     )
     for name, fn in resolvers:
         if not OmegaConf.has_resolver(name):

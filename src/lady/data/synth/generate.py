@@ -35,6 +35,13 @@ from lady.data.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, to
 from lady.data.synth.world import World, goal_for_frames, size_route
 
 LOG_MANIFEST = "log.json"
+# Version of what the world writes for a given seed. Bump it whenever a change to the world, the expert,
+# the sensors or the targets changes the output: it is recorded in ``meta.json`` and is part of the
+# default synthetic cache directory name (``conf/data/synthetic.yaml``), so a cache written by an older
+# world is never silently reused.
+# 2: protected left-turn phases, yielding past the stop line, main-road cars holding for the ego in
+#    priority junctions, bypasses given up when oncoming traffic closes the gap.
+WORLD_VERSION = 2
 TIMESTAMP_BASE_US = 1_600_000_000_000_000
 
 
@@ -365,6 +372,7 @@ def generate(
         profile,
         FRAME_INTERVAL_S,
         generator="lady.data.synth",
+        world_version=WORLD_VERSION,
         seed=seed,
         frames_per_log=frames_per_log,
         frames_per_route=frames_per_route,
