@@ -17,7 +17,10 @@ def test_quick_benchmark_writes_results(tmp_path, capsys):
         "step_loop",
         "fwd",
     ) in forms
+    assert ("gla", "block", "linears_only", "fwd") in forms
     assert all(float(r["tokens_per_s"]) > 0 for r in rows)
+    bound = {(r["mixer"], r["level"], r["mode"]): r["linears_only_x_vs_step"] for r in report["summary"]}
+    assert bound[("gla", "block", "fwd")] > 0 and bound[("gla", "op", "fwd")] is None
     lat = {(r["mixer"], r["tokens_absorbed"]): r for r in report["latency"]}
     # GLA's state is flat in history; the KV cache grows.
     assert lat[("gla", 10)]["state_bytes"] == lat[("gla", 300)]["state_bytes"]

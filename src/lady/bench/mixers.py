@@ -4,10 +4,11 @@
     python -m lady.benchmark mixers --quick --out DIR  # tiny sizes, seconds
 
 Throughput is tokens/s (B·L / wall time; best of --repeats rounds, each round running the forms of a
-level in turn so that load changes hit them alike) for forward-only (no grad) and
-forward+backward, at two levels: the whole block (``block(x)`` vs a loop of one-token
-``block(x_t, state)`` calls) and its core op (``chunk_*`` vs ``fused_recurrent_*`` vs FLA's naive
-chunked function where one exists). The step loops are timed on --step-length tokens (a loop's cost
+level in turn so that load changes hit them alike) for forward-only (no grad) and forward+backward, at
+two levels: the whole block (``block(x)`` vs a loop of one-token ``block(x_t, state)`` calls, plus the
+block's nn.Linear layers alone on the same tokens — the ceiling on any chunked forward, reported as
+"linears-only ×step") and its core op (``chunk_*`` vs ``fused_recurrent_*`` vs FLA's naive chunked
+function where one exists). The step loops are timed on --step-length tokens (a loop's cost
 is linear in L, so its tokens/s carries over). Writes mixers.csv, latency.csv and mixers.json to
 --out (atomically) and prints a table.
 """
@@ -149,6 +150,19 @@ def _fla_naive(name: str):
 
 
 # ---------------------------------------------------------------- measurements
+def _linears_only(block, B: int, L: int, gen: torch.Generator) -> Callable[[], None]:
+    """Every nn.Linear of the block applied once to B·L tokens: the dense work no chunked form can skip,
+    so its tokens/s bounds the block's chunked forward."""
+    layers = [m for m in block.modules() if isinstance(m, torch.nn.Linear)]
+    inputs = [torch.randn(B, L, m.in_features, generator=gen) for m in layers]
+
+    def run():
+        for m, x in zip(layers, inputs):
+            m(x)
+
+    return run
+
+
 def _step_loop(block, x: torch.Tensor) -> torch.Tensor:
     state, ys = None, []
     for t in range(x.shape[1]):
@@ -168,6 +182,7 @@ def bench_mixer(name: str, args, gen: torch.Generator) -> tuple[list[dict], list
     # (level, form, mode) -> (callable, tokens per batch row); each level's forms are timed interleaved
     block_fns = {
         ("block", "chunked", "fwd"): (_no_grad(lambda: block(x)), L),
+        ("block", "linears_only", "fwd"): (_no_grad(_linears_only(block, B, L, gen)), L),
         ("block", "step_loop", "fwd"): (_no_grad(lambda: _step_loop(block, xs)), Ls),
         ("block", "chunked", "fwd_bwd"): (_fwd_bwd(lambda: block(x)[0], params), L),
         ("block", "step_loop", "fwd_bwd"): (_fwd_bwd(lambda: _step_loop(block, xs), params), Ls),
@@ -234,9 +249,11 @@ def summarise(rows: list[dict]) -> list[dict]:
             continue
         c = idx[(mixer, level, form, mode)]
         s, n = idx.get((mixer, level, "step_loop", mode)), idx.get((mixer, level, "fla_naive", mode))
+        d = idx.get((mixer, level, "linears_only", mode))
         out.append(dict(mixer=mixer, level=level, mode=mode, chunked_tok_s=c, step_loop_tok_s=s,
                         x_vs_step=c / s if s else None, fla_naive_tok_s=n,
-                        x_vs_fla_naive=c / n if n else None))  # fmt: skip
+                        x_vs_fla_naive=c / n if n else None,
+                        linears_only_x_vs_step=d / s if d and s else None))  # fmt: skip
     return out
 
 
@@ -247,13 +264,14 @@ def _fmt(v, spec):
 def format_table(summary: list[dict], latency: list[dict]) -> str:
     lines = [
         f"{'mixer':<12}{'level':<7}{'mode':<9}{'chunked tok/s':>15}{'step tok/s':>12}{'×step':>8}"
-        f"{'FLA naive tok/s':>17}{'×naive':>8}"
+        f"{'FLA naive tok/s':>17}{'×naive':>8}{'linears-only ×step':>20}"
     ]
     for r in summary:
         lines.append(
             f"{r['mixer']:<12}{r['level']:<7}{r['mode']:<9}{_fmt(r['chunked_tok_s'], ',.0f'):>15}"
             f"{_fmt(r['step_loop_tok_s'], ',.0f'):>12}{_fmt(r['x_vs_step'], '.1f'):>8}"
             f"{_fmt(r['fla_naive_tok_s'], ',.0f'):>17}{_fmt(r['x_vs_fla_naive'], '.1f'):>8}"
+            f"{_fmt(r['linears_only_x_vs_step'], '.1f'):>20}"
         )
     lines += ["", f"{'mixer':<12}{'absorbed':>10}{'step ms':>10}{'state bytes':>14}"]
     for r in latency:
