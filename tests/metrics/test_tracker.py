@@ -53,3 +53,15 @@ def test_bicycle_stops_and_never_reverses():
     assert float(states.speed[1].abs().max()) == 0.0
     assert float(states.speed[0, :, -1].max()) < 0.3
     assert math.isfinite(float(states.x.sum()))
+
+
+def test_interpolation_matrix_cached_in_inference_mode_serves_autograd():
+    from lady.metrics import tracker
+
+    tracker._interp_matrix.cache_clear()
+    traj = torch.randn(2, 3, 8, 3, dtype=torch.float64)
+    with torch.inference_mode():
+        tracker.interpolate_poses(traj)
+    leaf = traj.clone().requires_grad_(True)
+    tracker.interpolate_poses(leaf).sum().backward()
+    assert leaf.grad is not None and torch.isfinite(leaf.grad).all()

@@ -215,3 +215,19 @@ def test_deltanet_l2norm_is_flas_form():
     x = torch.randn(3, 5, 2, 16) * torch.logspace(-4, 1, 16)
     ref = x * torch.rsqrt(x.pow(2).sum(-1, keepdim=True) + 1e-6)
     assert rel_err(_l2norm(x), ref) < 1e-6
+
+
+def test_training_after_inference_mode(mixer_name):
+    # Lightning validates under torch.inference_mode before it trains; tensors the ops cache on their first
+    # call (chunk masks) must stay usable by autograd afterwards.
+    from lady.mixers.ops import _chunking, rwkv7
+
+    _chunking._causal_float.cache_clear()
+    rwkv7._score_mask.cache_clear()
+    block = small_block(mixer_name)
+    x = torch.randn(2, 70, 32)
+    with torch.inference_mode():
+        block(x)
+    y, _ = block(x.clone().requires_grad_(True))
+    y.sum().backward()
+    assert all(p.grad is not None for p in block.parameters() if p.requires_grad)

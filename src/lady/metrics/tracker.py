@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -46,7 +47,7 @@ class EgoStates:
 def _interp_matrix(num_poses: int, steps_per_pose: int) -> Tensor:
     """(T, num_poses + 1) linear-interpolation weights from knots at t = 0, 0.5, ... to 10 Hz states."""
     t = num_poses * steps_per_pose + 1
-    w = torch.zeros(t, num_poses + 1, dtype=torch.float64)
+    w = np.zeros((t, num_poses + 1))
     for k in range(t):
         j, r = divmod(k, steps_per_pose)
         if j >= num_poses:
@@ -54,7 +55,9 @@ def _interp_matrix(num_poses: int, steps_per_pose: int) -> Tensor:
         else:
             w[k, j] = 1.0 - r / steps_per_pose
             w[k, j + 1] = r / steps_per_pose
-    return w
+    # Cached: a normal tensor even when first built under the scorer's inference mode.
+    with torch.inference_mode(False):
+        return torch.from_numpy(w)
 
 
 def interpolate_poses(trajectories: Tensor) -> Tensor:

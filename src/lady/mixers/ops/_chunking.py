@@ -133,7 +133,10 @@ def solve_unit_lower(L: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
 
 @functools.cache
 def _causal_float(C: int, diagonal: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    return torch.ones(C, C, dtype=dtype, device=device).tril(diagonal)
+    # A normal tensor even when first asked for under inference mode (Lightning's validation), so the
+    # cached mask can later be saved for backward in training.
+    with torch.inference_mode(False):
+        return torch.ones(C, C, dtype=dtype, device=device).tril(diagonal)
 
 
 def causal_(A: torch.Tensor, strict: bool = False) -> torch.Tensor:

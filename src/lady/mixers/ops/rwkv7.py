@@ -156,5 +156,6 @@ def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
 def _score_mask(C: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """(2C, 2C) 0/1 mask of the stacked scores: q rows see keys j <= i, a rows (reads before the
     token's own write) j < i."""
-    ones = torch.ones(C, C, dtype=dtype, device=device)
-    return torch.cat([ones.tril(), ones.tril(-1)], dim=0).repeat(1, 2)
+    with torch.inference_mode(False):  # cached: must stay usable by autograd (see _causal_float)
+        ones = torch.ones(C, C, dtype=dtype, device=device)
+        return torch.cat([ones.tril(), ones.tril(-1)], dim=0).repeat(1, 2)
