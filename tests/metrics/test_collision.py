@@ -25,6 +25,16 @@ def _dense_contacts(center, heading, speed, objects, valid):
     return found
 
 
+def _assert_contacts_match_dense(center, heading, speed, objects, valid, min_contacts):
+    """find_contacts returns exactly the contacts of the every-pair check, each once."""
+    got = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
+    got_set = set(zip(got.b.tolist(), got.m.tolist(), got.n.tolist(), got.t.tolist(), got.k.tolist()))
+    want = _dense_contacts(center, heading, speed, objects, valid)
+    assert len(want) > min_contacts
+    assert got_set == want
+    assert len(got_set) == len(got)  # no duplicates
+
+
 def test_sparse_search_equals_dense_reference():
     g = torch.Generator().manual_seed(0)
     b, m, n, t = 3, 7, 9, 41
@@ -39,12 +49,7 @@ def test_sparse_search_equals_dense_reference():
     objects[..., 3] = 1 + torch.rand(b, n, 1, generator=g) * 4
     objects[..., 4] = 0.5 + torch.rand(b, n, 1, generator=g) * 2
     valid = torch.rand(b, n, t, generator=g) > 0.1
-    got = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
-    got_set = set(zip(got.b.tolist(), got.m.tolist(), got.n.tolist(), got.t.tolist(), got.k.tolist()))
-    want = _dense_contacts(center, heading, speed, objects, valid)
-    assert len(want) > 50
-    assert got_set == want
-    assert len(got_set) == len(got)  # no duplicates
+    _assert_contacts_match_dense(center, heading, speed, objects, valid, min_contacts=50)
 
 
 def test_first_per_track_marks_the_earliest_event():
@@ -116,12 +121,7 @@ def test_sparse_search_equals_dense_reference_in_dense_traffic():
     objects[..., 3] = 0.5 + torch.rand(b, n, 1, generator=g) * 6
     objects[..., 4] = 0.5 + torch.rand(b, n, 1, generator=g) * 2
     valid = torch.rand(b, n, t, generator=g) > 0.05
-    got = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
-    got_set = set(zip(got.b.tolist(), got.m.tolist(), got.n.tolist(), got.t.tolist(), got.k.tolist()))
-    want = _dense_contacts(center, heading, speed, objects, valid)
-    assert len(want) > 2000
-    assert got_set == want
-    assert len(got_set) == len(got)
+    _assert_contacts_match_dense(center, heading, speed, objects, valid, min_contacts=2000)
 
 
 def test_int64_index_path_and_small_gemm_blocks_give_the_same_contacts(monkeypatch):
