@@ -46,21 +46,95 @@ class ShortConv(nn.Module):
 
     def forward(self, x: torch.Tensor, cache: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         B, L, D = x.shape
-        if cache is None:
-            cache = x.new_zeros(B, self.kernel - 1, D)
-        xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
-        # The depthwise conv as W shifted multiply-adds in the (B, L, D) layout: the same sum as
-        # nn.Conv1d, without transposing the whole activation to (B, D, L) and back.
+        W = self.kernel
         w = self.conv.weight[:, 0]  # (D, W)
-        y = (
-            xin[:, :L] * w[:, 0]
-            if self.conv.bias is None
-            else torch.addcmul(self.conv.bias, xin[:, :L], w[:, 0])
-        )
-        for i in range(1, self.kernel):
-            y = y.addcmul_(xin[:, i : i + L], w[:, i])  # (B, L, D)
-        # clone: the cache must not be a view that keeps the whole (B, W-1+L, D) input alive
-        return (F.silu(y) if self.activation else y), xin[:, xin.shape[1] - (self.kernel - 1) :].clone()
+        if cache is not None and L < W:  # decode: W taps over the short [cache; x]
+            xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
+            b = self.conv.bias
+            y = xin[:, :L] * w[:, 0] if b is None else torch.addcmul(b, xin[:, :L], w[:, 0])
+            for i in range(1, W):
+                y = y.addcmul_(xin[:, i : i + L], w[:, i])
+            return (F.silu(y) if self.activation else y), xin[:, L:].clone()
+        if cache is not None:
+            cache = cache.to(x.dtype)
+        y = _causal_conv(x, cache, w, self.conv.bias)
+        # The new cache: the last W − 1 rows of [cache; x]. clone: it must not be a view that keeps the
+        # whole (B, L, D) input alive.
+        if L >= W - 1:
+            new_cache = x[:, L - (W - 1) :].clone()
+        else:
+            prev = cache if cache is not None else x.new_zeros(B, W - 1, D)
+            new_cache = torch.cat([prev[:, L:], x], dim=1)
+        return (F.silu(y) if self.activation else y), new_cache
+
+
+def _conv_taps(x, cache, w, y):
+    """y += Σ_s x[t − s]·w[:, W−1−s] (s >= 1) over [cache; x], in place. The depthwise conv as W shifted
+    multiply-adds in the (B, L, D) layout — the same sum as nn.Conv1d over [cache; x], without
+    transposing to (B, D, L) and back and without materialising [cache; x]: tap W−1−s reads x shifted
+    by s rows, and its first s rows read the cache instead (zeros when there is none)."""
+    L, W = x.shape[1], w.shape[1]
+    for s in range(1, W):
+        if s < L:
+            y[:, s:].addcmul_(x[:, : L - s], w[:, W - 1 - s])
+        if cache is not None:
+            n = min(s, L)
+            y[:, :n].addcmul_(cache[:, W - 1 - s : W - 1 - s + n], w[:, W - 1 - s])
+    return y
+
+
+def _conv_forward(x, cache, w, bias):
+    W = w.shape[1]
+    y = x * w[:, W - 1] if bias is None else torch.addcmul(bias, x, w[:, W - 1])
+    return _conv_taps(x, cache, w, y)
+
+
+class _CausalConvFn(torch.autograd.Function):
+    """The causal depthwise conv with a hand-written backward: autograd's backward of the shifted
+    in-place adds zero-fills and copies a full-size gradient per tap."""
+
+    @staticmethod
+    def forward(ctx, x, cache, w, bias):
+        ctx.save_for_backward(x, cache, w)
+        ctx.has_bias = bias is not None
+        return _conv_forward(x, cache, w, bias)
+
+    @staticmethod
+    def backward(ctx, g):
+        x, cache, w = ctx.saved_tensors
+        L, W = x.shape[1], w.shape[1]
+        g = g.contiguous()
+        gx = gc = gw = gb = None
+        if ctx.needs_input_grad[0]:  # gx[t] = Σ_s g[t + s]·w[W−1−s]
+            gx = g * w[:, W - 1]
+            for s in range(1, min(W, L)):
+                gx[:, : L - s].addcmul_(g[:, s:], w[:, W - 1 - s])
+        if cache is not None and ctx.needs_input_grad[1]:
+            gc = torch.zeros_like(cache)
+            for s in range(1, W):
+                n = min(s, L)
+                gc[:, W - 1 - s : W - 1 - s + n].addcmul_(g[:, :n], w[:, W - 1 - s])
+        if ctx.needs_input_grad[2]:
+            cols = []
+            for i in range(W):  # tap i reads x shifted by s = W−1−i rows
+                s = W - 1 - i
+                col = (g[:, s:] * x[:, : L - s]).sum((0, 1)) if s < L else g.new_zeros(g.shape[-1])
+                if cache is not None and s > 0:
+                    n = min(s, L)
+                    col = col + (g[:, :n] * cache[:, i : i + n]).sum((0, 1))
+                cols.append(col)
+            gw = torch.stack(cols, dim=1)
+        if ctx.has_bias and ctx.needs_input_grad[3]:
+            gb = g.sum((0, 1))
+        return gx, gc, gw, gb
+
+
+def _causal_conv(x, cache, w, bias):
+    """Pre-activation causal depthwise conv of x (B, L, D) after cache (B, W−1, D) or zeros; w (D, W)."""
+    tensors = [t for t in (x, cache, w, bias) if t is not None]
+    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
+        return _CausalConvFn.apply(x, cache, w, bias)
+    return _conv_forward(x, cache, w, bias)
 
 
 class GatedRMSNorm(nn.Module):

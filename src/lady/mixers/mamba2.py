@@ -105,9 +105,9 @@ class Mamba2Block(MixerBlock):
         xBC, conv_cache = self.conv(xBC, None if state is None else state.conv)
         xs, Bm, Cm = torch.split(xBC, [Di, G * N, G * N], dim=-1)
         xs = xs.unflatten(-1, (H, P))  # (B, L, H, P)
-        # Head h reads group h // (H / G) (repeat_interleave, as mamba_ssm).
-        Bm = Bm.unflatten(-1, (G, N)).repeat_interleave(H // G, dim=2)  # (B, L, H, N)
-        Cm = Cm.unflatten(-1, (G, N)).repeat_interleave(H // G, dim=2)
+        # Head h reads group h // (H / G) (repeat_interleave, as mamba_ssm), as a broadcast view: the
+        # op copies its inputs into the chunk layout anyway (a copy here only when 1 < G < H).
+        Bm, Cm = (t.unflatten(-1, (G, 1, N)).expand(B, L, G, H // G, N).reshape(B, L, H, N) for t in (Bm, Cm))
         dt = F.softplus(dt + self.dt_bias)  # Δ, (B, L, H)
         g = dt * -torch.exp(self.A_log)  # log decay Δ·A, (B, L, H)
         v = xs * dt.unsqueeze(-1)  # (B, L, H, P)
@@ -115,7 +115,7 @@ class Mamba2Block(MixerBlock):
         y, S = run_core(
             simple_gla_step, chunk_simple_gla, S, Cm, Bm, v, g, v_dim=P, scale=1.0
         )  # (B, L, H, P)
-        y = y + xs * self.D.view(H, 1)
+        y = torch.addcmul(y, xs, self.D.view(H, 1))  # + D·x
         x = x + self.out_proj(self.out_norm(y.reshape(B, L, Di), z))
         if self.mlp is not None:
             x = x + self.mlp(self.mlp_norm(x))
