@@ -10,12 +10,22 @@ import torch.nn.functional as F
 
 
 def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """x (B, L, D), prev (B, D) or None (zeros) -> (x_{t-1} (B, L, D), new cache x_{L-1} (B, D))."""
-    if prev is None:
-        prev = x.new_zeros(x.shape[0], x.shape[2])
-    shifted = torch.cat([prev.unsqueeze(1).to(x.dtype), x[:, :-1]], dim=1)
+    """x (B, L, D), prev (B, D) or None (zeros) -> (x_{t-1} − x_t (B, L, D), new cache x_{L-1} (B, D)).
+
+    The shift's difference in one pass over x (no shifted copy of x first).
+    """
+    B, L, D = x.shape
+    first = -x[:, :1] if prev is None else prev.unsqueeze(1).to(x.dtype) - x[:, :1]
+    if L == 1:
+        xx = first
+    elif torch.is_grad_enabled() and (x.requires_grad or (prev is not None and prev.requires_grad)):
+        xx = torch.cat([first, x[:, :-1] - x[:, 1:]], dim=1)
+    else:
+        xx = torch.empty_like(x)
+        xx[:, :1] = first
+        torch.sub(x[:, :-1], x[:, 1:], out=xx[:, 1:])
     # clone: a view of x would keep the whole (B, L, D) activation alive inside the carried state
-    return shifted, x[:, -1].clone()
+    return xx, x[:, -1].clone()
 
 
 def run_core(step, chunk, state: torch.Tensor | None, *tensors: torch.Tensor, v_dim: int, scale: float):
@@ -65,7 +75,7 @@ class ShortConv(nn.Module):
         else:
             prev = cache if cache is not None else x.new_zeros(B, W - 1, D)
             new_cache = torch.cat([prev[:, L:], x], dim=1)
-        return (F.silu(y) if self.activation else y), new_cache
+        return (F.silu(y, inplace=no_autograd(y)) if self.activation else y), new_cache
 
 
 def _conv_taps(x, cache, w, y):
@@ -151,14 +161,16 @@ class GatedRMSNorm(nn.Module):
         self.weight = nn.Parameter(torch.ones(dim))
 
     def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        inplace = no_autograd(x, z, self.weight)  # in place: no fresh full-size buffers
         if not self.norm_before_gate:
-            x = x * F.silu(z)
+            x = F.silu(z).mul_(x) if inplace else x * F.silu(z)
         shape = x.shape
         xg = x.reshape(*shape[:-1], shape[-1] // self.group, self.group)
-        y = (
-            F.rms_norm(xg, (self.group,), eps=self.eps).reshape(shape) * self.weight
-        )  # fused x·rsqrt(mean x² + eps)
-        return y * F.silu(z) if self.norm_before_gate else y
+        y = F.rms_norm(xg, (self.group,), eps=self.eps).reshape(shape)  # x·rsqrt(mean x² + eps)
+        y = y.mul_(self.weight) if inplace else y * self.weight
+        if self.norm_before_gate:
+            y = y.mul_(F.silu(z)) if inplace else y * F.silu(z)
+        return y
 
 
 class SwiGLU(nn.Module):
@@ -172,7 +184,15 @@ class SwiGLU(nn.Module):
         self.down = nn.Linear(hidden, d_model, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.down(F.silu(self.gate(x)) * self.up(x))
+        g, u = self.gate(x), self.up(x)
+        if no_autograd(g, u):  # in place: no fresh (B, L, hidden) buffers
+            return self.down(F.silu(g, inplace=True).mul_(u))
+        return self.down(F.silu(g) * u)
+
+
+def no_autograd(*tensors: torch.Tensor) -> bool:
+    """True when no autograd graph is recorded through these tensors, so in-place ops are safe."""
+    return not torch.is_grad_enabled() or not any(t.requires_grad for t in tensors)
 
 
 def init_normal_(module: nn.Module, std: float = 0.02) -> None:

@@ -14,7 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import run_core, split_heads, token_shift
+from .layers import no_autograd, run_core, split_heads, token_shift
 from .ops import chunk_rwkv7, rwkv7_step
 from .state import MixerState
 
@@ -52,8 +52,11 @@ class _LoRA(nn.Module):
             h = torch.tanh(h)
         elif self.act == "sigmoid":
             h = torch.sigmoid(h)
-        h = h @ self.B
-        return h if self.bias is None else h + self.bias
+        if self.bias is None:
+            return h @ self.B
+        if h.dim() == 3 and h.shape[1] > 1:  # bias added inside the matmul (one pass fewer)
+            return torch.addmm(self.bias, h.flatten(0, 1), self.B).unflatten(0, h.shape[:2])
+        return h @ self.B + self.bias
 
 
 class RWKV7Block(MixerBlock):
@@ -126,13 +129,16 @@ class RWKV7Block(MixerBlock):
     def _time_mix(self, x, shift, wkv, ctx):
         B, L, C = x.shape
         H = self.n_heads
-        prev, shift = token_shift(x, shift)
-        xx = prev - x  # (B, L, C)
+        xx, shift = token_shift(x, shift)  # x_{t-1} − x_t, (B, L, C)
         xr, xw, xk, xv, xa, xg = (
             torch.addcmul(x, xx, m) for m in (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
         )  # x + xx·μ
         r = self.receptance(xr)
-        log_w = -_LOG_DECAY_SCALE * torch.sigmoid(self.w_lora(xw))  # (B, L, C), in (−0.61, 0)
+        inplace = no_autograd(x, self.x_r)  # in place: no fresh (B, L, C) buffers
+        w = self.w_lora(xw)
+        log_w = (  # (B, L, C), in (−0.61, 0)
+            w.sigmoid_().mul_(-_LOG_DECAY_SCALE) if inplace else -_LOG_DECAY_SCALE * torch.sigmoid(w)
+        )
         k = self.key(xk)
         v = self.value(xv)
         if self.v_lora is None or "v_first" not in ctx:
@@ -140,21 +146,27 @@ class RWKV7Block(MixerBlock):
             ctx["v_first"] = v
         else:
             v = torch.lerp(v, ctx["v_first"], torch.sigmoid(self.v_lora(xv)))
-        a = torch.sigmoid(self.a_lora(xa))  # in-context learning rate, (B, L, C)
+        a = self.a_lora(xa)
+        a = a.sigmoid_() if inplace else torch.sigmoid(a)  # in-context learning rate, (B, L, C)
         g = self.g_lora(xg)  # output gate
-        kk = F.normalize(split_heads(k * self.k_k, H), dim=-1, eps=1e-12)  # removal key κ̂, (B, L, H, N)
-        k = k * (1 + (a - 1) * self.k_a)  # replacement key k̃
+        # −κ̂ (the op's read vector a), normalised from k·(−k_k): the negation rides on the (1, 1, C) factor.
+        nkk = F.normalize(split_heads(k * -self.k_k, H), dim=-1, eps=1e-12)  # −κ̂, (B, L, H, N)
+        k_scale = torch.addcmul(1 - self.k_a, a, self.k_a)
+        k = k.mul_(k_scale) if inplace else k * k_scale  # replacement key k̃ = k·(1 + (a − 1)·k_a)
         r_, k_, v_, a_ = (split_heads(t, H) for t in (r, k, v, a))  # (B, L, H, N)
         w_ = split_heads(log_w, H)
+        kka = torch.addcmul(nkk.new_zeros(()), nkk, a_, value=-1.0)  # κ̂⊙a in one pass
         o, wkv = run_core(
-            rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, -kk, kk * a_, v_dim=self.head_dim, scale=1.0
+            rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, nkk, kka, v_dim=self.head_dim, scale=1.0
         )
-        o = self.ln_x(o.reshape(B * L, C)).view(B, L, C)
-        bonus = (r_ * k_ * self.r_k).sum(-1, keepdim=True) * v_  # (B, L, H, N)
-        o = o + bonus.reshape(B, L, C)
-        return self.output(o * g), shift, wkv
+        o = self.ln_x(o.reshape(B * L, C)).view(B, L, self.n_heads, -1)
+        bonus = (r_ * k_ * self.r_k).sum(-1, keepdim=True)  # (B, L, H, 1)
+        o = torch.addcmul(o, bonus, v_).view(B, L, C)  # + bonus·v
+        return self.output(o.mul_(g) if inplace else o * g), shift, wkv
 
     def _channel_mix(self, x, shift):
-        prev, shift = token_shift(x, shift)
-        k = torch.addcmul(x, prev - x, self.ffn_x_k)
-        return self.ffn_value(torch.relu(self.ffn_key(k)).square()), shift
+        xx, shift = token_shift(x, shift)
+        k = torch.addcmul(x, xx, self.ffn_x_k)
+        h = self.ffn_key(k)
+        h = torch.relu_(h).square_() if no_autograd(h) else torch.relu(h).square()
+        return self.ffn_value(h), shift
