@@ -194,6 +194,52 @@ def test_short_conv_equals_a_causal_depthwise_conv1d(bias):
     assert torch.equal(new_cache, xin[:, -3:])
 
 
+@pytest.mark.parametrize("length", [1, 2, 3, 9])
+@pytest.mark.parametrize("with_cache", [False, True])
+def test_short_conv_forward_and_gradients_equal_conv1d(length, with_cache):
+    # The conv runs as shifted multiply-adds with a hand-written backward (no [cache; x] copy); its
+    # output, new cache and every gradient (x, cache, weight, bias) must equal those of nn.Conv1d.
+    from lady.mixers.layers import ShortConv
+
+    torch.manual_seed(0)
+    conv = ShortConv(5, 4, bias=True).double()
+    torch.nn.init.normal_(conv.conv.bias)
+    x = torch.randn(2, length, 5, dtype=torch.double, requires_grad=True)
+    cache = torch.randn(2, 3, 5, dtype=torch.double, requires_grad=True) if with_cache else None
+    leaves = [conv.conv.weight, conv.conv.bias, x, *([cache] if with_cache else [])]
+    xin = torch.cat([cache if with_cache else x.new_zeros(2, 3, 5), x], dim=1)
+    ref = torch.nn.functional.conv1d(xin.transpose(1, 2), conv.conv.weight, conv.conv.bias, groups=5)
+    ref = torch.nn.functional.silu(ref.transpose(1, 2))
+    y, new_cache = conv(x, cache)
+    assert rel_err(y, ref) < 1e-12
+    assert torch.equal(new_cache, xin[:, -3:])
+    with torch.no_grad():
+        assert rel_err(conv(x, cache)[0], ref) < 1e-12
+    w = torch.randn_like(ref)
+    got = torch.autograd.grad((y * w).sum(), leaves)
+    want = torch.autograd.grad((ref * w).sum(), leaves)
+    for g, r in zip(got, want):
+        assert rel_err(g, r) < 1e-12
+    assert torch.autograd.gradcheck(lambda *t: conv(t[0], t[1] if with_cache else None)[0], leaves[2:])
+
+
+@pytest.mark.parametrize("norm_before_gate", [True, False])
+def test_gated_rms_norm_in_place_path_equals_the_graph_path(norm_before_gate):
+    from lady.mixers.layers import GatedRMSNorm, SwiGLU
+
+    torch.manual_seed(0)
+    norm, mlp = GatedRMSNorm(8, group=4, norm_before_gate=norm_before_gate), SwiGLU(8)
+    torch.nn.init.normal_(norm.weight)
+    x, z = torch.randn(3, 5, 8), torch.randn(3, 5, 8)
+    with_graph, mlp_graph = norm(x, z), mlp(x)
+    assert with_graph.requires_grad and mlp_graph.requires_grad
+    x0, z0 = x.clone(), z.clone()
+    with torch.no_grad():
+        assert torch.allclose(norm(x, z), with_graph, atol=1e-6)
+        assert torch.allclose(mlp(x), mlp_graph, atol=1e-6)
+    assert torch.equal(x, x0) and torch.equal(z, z0)  # the inputs are not overwritten
+
+
 @pytest.mark.parametrize("norm_before_gate", [True, False])
 def test_gated_rms_norm_matches_its_formula(norm_before_gate):
     from lady.mixers.layers import GatedRMSNorm
