@@ -161,16 +161,19 @@ class GatedRMSNorm(nn.Module):
         self.weight = nn.Parameter(torch.ones(dim))
 
     def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        inplace = no_autograd(x, z, self.weight)  # in place: no fresh full-size buffers
+        if no_autograd(x, z, self.weight):  # in place: no fresh full-size buffers
+            u = x if self.norm_before_gate else F.silu(z).mul_(x)
+            ug = u.unflatten(-1, (-1, self.group))
+            ms = torch.linalg.vector_norm(ug, dim=-1, keepdim=True).square_().div_(self.group)
+            rstd = ms.add_(self.eps).rsqrt_()  # rsqrt(mean u² + eps) without a u² buffer
+            y = (ug * rstd if self.norm_before_gate else ug.mul_(rstd)).flatten(-2).mul_(self.weight)
+            return y.mul_(F.silu(z)) if self.norm_before_gate else y
         if not self.norm_before_gate:
-            x = F.silu(z).mul_(x) if inplace else x * F.silu(z)
+            x = x * F.silu(z)
         shape = x.shape
         xg = x.reshape(*shape[:-1], shape[-1] // self.group, self.group)
-        y = F.rms_norm(xg, (self.group,), eps=self.eps).reshape(shape)  # x·rsqrt(mean x² + eps)
-        y = y.mul_(self.weight) if inplace else y * self.weight
-        if self.norm_before_gate:
-            y = y.mul_(F.silu(z)) if inplace else y * F.silu(z)
-        return y
+        y = F.rms_norm(xg, (self.group,), eps=self.eps).reshape(shape) * self.weight  # x·rsqrt(mean x² + eps)
+        return y * F.silu(z) if self.norm_before_gate else y
 
 
 class SwiGLU(nn.Module):

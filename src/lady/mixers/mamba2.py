@@ -17,7 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import GatedRMSNorm, ShortConv, SwiGLU, run_core
+from .layers import GatedRMSNorm, ShortConv, SwiGLU, no_autograd, run_core
 from .ops import chunk_simple_gla, simple_gla_step
 from .state import MixerState
 
@@ -115,7 +115,8 @@ class Mamba2Block(MixerBlock):
         y, S = run_core(
             simple_gla_step, chunk_simple_gla, S, Cm, Bm, v, g, v_dim=P, scale=1.0
         )  # (B, L, H, P)
-        y = torch.addcmul(y, xs, self.D.view(H, 1))  # + D·x
+        D = self.D.view(H, 1)
+        y = y.addcmul_(xs, D) if no_autograd(y, D) else torch.addcmul(y, xs, D)  # + D·x
         x = x + self.out_proj(self.out_norm(y.reshape(B, L, Di), z))
         if self.mlp is not None:
             x = x + self.mlp(self.mlp_norm(x))
