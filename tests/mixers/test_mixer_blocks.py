@@ -277,3 +277,27 @@ def test_training_after_inference_mode(mixer_name):
     y, _ = block(x.clone().requires_grad_(True))
     y.sum().backward()
     assert all(p.grad is not None for p in block.parameters() if p.requires_grad)
+
+
+def test_time_segments_of_a_long_input_equal_one_piece(mixer_name, monkeypatch):
+    # Blocks that segment long inputs in time (for cache locality) must give the one-piece result, forward
+    # and backward; the others must not segment (RWKV-7's v_first spans the whole call).
+    import lady.mixers.base as base
+
+    block = small_block(mixer_name)
+    x = torch.randn(2, 300, 32, generator=torch.Generator().manual_seed(5), requires_grad=True)
+    monkeypatch.setattr(base, "SEGMENT_BYTES", 2**40)
+    assert block.segment_length(2, 300) == 300
+    y_one, s_one = block(x)
+    (g_one,) = torch.autograd.grad(y_one.square().sum(), x)
+    monkeypatch.setattr(base, "SEGMENT_BYTES", 2 * 64 * 4 * 2 * (block.activation_width() or 1))
+    seg = block.segment_length(2, 300)
+    if block.activation_width() is None:
+        assert seg == 300
+        return
+    assert seg % 64 == 0 and seg < 300  # whole chunks, several segments
+    y, s = block(x)
+    (g,) = torch.autograd.grad(y.square().sum(), x)
+    assert rel_err(y, y_one) < 1e-5
+    assert rel_err(g, g_one) < 1e-5
+    assert_states_close(s, s_one)

@@ -57,13 +57,15 @@ class ShortConv(nn.Module):
     def forward(self, x: torch.Tensor, cache: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         B, L, D = x.shape
         W = self.kernel
-        w = self.conv.weight[:, 0]  # (D, W)
+        # (W, D), taps-major: every tap a contiguous row. A column of the (D, W) weight is a stride-W view,
+        # which keeps each broadcast multiply-add off the vectorised path (about 3x slower).
+        w = self.conv.weight[:, 0].t().contiguous()
         if cache is not None and L < W:  # decode: W taps over the short [cache; x]
             xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
             b = self.conv.bias
-            y = xin[:, :L] * w[:, 0] if b is None else torch.addcmul(b, xin[:, :L], w[:, 0])
+            y = xin[:, :L] * w[0] if b is None else torch.addcmul(b, xin[:, :L], w[0])
             for i in range(1, W):
-                y = y.addcmul_(xin[:, i : i + L], w[:, i])
+                y = y.addcmul_(xin[:, i : i + L], w[i])
             return (F.silu(y) if self.activation else y), xin[:, L:].clone()
         if cache is not None:
             cache = cache.to(x.dtype)
@@ -79,23 +81,28 @@ class ShortConv(nn.Module):
 
 
 def _conv_taps(x, cache, w, y):
-    """y += Σ_s x[t − s]·w[:, W−1−s] (s >= 1) over [cache; x], in place. The depthwise conv as W shifted
+    """y += Σ_s x[t − s]·w[W−1−s] (s >= 1) over [cache; x], in place. The depthwise conv as W shifted
     multiply-adds in the (B, L, D) layout — the same sum as nn.Conv1d over [cache; x], without
     transposing to (B, D, L) and back and without materialising [cache; x]: tap W−1−s reads x shifted
     by s rows, and its first s rows read the cache instead (zeros when there is none)."""
-    L, W = x.shape[1], w.shape[1]
+    L, W = x.shape[1], w.shape[0]
     for s in range(1, W):
         if s < L:
-            y[:, s:].addcmul_(x[:, : L - s], w[:, W - 1 - s])
+            y[:, s:].addcmul_(x[:, : L - s], w[W - 1 - s])
         if cache is not None:
             n = min(s, L)
-            y[:, :n].addcmul_(cache[:, W - 1 - s : W - 1 - s + n], w[:, W - 1 - s])
+            y[:, :n].addcmul_(cache[:, W - 1 - s : W - 1 - s + n], w[W - 1 - s])
     return y
 
 
 def _conv_forward(x, cache, w, bias):
-    W = w.shape[1]
-    y = x * w[:, W - 1] if bias is None else torch.addcmul(bias, x, w[:, W - 1])
+    W = w.shape[0]
+    # out=: letting the broadcast bias lead the output's layout makes this pass about 2x slower
+    y = torch.empty(x.shape, dtype=torch.result_type(x, w), device=x.device)
+    if bias is None:
+        torch.mul(x, w[W - 1], out=y)
+    else:
+        torch.addcmul(bias, x, w[W - 1], out=y)
     return _conv_taps(x, cache, w, y)
 
 
@@ -112,35 +119,40 @@ class _CausalConvFn(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g):
         x, cache, w = ctx.saved_tensors
-        L, W = x.shape[1], w.shape[1]
+        L, W = x.shape[1], w.shape[0]
         g = g.contiguous()
         gx = gc = gw = gb = None
         if ctx.needs_input_grad[0]:  # gx[t] = Σ_s g[t + s]·w[W−1−s]
-            gx = g * w[:, W - 1]
+            gx = g * w[W - 1]
             for s in range(1, min(W, L)):
-                gx[:, : L - s].addcmul_(g[:, s:], w[:, W - 1 - s])
+                gx[:, : L - s].addcmul_(g[:, s:], w[W - 1 - s])
         if cache is not None and ctx.needs_input_grad[1]:
             gc = torch.zeros_like(cache)
             for s in range(1, W):
                 n = min(s, L)
-                gc[:, W - 1 - s : W - 1 - s + n].addcmul_(g[:, :n], w[:, W - 1 - s])
+                gc[:, W - 1 - s : W - 1 - s + n].addcmul_(g[:, :n], w[W - 1 - s])
         if ctx.needs_input_grad[2]:
-            cols = []
-            for i in range(W):  # tap i reads x shifted by s = W−1−i rows
+            rows = []
+            for i in range(W):  # tap i reads x shifted by s = W−1−i rows: Σ_{b,t} g[b, t]·x[b, t − s]
                 s = W - 1 - i
-                col = (g[:, s:] * x[:, : L - s]).sum((0, 1)) if s < L else g.new_zeros(g.shape[-1])
+                row = _dot_bt(g[:, s:], x[:, : L - s]) if s < L else g.new_zeros(g.shape[-1])
                 if cache is not None and s > 0:
                     n = min(s, L)
-                    col = col + (g[:, :n] * cache[:, i : i + n]).sum((0, 1))
-                cols.append(col)
-            gw = torch.stack(cols, dim=1)
+                    row = row + _dot_bt(g[:, :n], cache[:, i : i + n])
+                rows.append(row)
+            gw = torch.stack(rows)  # (W, D)
         if ctx.has_bias and ctx.needs_input_grad[3]:
             gb = g.sum((0, 1))
         return gx, gc, gw, gb
 
 
+def _dot_bt(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Σ over batch and time of a·b, (B, T, D) -> (D,): one fused product-sum per batch row."""
+    return torch.linalg.vecdot(a, b, dim=1).sum(0)
+
+
 def _causal_conv(x, cache, w, bias):
-    """Pre-activation causal depthwise conv of x (B, L, D) after cache (B, W−1, D) or zeros; w (D, W)."""
+    """Pre-activation causal depthwise conv of x (B, L, D) after cache (B, W−1, D) or zeros; w (W, D)."""
     tensors = [t for t in (x, cache, w, bias) if t is not None]
     if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
         return _CausalConvFn.apply(x, cache, w, bias)

@@ -97,6 +97,9 @@ class Mamba2Block(MixerBlock):
             "conv": (B, self.conv_size - 1, self.conv_dim),
         }
 
+    def activation_width(self):
+        return self.in_proj.out_features
+
     def _forward(self, x, state, ctx):
         B, L, _ = x.shape
         H, P, N, G, Di = self.n_heads, self.head_dim, self.d_state, self.n_groups, self.d_inner

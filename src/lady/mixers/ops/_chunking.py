@@ -21,9 +21,9 @@ _FACTOR_SPREAD = 30.0
 _SUB_CHUNK = 16
 # Input bytes per segment: the chunked forms run the sequence in segments of about this much input
 # (carrying the state), so that a segment's dozen intermediates of the same size stay in cache instead of
-# streaming through memory. Measured on one CPU core (B=2, L=3200, H=4): forward 1.1-1.3x faster than
-# one pass, with a broad optimum at 2-4 MiB.
-_SEGMENT_BYTES = 3 * 2**20
+# streaming through memory. Measured at two threads (B=2, L=3200, H=4, batched scan): best at 3-12 MiB
+# for the scalar-decay and RWKV-7 forms, with 1.5 MiB up to 1.7x and one pass up to 1.1x slower.
+_SEGMENT_BYTES = 6 * 2**20
 
 
 def by_segments(core, chunk: int, S: torch.Tensor, *tensors: torch.Tensor, scale: float):
@@ -62,16 +62,69 @@ def chunk_rows(xs: list[torch.Tensor], chunk: int) -> torch.Tensor:
     return torch.stack(rows, dim=3).flatten(3, 4)  # (N, B, H, len(xs)·C, ...)
 
 
-def _per_chunk(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    # (N, B, H, R, S) -> N contiguous (B·H, R, S) slabs; unbind (not x[n]) so the backward is one stack
-    # instead of a full-size zero tensor per chunk.
-    return x.reshape(x.shape[0], -1, *x.shape[-2:]).unbind(0)
+def _flat(x: torch.Tensor) -> torch.Tensor:
+    # (N, B, H, R, S) -> (N, B·H, R, S), a view
+    return x.flatten(1, 2)
 
 
-def _time_major(outs: list[torch.Tensor], B: int, H: int, T: int) -> torch.Tensor:
-    # N chunk outputs (B·H, C, V) -> [B, T, H, V] in one copy (no (N, B, H, C, V) intermediate).
-    o = torch.stack([x.unflatten(0, (B, H)).transpose(1, 2) for x in outs], dim=1)  # (B, N, C, H, V)
-    return o.flatten(1, 2)[:, :T]
+def _time_major(o: torch.Tensor, T: int) -> torch.Tensor:
+    # (N, B, H, C, V) chunk outputs -> [B, T, H, V] in one copy.
+    N, B, H, C, V = o.shape
+    return o.permute(1, 0, 3, 2, 4).reshape(B, N * C, H, V)[:, :T]
+
+
+def _dd(G1: torch.Tensor, Ss: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    # Gradient of Σ G1·(d ⊙ S) with respect to the broadcast decay d (N, BH, K|1, 1).
+    dd = torch.linalg.vecdot(G1, Ss, dim=-1).unsqueeze(-1)  # (N, BH, K, 1)
+    return dd.sum(-2, keepdim=True) if d.shape[-2] == 1 else dd
+
+
+class _ScanFn(torch.autograd.Function):
+    """S_{n+1} = d_n ⊙ S_n + M_n S_n + c_n, o_n = O_n + Q_n S_n, over chunks n (M_n or d_n may be None).
+
+    Only the state recursion is sequential: the loop keeps every entering state, so the readout Q S and,
+    in the backward, every gradient but the reverse state recursion are one batched matmul each over all
+    chunks. The hand-written backward replaces autograd's half-dozen small ops per chunk and step.
+    Shapes: S0 (BH, K, V); M (N, BH, K, K); c (N, BH, K, V); d (N, BH, K|1, 1); Q (N, BH, C, K);
+    O (N, BH, C, V). Returns (o (N, BH, C, V), S_N (BH, K, V)).
+    """
+
+    @staticmethod
+    def forward(ctx, S0, M, c, d, Q, O):
+        N = c.shape[0]
+        Ss = S0.new_empty((N + 1, *S0.shape))  # Ss[n]: the state entering chunk n
+        Ss[0] = S0
+        for n in range(N):
+            if M is None:
+                torch.addcmul(c[n], Ss[n], d[n], out=Ss[n + 1])
+            else:
+                base = c[n] if d is None else torch.addcmul(c[n], Ss[n], d[n])
+                torch.baddbmm(base, M[n], Ss[n], out=Ss[n + 1])
+        o = torch.baddbmm(O.flatten(0, 1), Q.flatten(0, 1), Ss[:N].flatten(0, 1)).view(O.shape)
+        ctx.save_for_backward(M, d, Q, Ss)
+        return o, Ss[N].clone()
+
+    @staticmethod
+    def backward(ctx, do, dS):
+        M, d, Q, Ss = ctx.saved_tensors
+        N = Ss.shape[0] - 1
+        do = do.contiguous()
+        S_in = Ss[:N]
+        Gs = torch.empty_like(Ss)  # Gs[n]: gradient w.r.t. the state entering chunk n
+        Gs[N] = dS
+        QdO = Q.mT @ do  # what each chunk's readout sends back to its entering state, (N, BH, K, V)
+        for n in reversed(range(N)):
+            if M is None:
+                torch.addcmul(QdO[n], Gs[n + 1], d[n], out=Gs[n])
+            else:
+                base = QdO[n] if d is None else torch.addcmul(QdO[n], Gs[n + 1], d[n])
+                torch.baddbmm(base, M[n].mT, Gs[n + 1], out=Gs[n])
+        G1 = Gs[1:]  # gradient w.r.t. each chunk's resulting state = w.r.t. c_n
+        need = ctx.needs_input_grad
+        dM = G1 @ S_in.mT if M is not None and need[1] else None
+        dd = _dd(G1, S_in, d) if d is not None and need[3] else None
+        dQ = do @ S_in.mT if need[4] else None
+        return Gs[0], dM, G1 if need[2] else None, dd, dQ, do
 
 
 def scan_affine(
@@ -83,20 +136,17 @@ def scan_affine(
     T: int,
     decay: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The inter-chunk loop for S_{n+1} = (diag(decay_n) + M_n) S_n + c_n with outputs o_n = O_n + Q_n S_n.
+    """The inter-chunk recursion S_{n+1} = (diag(decay_n) + M_n) S_n + c_n with outputs o_n = O_n + Q_n S_n.
 
     S (B, H, K, V) entering chunk 0; M (N, B, H, K, K); c (N, B, H, K, V); decay (N, B, H, K, 1) or None
     (no diagonal term); Q (N, B, H, C, K) reads the entering state; O (N, B, H, C, V) the intra-chunk
-    outputs. Two batched matmuls per chunk, on data that stays in cache.
+    outputs. One batched matmul per chunk in the loop; the readout is batched over all chunks.
     Returns (o [B, T, H, V], final state (B, H, K, V)).
     """
     B, H, K, V = S.shape
-    S, outs = S.reshape(B * H, K, V), []
-    ds = _per_chunk(decay) if decay is not None else [None] * M.shape[0]
-    for Mn, cn, Qn, On, dn in zip(*map(_per_chunk, (M, c, Q, O)), ds):
-        outs.append(torch.baddbmm(On, Qn, S))
-        S = torch.baddbmm(cn if dn is None else torch.addcmul(cn, dn, S), Mn, S)
-    return _time_major(outs, B, H, T), S.view(B, H, K, V)
+    d = None if decay is None else _flat(decay)
+    o, S = _ScanFn.apply(S.reshape(B * H, K, V), _flat(M), _flat(c), d, _flat(Q), _flat(O))
+    return _time_major(o.unflatten(1, (B, H)), T), S.view(B, H, K, V)
 
 
 def scan_decay(
@@ -108,18 +158,16 @@ def scan_decay(
     A: torch.Tensor,
     T: int,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The inter-chunk loop for S_{n+1} = decay_n ⊙ S_n + K̃_nᵀ V_n with outputs o_n = A_n V_n + Q_n S_n.
+    """The inter-chunk recursion S_{n+1} = decay_n ⊙ S_n + K̃_nᵀ V_n with outputs o_n = A_n V_n + Q_n S_n.
 
     decay (N, B, H, K, 1) or (N, B, H, 1, 1); kT (N, B, H, K, C) keys decayed to the chunk end;
-    v (N, B, H, C, V); A (N, B, H, C, C) intra-chunk scores; S, Q as in :func:`scan_affine`.
+    v (N, B, H, C, V); A (N, B, H, C, C) intra-chunk scores; S, Q as in :func:`scan_affine`. The chunk
+    updates K̃ᵀ V are one batched matmul; the loop is one elementwise pass per chunk.
     Returns (o [B, T, H, V], final state (B, H, K, V)).
     """
     B, H, K, V = S.shape
-    S, outs = S.reshape(B * H, K, V), []
-    for dn, kn, vn, Qn, On in zip(*map(_per_chunk, (decay, kT, v, Q, A @ v))):
-        outs.append(torch.baddbmm(On, Qn, S))
-        S = torch.baddbmm(S * dn, kn, vn)
-    return _time_major(outs, B, H, T), S.view(B, H, K, V)
+    o, S = _ScanFn.apply(S.reshape(B * H, K, V), None, _flat(kT @ v), _flat(decay), _flat(Q), _flat(A @ v))
+    return _time_major(o.unflatten(1, (B, H)), T), S.view(B, H, K, V)
 
 
 def solve_unit_lower(L: torch.Tensor, R: torch.Tensor) -> torch.Tensor:

@@ -110,7 +110,7 @@ def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
     # Rows [q; a] and [k; b] of each chunk stacked, so one matmul gives all four score blocks.
     qa, kb = chunk_rows([q, a], chunk), chunk_rows([k, b], chunk)  # (N, B, H, 2C, K)
     w, v = to_chunks(w, chunk), to_chunks(v, chunk)  # (N, B, H, C, ·)
-    C, K = w.shape[-2], w.shape[-1]
+    C = w.shape[-2]
     G = w.cumsum(-2)  # inclusive chunk-local log decay, (N, B, H, C, K)
     G_ex = G - w  # exclusive: what the rank-1 read at step i sees
     G_end = G[..., -1:, :]  # (N, B, H, 1, K)
@@ -135,21 +135,32 @@ def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
             dim=-2,
         )
         qa_in = qa * torch.exp(g_qa)
-    A_q, A_ak, A_ab = A[..., :C, :], A[..., C:, :C], A[..., C:, C:]  # [A_qk | A_qb], A_ak, A_ab
-    # Readouts u_i = a_iᵀ S_{i-1} solve (I − A_ab) u = (a⊙e^{Γ⁻}) S0 + A_ak V: u = W S0 + U.
+    A_qk, A_qb = A[..., :C, :C], A[..., :C, C:]
+    A_ak, A_ab = A[..., C:, :C], A[..., C:, C:]
+    # Readouts u_i = a_iᵀ S_{i-1} solve (I − A_ab) u = (a⊙e^{Γ⁻}) S0 + A_ak V. With the UT transform
+    # T = (I − A_ab)⁻¹ (one triangular solve against the identity, C columns): u = W S0 + P V with
+    # W = T (a⊙e^{Γ⁻}) and P = T A_ak, so the readouts' values P V are never formed.
     eye = torch.eye(C, dtype=w.dtype, device=w.device)
-    WU = solve_unit_lower(eye - A_ab, torch.cat([qa_in[..., C:, :], A_ak @ v], dim=-1))
-    W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
-    vU = torch.cat([v, U], dim=-2)  # (N, B, H, 2C, V)
-    # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + U), with K̃, B̃ decayed to the chunk end.
+    Tm = solve_unit_lower(eye - A_ab, eye.expand_as(A_ab))
+    W, P = Tm @ qa_in[..., C:, :], Tm @ A_ak  # (N, B, H, C, K), (N, B, H, C, C)
+    # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + P V), with K̃, B̃ decayed to the chunk end:
+    #         = (diag(e^{Γ_end}) + B̃ᵀ W) S_n + (K̃ᵀ + B̃ᵀ P) V
     kb_end = per_half(kb, torch.exp(G_end - G))  # (N, B, H, 2C, K), factors <= 1
-    M = kb_end[..., C:, :].mT @ W  # B̃ᵀ W, (N, B, H, K, K)
-    c = kb_end.mT @ vU  # K̃ᵀ V + B̃ᵀ U, (N, B, H, K, V)
-    # o_n = q_in S_n + A_qk V + A_qb (W S_n + U) = (q_in + A_qb W) S_n + [A_qk | A_qb] [V; U]
-    Q = qa_in[..., :C, :] + A_q[..., C:] @ W
-    decay = torch.exp(G_end).mT  # (N, B, H, K, 1)
-    o, S = scan_affine(S, M, c, Q, A_q @ vU, T, decay=decay)  # o [B, T, H, V]
+    kT_end, bT_end = kb_end[..., :C, :].mT, kb_end[..., C:, :].mT  # (N, B, H, K, C)
+    M = bT_end @ W  # B̃ᵀ W, (N, B, H, K, K)
+    M.diagonal(dim1=-2, dim2=-1).add_(torch.exp(G_end).squeeze(-2))  # + diag(e^{Γ_end}): one matmul per step
+    c = _baddmm(kT_end, bT_end, P) @ v  # (K̃ᵀ + B̃ᵀ P) V, (N, B, H, K, V)
+    # o_n = q_in S_n + A_qk V + A_qb (W S_n + P V) = (q_in + A_qb W) S_n + (A_qk + A_qb P) V
+    Q = _baddmm(qa_in[..., :C, :], A_qb, W)
+    O = _baddmm(A_qk, A_qb, P) @ v
+    o, S = scan_affine(S, M, c, Q, O, T)  # o [B, T, H, V]
     return o, S
+
+
+def _baddmm(base: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """base + x @ y over the leading (batch) dims, in one batched call."""
+    out = torch.baddbmm(*(t.reshape(-1, *t.shape[-2:]) for t in (base, x, y)))
+    return out.view(*x.shape[:-2], *out.shape[-2:])
 
 
 @functools.cache
