@@ -208,3 +208,33 @@ def test_kernel_mode_env(monkeypatch):
     monkeypatch.setenv("LADY_KERNELS", "auto")
     o, _ = ops.chunk_simple_gla(**inp)  # falls back to torch on CPU
     assert o.shape == inp["v"].shape
+
+
+@pytest.mark.parametrize("harsh", [1.0, 40.0])  # factorized scores and the segment-sum fallback
+def test_simple_gla_heads_sharing_q_and_k(harsh):
+    # Mamba-2 with one group passes q and k as a broadcast view over the heads; the op then shares the
+    # score matmul. It must equal the same values passed as ordinary (copied) tensors, gradients included.
+    inp = make_inputs("simple_gla", H=3, harsh=harsh, T=150)
+    q1, k1 = inp["q"][:, :, :1], inp["k"][:, :, :1]
+    leaves = [t.clone().requires_grad_(True) for t in (q1, k1, inp["v"], inp["g"])]
+    qs, ks, v, g = leaves
+    H = v.shape[2]
+    o_b, S_b = ops.chunk_simple_gla(
+        qs.expand(-1, -1, H, -1), ks.expand(-1, -1, H, -1), v, g, initial_state=inp["initial_state"],
+        output_final_state=True,
+    )  # fmt: skip
+    assert qs.expand(-1, -1, H, -1).stride(2) == 0  # the shared path is the one taken
+    o_c, S_c = ops.chunk_simple_gla(
+        qs.expand(-1, -1, H, -1).contiguous(), ks.expand(-1, -1, H, -1).contiguous(), v, g,
+        initial_state=inp["initial_state"], output_final_state=True,
+    )  # fmt: skip
+    assert rel_err(o_b, o_c) < 1e-5 and rel_err(S_b, S_c) < 1e-5
+    grads_b = torch.autograd.grad(o_b.square().sum() + S_b.square().sum(), leaves)
+    grads_c = torch.autograd.grad(o_c.square().sum() + S_c.square().sum(), leaves)
+    for gb, gc in zip(grads_b, grads_c):
+        assert rel_err(gb, gc) < 1e-4
+    o_ref, S_ref = ops.fused_recurrent_simple_gla(
+        qs.expand(-1, -1, H, -1), ks.expand(-1, -1, H, -1), v, g, initial_state=inp["initial_state"],
+        output_final_state=True,
+    )  # fmt: skip
+    assert rel_err(o_b, o_ref) < 1e-5 and rel_err(S_b, S_ref) < 1e-5

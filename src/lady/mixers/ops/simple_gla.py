@@ -90,16 +90,27 @@ def segsum(g: torch.Tensor) -> torch.Tensor:
 
 
 def _chunk_simple_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
-    T = q.shape[1]
-    q, k, v, g = (to_chunks(t, chunk) for t in (q, k, v, g))  # (N, B, H, C, ·); g (N, B, H, C)
-    C = q.shape[-2]
+    T, H = q.shape[1], q.shape[2]
+    # Heads that share q and k (Mamba-2 with one group passes them as a broadcast view) share the score
+    # matmul too: only the decays differ per head, and they scale the shared q kᵀ row- and column-wise.
+    shared = H > 1 and q.stride(2) == 0 and k.stride(2) == 0
+    if shared:
+        q, k = q[:, :, :1], k[:, :, :1]
+    q, k, v, g = (to_chunks(t, chunk) for t in (q, k, v, g))  # (N, B, H, C, ·) (H = 1 for shared q, k)
+    C = v.shape[-2]
     G = g.cumsum(-1)  # chunk-local, (N, B, H, C)
     G_end = G[..., -1:]  # (N, B, H, 1)
     ref = G[..., C // 2 : C // 2 + 1]  # mid-chunk row
     if factorizable(ref, G_end):  # e^{Γ_i − Γ_j} = e^{Γ_i − ref}·e^{ref − Γ_j}, folded into q and k
-        q_ref = q * (torch.exp(G - ref) * scale).unsqueeze(-1)  # (N, B, H, C, K)
-        A = causal_(q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2))  # (N, B, H, C, C)
-        q_in = q_ref * torch.exp(ref).unsqueeze(-1)  # q·e^{Γ}·scale: what reads the entering state
+        e_q = torch.exp(G - ref) * scale
+        if shared:
+            decay = e_q.unsqueeze(-1) * torch.exp(ref - G).unsqueeze(-2)  # (N, B, H, C, C)
+            A = causal_((q @ k.transpose(-1, -2)) * decay)
+            q_in = q * (e_q * torch.exp(ref)).unsqueeze(-1)
+        else:
+            q_ref = q * e_q.unsqueeze(-1)  # (N, B, H, C, K)
+            A = causal_(q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2))  # (N, B, H, C, C)
+            q_in = q_ref * torch.exp(ref).unsqueeze(-1)  # q·e^{Γ}·scale: what reads the entering state
     else:
         A = (q @ k.transpose(-1, -2)) * (torch.exp(segsum(g)) * scale)  # 0 above the diagonal
         q_in = q * (torch.exp(G) * scale).unsqueeze(-1)
