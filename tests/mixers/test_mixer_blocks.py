@@ -301,3 +301,59 @@ def test_time_segments_of_a_long_input_equal_one_piece(mixer_name, monkeypatch):
     assert rel_err(y, y_one) < 1e-5
     assert rel_err(g, g_one) < 1e-5
     assert_states_close(s, s_one)
+
+
+@pytest.mark.parametrize("weight_shape", [None, (6,), (2, 6), ()])
+def test_rms_norm_equals_torch_and_passes_gradcheck(weight_shape):
+    from lady.mixers.layers import rms_norm
+
+    g = torch.Generator().manual_seed(7)
+    x = torch.randn(3, 4, 2, 6, generator=g, dtype=torch.float64, requires_grad=True)
+    w = None
+    if weight_shape is not None:
+        w = torch.randn(weight_shape, generator=g, dtype=torch.float64, requires_grad=True)
+    ref = torch.nn.functional.rms_norm(x, (6,), eps=1e-5)
+    ref = ref if w is None else ref * w
+    assert rel_err(rms_norm(x, w, 1e-5), ref) < 1e-12
+    inputs = (x,) if w is None else (x, w)
+    assert torch.autograd.gradcheck(lambda *t: rms_norm(t[0], t[1] if len(t) > 1 else None, 1e-5), inputs)
+
+
+def test_rms_norm_module_is_a_drop_in_for_nn_rmsnorm():
+    from lady.mixers.layers import RMSNorm
+
+    torch_norm = torch.nn.RMSNorm(16, eps=1e-6)
+    with torch.no_grad():
+        torch_norm.weight.uniform_(0.5, 1.5)
+    ours = RMSNorm(16, eps=1e-6)
+    ours.load_state_dict(torch_norm.state_dict())  # same parameters and keys
+    x = torch.randn(4, 5, 16)
+    assert rel_err(ours(x), torch_norm(x)) < 1e-6
+
+
+def test_squared_relu_gradient_and_in_place_path():
+    from lady.mixers.layers import squared_relu
+
+    x = torch.randn(5, 7, dtype=torch.float64, requires_grad=True)
+    assert torch.allclose(squared_relu(x), torch.relu(x) ** 2)
+    assert torch.autograd.gradcheck(squared_relu, (x,))
+    with torch.no_grad():
+        assert torch.allclose(squared_relu(x.detach().clone()), torch.relu(x) ** 2)
+
+
+@pytest.mark.parametrize("with_prev", [False, True])
+def test_rwkv7_fused_token_shift_lerps_gradcheck(with_prev):
+    from lady.mixers.layers import token_shift
+    from lady.mixers.rwkv7 import _ShiftLerp
+
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(2, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    prev = torch.randn(2, 3, generator=g, dtype=torch.float64, requires_grad=True) if with_prev else None
+    mu = torch.rand(6, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    xx, _ = token_shift(x, prev)
+    for out, m in zip(_ShiftLerp.apply(x, prev, mu), mu):
+        assert torch.allclose(out, x + xx * m)
+    if with_prev:
+        assert torch.autograd.gradcheck(lambda x, p, m: _ShiftLerp.apply(x, p, m), (x, prev, mu))
+    else:
+        assert torch.autograd.gradcheck(lambda x, m: _ShiftLerp.apply(x, None, m), (x, mu))

@@ -159,6 +159,55 @@ def _causal_conv(x, cache, w, bias):
     return _conv_forward(x, cache, w, bias)
 
 
+class _RMSNormFn(torch.autograd.Function):
+    """x·rsqrt(mean x² + eps)·w over the last dim, with a hand-written backward. On CPU ``F.rms_norm``
+    is a composite of elementwise ops: about 6x slower than this forward and 4x slower fwd+bwd."""
+
+    @staticmethod
+    def forward(ctx, x, weight, eps):
+        D = x.shape[-1]
+        rstd = torch.linalg.vector_norm(x, dim=-1, keepdim=True).square_().div_(D).add_(eps).rsqrt_()
+        y = x * rstd
+        if weight is not None:
+            y.mul_(weight)
+        ctx.save_for_backward(x, weight, rstd)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        x, weight, rstd = ctx.saved_tensors
+        D = x.shape[-1]
+        gy = g if weight is None else g * weight
+        # gx = rstd·gy − x·rstd³·mean(gy·x)
+        coef = torch.linalg.vecdot(gy, x, dim=-1).unsqueeze(-1).mul_(rstd.pow(3)).div_(-D)
+        gx = torch.mul(gy, rstd).addcmul_(x, coef)
+        gw = None
+        if weight is not None and ctx.needs_input_grad[1]:
+            gw = (g * x).mul_(rstd).sum(tuple(range(g.dim() - weight.dim())))
+        return gx, gw, None
+
+
+def rms_norm(x: torch.Tensor, weight: torch.Tensor | None, eps: float) -> torch.Tensor:
+    """RMS norm over the last dim, times ``weight`` (broadcast over the trailing dims) if given.
+
+    float32/float64 CPU tensors take the hand-written form; others ``F.rms_norm`` (fused on GPU).
+    """
+    if x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
+        y = F.rms_norm(x, (x.shape[-1],), eps=eps)
+        return y if weight is None else y * weight
+    return _RMSNormFn.apply(x, weight, eps)
+
+
+class RMSNorm(nn.RMSNorm):
+    """``nn.RMSNorm`` over the last dim (same parameters and state dict) through :func:`rms_norm`."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if len(self.normalized_shape) != 1:
+            return super().forward(x)
+        eps = self.eps if self.eps is not None else torch.finfo(x.dtype).eps
+        return rms_norm(x, self.weight, eps)
+
+
 class GatedRMSNorm(nn.Module):
     """RMS-normalise x over groups of ``group`` channels, scale by a weight, gate by SiLU(z).
 
@@ -184,7 +233,9 @@ class GatedRMSNorm(nn.Module):
             x = x * F.silu(z)
         shape = x.shape
         xg = x.reshape(*shape[:-1], shape[-1] // self.group, self.group)
-        y = F.rms_norm(xg, (self.group,), eps=self.eps).reshape(shape) * self.weight  # x·rsqrt(mean x² + eps)
+        y = rms_norm(xg, self.weight.view(-1, self.group), self.eps).reshape(
+            shape
+        )  # x·rsqrt(mean x² + eps)·w
         return y * F.silu(z) if self.norm_before_gate else y
 
 
@@ -203,6 +254,28 @@ class SwiGLU(nn.Module):
         if no_autograd(g, u):  # in place: no fresh (B, L, hidden) buffers
             return self.down(F.silu(g, inplace=True).mul_(u))
         return self.down(F.silu(g) * u)
+
+
+class _SquaredReLU(torch.autograd.Function):
+    """relu(x)² with a one-pass backward 2·relu(x)·g: autograd's pow backward takes about 3x longer."""
+
+    @staticmethod
+    def forward(ctx, x):
+        h = torch.relu(x)
+        ctx.save_for_backward(h)
+        return h * h
+
+    @staticmethod
+    def backward(ctx, g):
+        (h,) = ctx.saved_tensors
+        return torch.addcmul(h.new_zeros(()), g, h, value=2.0, out=torch.empty_like(h))
+
+
+def squared_relu(x: torch.Tensor) -> torch.Tensor:
+    """relu(x)² (RWKV-7's channel mix); in place on x when no graph is recorded."""
+    if no_autograd(x):
+        return torch.relu_(x).square_()
+    return _SquaredReLU.apply(x)
 
 
 def no_autograd(*tensors: torch.Tensor) -> bool:

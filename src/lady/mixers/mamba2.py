@@ -17,7 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import GatedRMSNorm, ShortConv, SwiGLU, no_autograd, run_core
+from .layers import GatedRMSNorm, RMSNorm, ShortConv, SwiGLU, no_autograd, run_core
 from .ops import chunk_simple_gla, simple_gla_step
 from .state import MixerState
 
@@ -69,7 +69,7 @@ class Mamba2Block(MixerBlock):
             conv_size,
         )
         self.conv_dim = d_inner + 2 * n_groups * d_state
-        self.norm = nn.RMSNorm(d_model, eps=norm_eps)
+        self.norm = RMSNorm(d_model, eps=norm_eps)
         self.in_proj = nn.Linear(d_model, 2 * d_inner + 2 * n_groups * d_state + n_heads, bias=False)
         self.conv = ShortConv(self.conv_dim, conv_size, bias=True)
         # dt = softplus(dt_bias) at init lies log-uniformly in [dt_min, dt_max].
@@ -82,7 +82,7 @@ class Mamba2Block(MixerBlock):
             p._no_weight_decay = True  # mamba_ssm's marker for the optimiser
         self.out_norm = GatedRMSNorm(d_inner, group=d_inner // n_groups, eps=norm_eps, norm_before_gate=False)
         self.out_proj = nn.Linear(d_inner, d_model, bias=False)
-        self.mlp_norm = nn.RMSNorm(d_model, eps=norm_eps) if mlp else None
+        self.mlp_norm = RMSNorm(d_model, eps=norm_eps) if mlp else None
         self.mlp = SwiGLU(d_model) if mlp else None
         # mamba_ssm's prenorm-residual rescale of every output projection.
         n_res = 2 if mlp else 1

@@ -14,7 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import no_autograd, run_core, split_heads, token_shift
+from .layers import no_autograd, run_core, split_heads, squared_relu, token_shift
 from .ops import chunk_rwkv7, rwkv7_step
 from .state import MixerState
 
@@ -57,6 +57,40 @@ class _LoRA(nn.Module):
         if h.dim() == 3 and h.shape[1] > 1:  # bias added inside the matmul (one pass fewer)
             return torch.addmm(self.bias, h.flatten(0, 1), self.B).unflatten(0, h.shape[:2])
         return h @ self.B + self.bias
+
+
+class _ShiftLerp(torch.autograd.Function):
+    """The six token-shift lerps x + (x_{t-1} − x_t)·μ_i of the time mix, with one fused backward.
+
+    x (B, L, C), prev (B, C) or None (zeros), mu (6, C) -> six (B, L, C). Autograd's version runs a
+    multiply, a reduction and two accumulations per lerp and another graph for the shift.
+    """
+
+    @staticmethod
+    def forward(ctx, x, prev, mu):
+        with torch.no_grad():
+            xx, _ = token_shift(x, prev)
+        ctx.save_for_backward(xx, mu)
+        ctx.has_prev = prev is not None
+        return tuple(torch.addcmul(x, xx, m) for m in mu)
+
+    @staticmethod
+    def backward(ctx, *grads):
+        xx, mu = ctx.saved_tensors
+        used = [(i, g) for i, g in enumerate(grads) if g is not None]
+        gx = used[0][1].clone()
+        gxx = torch.mul(used[0][1], mu[used[0][0]])
+        gmu = torch.zeros_like(mu)
+        for n, (i, g) in enumerate(used):
+            if n:
+                gx.add_(g)
+                gxx.addcmul_(g, mu[i])
+            gmu[i] = torch.linalg.vecdot(g, xx, dim=1).sum(0)  # Σ_{b,t} g·xx
+        # xx_t = x_{t−1} − x_t (x_{−1} = prev): x_t gets −gxx_t from its own row, +gxx_{t+1} from the next.
+        gx.sub_(gxx)
+        gx[:, :-1].add_(gxx[:, 1:])
+        gprev = gxx[:, 0].clone() if ctx.has_prev and ctx.needs_input_grad[1] else None
+        return gx, gprev, gmu
 
 
 class RWKV7Block(MixerBlock):
@@ -129,10 +163,14 @@ class RWKV7Block(MixerBlock):
     def _time_mix(self, x, shift, wkv, ctx):
         B, L, C = x.shape
         H = self.n_heads
-        xx, shift = token_shift(x, shift)  # x_{t-1} − x_t, (B, L, C)
-        xr, xw, xk, xv, xa, xg = (
-            torch.addcmul(x, xx, m) for m in (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
-        )  # x + xx·μ
+        mus = (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
+        if no_autograd(x, *mus) and (shift is None or no_autograd(shift)):
+            xx, new_shift = token_shift(x, shift)  # x_{t-1} − x_t, (B, L, C)
+            xr, xw, xk, xv, xa, xg = (torch.addcmul(x, xx, m) for m in mus)  # x + xx·μ
+        else:
+            xr, xw, xk, xv, xa, xg = _ShiftLerp.apply(x, shift, torch.cat(mus).view(len(mus), C))
+            new_shift = x[:, -1].clone()
+        shift = new_shift
         r = self.receptance(xr)
         inplace = no_autograd(x, self.x_r)  # in place: no fresh (B, L, C) buffers
         w = self.w_lora(xw)
@@ -168,5 +206,4 @@ class RWKV7Block(MixerBlock):
         xx, shift = token_shift(x, shift)
         k = torch.addcmul(x, xx, self.ffn_x_k)
         h = self.ffn_key(k)
-        h = torch.relu_(h).square_() if no_autograd(h) else torch.relu(h).square()
-        return self.ffn_value(h), shift
+        return self.ffn_value(squared_relu(h)), shift
