@@ -238,3 +238,20 @@ def test_simple_gla_heads_sharing_q_and_k(harsh):
         output_final_state=True,
     )  # fmt: skip
     assert rel_err(o_b, o_ref) < 1e-5 and rel_err(S_b, S_ref) < 1e-5
+
+
+@pytest.mark.parametrize("harsh", [1.0, 40.0])
+def test_simple_gla_shared_q_and_k_gradcheck(harsh):
+    inp = make_inputs("simple_gla", B=1, T=70, H=2, K=2, V=2, harsh=harsh, dtype=torch.float64)
+    q1 = inp["q"][:, :, :1].clone().requires_grad_(True)
+    k1 = inp["k"][:, :, :1].clone().requires_grad_(True)
+    v, g, h0 = (inp[n].clone().requires_grad_(True) for n in ("v", "g", "initial_state"))
+
+    def f(q1, k1, v, g, h0):
+        o, S = ops.chunk_simple_gla(
+            q1.expand(-1, -1, 2, -1), k1.expand(-1, -1, 2, -1), v, g, scale=0.5, initial_state=h0,
+            output_final_state=True,
+        )  # fmt: skip
+        return o, S
+
+    assert torch.autograd.gradcheck(f, (q1, k1, v, g, h0))

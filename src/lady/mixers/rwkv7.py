@@ -188,7 +188,11 @@ class RWKV7Block(MixerBlock):
         a = a.sigmoid_() if inplace else torch.sigmoid(a)  # in-context learning rate, (B, L, C)
         g = self.g_lora(xg)  # output gate
         # −κ̂ (the op's read vector a), normalised from k·(−k_k): the negation rides on the (1, 1, C) factor.
-        nkk = F.normalize(split_heads(k * -self.k_k, H), dim=-1, eps=1e-12)  # −κ̂, (B, L, H, N)
+        nkk = split_heads(k * -self.k_k, H)  # −κ̂, (B, L, H, N), normalised:
+        if inplace:
+            nkk = nkk.div_(torch.linalg.vector_norm(nkk, dim=-1, keepdim=True).clamp_min_(1e-12))
+        else:
+            nkk = F.normalize(nkk, dim=-1, eps=1e-12)
         k_scale = torch.addcmul(1 - self.k_a, a, self.k_a)
         k = k.mul_(k_scale) if inplace else k * k_scale  # replacement key k̃ = k·(1 + (a − 1)·k_a)
         r_, k_, v_, a_ = (split_heads(t, H) for t in (r, k, v, a))  # (B, L, H, N)
@@ -198,8 +202,8 @@ class RWKV7Block(MixerBlock):
             rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, nkk, kka, v_dim=self.head_dim, scale=1.0
         )
         o = self.ln_x(o.reshape(B * L, C)).view(B, L, self.n_heads, -1)
-        bonus = (r_ * k_ * self.r_k).sum(-1, keepdim=True)  # (B, L, H, 1)
-        o = torch.addcmul(o, bonus, v_).view(B, L, C)  # + bonus·v
+        bonus = torch.linalg.vecdot(r_ * self.r_k, k_).unsqueeze(-1)  # Σ r·k·r_k per head, (B, L, H, 1)
+        o = (o.addcmul_(bonus, v_) if inplace else torch.addcmul(o, bonus, v_)).view(B, L, C)  # + bonus·v
         return self.output(o.mul_(g) if inplace else o * g), shift, wkv
 
     def _channel_mix(self, x, shift):

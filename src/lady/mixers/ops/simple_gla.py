@@ -7,6 +7,7 @@ FLA conventions: q, k [B, T, H, K], v [B, T, H, V], g a natural-log decay [B, T,
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 from ._chunking import by_segments, causal_, causal_mask, factorizable, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
@@ -90,30 +91,93 @@ def segsum(g: torch.Tensor) -> torch.Tensor:
 
 
 def _chunk_simple_gla_torch(q, k, v, g, scale, S, chunk=CHUNK):
-    T, H = q.shape[1], q.shape[2]
-    # Heads that share q and k (Mamba-2 with one group passes them as a broadcast view) share the score
-    # matmul too: only the decays differ per head, and they scale the shared q kᵀ row- and column-wise.
-    shared = H > 1 and q.stride(2) == 0 and k.stride(2) == 0
-    if shared:
-        q, k = q[:, :, :1], k[:, :, :1]
-    q, k, v, g = (to_chunks(t, chunk) for t in (q, k, v, g))  # (N, B, H, C, ·) (H = 1 for shared q, k)
-    C = v.shape[-2]
+    if q.shape[2] > 1 and q.stride(2) == 0 and k.stride(2) == 0:
+        # Heads that share q and k (Mamba-2 with one group passes them as a broadcast view).
+        return _chunk_shared_qk(q[:, :, 0], k[:, :, 0], v, g, scale, S, chunk)
+    T = q.shape[1]
+    q, k, v, g = (to_chunks(t, chunk) for t in (q, k, v, g))  # (N, B, H, C, ·); g (N, B, H, C)
+    C = q.shape[-2]
     G = g.cumsum(-1)  # chunk-local, (N, B, H, C)
     G_end = G[..., -1:]  # (N, B, H, 1)
     ref = G[..., C // 2 : C // 2 + 1]  # mid-chunk row
     if factorizable(ref, G_end):  # e^{Γ_i − Γ_j} = e^{Γ_i − ref}·e^{ref − Γ_j}, folded into q and k
-        e_q = torch.exp(G - ref) * scale
-        if shared:
-            decay = e_q.unsqueeze(-1) * torch.exp(ref - G).unsqueeze(-2)  # (N, B, H, C, C)
-            A = causal_((q @ k.transpose(-1, -2)) * decay)
-            q_in = q * (e_q * torch.exp(ref)).unsqueeze(-1)
-        else:
-            q_ref = q * e_q.unsqueeze(-1)  # (N, B, H, C, K)
-            A = causal_(q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2))  # (N, B, H, C, C)
-            q_in = q_ref * torch.exp(ref).unsqueeze(-1)  # q·e^{Γ}·scale: what reads the entering state
+        q_ref = q * (torch.exp(G - ref) * scale).unsqueeze(-1)  # (N, B, H, C, K)
+        A = causal_(q_ref @ (k * torch.exp(ref - G).unsqueeze(-1)).transpose(-1, -2))  # (N, B, H, C, C)
+        q_in = q_ref * torch.exp(ref).unsqueeze(-1)  # q·e^{Γ}·scale: what reads the entering state
     else:
         A = (q @ k.transpose(-1, -2)) * (torch.exp(segsum(g)) * scale)  # 0 above the diagonal
         q_in = q * (torch.exp(G) * scale).unsqueeze(-1)
     kT = (k * torch.exp(G_end - G).unsqueeze(-1)).transpose(-1, -2)  # keys decayed to the chunk end
     o, S = scan_decay(S, torch.exp(G_end).unsqueeze(-1), kT, v, q_in, A, T)  # o [B, T, H, V]
     return o, S
+
+
+def _chunk_shared_qk(q, k, v, g, scale, S, chunk):
+    """The chunked form for heads that share q and k (B, T, K); v [B, T, H, V], g [B, T, H].
+
+    Everything stays in the inputs' own time-major layout, with the heads side by side: the shared q kᵀ
+    is one matmul per chunk (the decays scale it per head), the chunk updates Kᵀ (V⊙decay) and the
+    readouts q S are single matmuls over all heads' values (K × H·V states), and the output comes out
+    time-major, so nothing is copied into or out of a chunk layout.
+    """
+    B, T, H, V = v.shape
+    K = q.shape[-1]
+    pad = (-T) % chunk
+    if pad:
+        q, k = (F.pad(t, (0, 0, 0, pad)) for t in (q, k))
+        v, g = F.pad(v, (0, 0, 0, 0, 0, pad)), F.pad(g, (0, 0, 0, pad))
+    C, N = chunk, (T + pad) // chunk
+    qc, kc = acc(q).reshape(B * N, C, K), acc(k).reshape(B * N, C, K)
+    vc = acc(v).reshape(B * N, C, H, V)
+    gc = acc(g).reshape(B * N, C, H).mT.contiguous()  # (BN, H, C): per-head rows keep A contiguous
+    G = gc.cumsum(-1)  # chunk-local, (BN, H, C)
+    G_end = G[..., -1:]  # (BN, H, 1)
+    ref = G[..., C // 2 : C // 2 + 1]  # mid-chunk row
+    QK = (qc @ kc.mT).unsqueeze(1)  # (BN, 1, C, C), shared by the heads
+    if factorizable(ref, G_end):  # e^{Γ_i − Γ_j} = e^{Γ_i − ref}·e^{ref − Γ_j}
+        e_q = torch.exp(G - ref) * scale  # (BN, H, C)
+        A = causal_(QK * (e_q.unsqueeze(-1) * torch.exp(ref - G).unsqueeze(-2)))  # (BN, H, C, C)
+        e_in = e_q * torch.exp(ref)  # e^{Γ}·scale: how each row reads the entering state
+    else:
+        A = QK * (torch.exp(segsum(gc)) * scale)  # (BN, H, C, C), 0 above the diagonal
+        e_in = torch.exp(G) * scale
+    intra = torch.stack([A[:, h] @ vc[:, :, h] for h in range(H)], dim=2)  # (BN, C, H, V)
+    e_end = torch.exp(G_end - G).mT.unsqueeze(-1)  # (BN, C, H, 1), <= 1
+    v_end = (vc * e_end).view(B * N, C, H * V)  # values decayed to the chunk end
+    KV = (kc.mT @ v_end).view(B, N, K, H * V)  # each chunk's state update, all heads at once
+    decay = torch.exp(G_end).view(B, N, 1, H, 1).expand(B, N, 1, H, V).reshape(B, N, 1, H * V)
+    S0 = S.transpose(1, 2).reshape(B, K, H * V)  # (B, K, H·V): the heads' states side by side
+    Ss, S = _DecayScan.apply(S0, decay, KV)  # every chunk's entering state (B, N, K, H·V)
+    readout = (qc @ Ss.view(B * N, K, H * V)).view(B * N, C, H, V)
+    o = torch.addcmul(intra, readout, e_in.mT.unsqueeze(-1))  # (BN, C, H, V), time-major
+    return o.view(B, N * C, H, V)[:, :T], S.view(B, K, H, V).transpose(1, 2).contiguous()
+
+
+class _DecayScan(torch.autograd.Function):
+    """S_{n+1} = d_n ⊙ S_n + c_n along dim 1 of (B, N, K, W) tensors (d (B, N, 1, W)).
+
+    Returns every entering state (B, N, K, W), laid out for one batched readout, and the final state.
+    """
+
+    @staticmethod
+    def forward(ctx, S0, d, c):
+        N = c.shape[1]
+        Ss = c.new_empty(c.shape)
+        Ss[:, 0] = S0
+        for n in range(N - 1):
+            torch.addcmul(c[:, n], Ss[:, n], d[:, n], out=Ss[:, n + 1])
+        S_end = torch.addcmul(c[:, N - 1], Ss[:, N - 1], d[:, N - 1])
+        ctx.save_for_backward(d, Ss)
+        return Ss, S_end
+
+    @staticmethod
+    def backward(ctx, dSs, dS):
+        d, Ss = ctx.saved_tensors
+        N = Ss.shape[1]
+        dc = torch.empty_like(Ss)  # dc[:, n]: the gradient w.r.t. S_{n+1}
+        dc[:, N - 1] = dS
+        for n in range(N - 1, 0, -1):  # G_n = dSs_n + d_n ⊙ G_{n+1}
+            torch.addcmul(dSs[:, n], dc[:, n], d[:, n], out=dc[:, n - 1])
+        dS0 = torch.addcmul(dSs[:, 0], dc[:, 0], d[:, 0])
+        dd = torch.linalg.vecdot(dc, Ss, dim=2).unsqueeze(2) if ctx.needs_input_grad[1] else None
+        return dS0, dd, dc
