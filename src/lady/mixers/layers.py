@@ -161,7 +161,7 @@ def _causal_conv(x, cache, w, bias):
 
 class _RMSNormFn(torch.autograd.Function):
     """x·rsqrt(mean x² + eps)·w over the last dim, with a hand-written backward. On CPU ``F.rms_norm``
-    is a composite of elementwise ops: about 6x slower than this forward and 4x slower fwd+bwd."""
+    is a composite of elementwise ops, about 2x slower than this forward and forward+backward."""
 
     @staticmethod
     def forward(ctx, x, weight, eps):
