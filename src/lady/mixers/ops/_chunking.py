@@ -9,6 +9,7 @@ for the state scan and every (…, C, ·) matrix is contiguous for the batched m
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
 import torch.nn.functional as F
@@ -33,7 +34,7 @@ def by_segments(core, chunk: int, S: torch.Tensor, *tensors: torch.Tensor, scale
     ``_SEGMENT_BYTES`` of input. Returns (o [B, T, H, V], final state).
     """
     T = tensors[0].shape[1]
-    per_token = sum(t[:, :1].numel() for t in tensors) * 4
+    per_token = sum(_stored(t[:, :1]) for t in tensors) * 4
     seg = max(1, _SEGMENT_BYTES // (per_token * chunk)) * chunk
     if seg >= T:
         return core(*tensors, scale, S)
@@ -43,6 +44,11 @@ def by_segments(core, chunk: int, S: torch.Tensor, *tensors: torch.Tensor, scale
         o, S = core(*parts, scale, S)
         outs.append(o)
     return torch.cat(outs, dim=1), S
+
+
+def _stored(t: torch.Tensor) -> int:
+    # Elements a tensor actually holds: a broadcast view (stride 0) counts its dimension once.
+    return math.prod(n for n, st in zip(t.shape, t.stride()) if st != 0)
 
 
 def to_chunks(x: torch.Tensor, chunk: int) -> torch.Tensor:
