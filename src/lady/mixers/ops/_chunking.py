@@ -100,12 +100,15 @@ class _ScanFn(torch.autograd.Function):
         N = c.shape[0]
         Ss = S0.new_empty((N + 1, *S0.shape))  # Ss[n]: the state entering chunk n
         Ss[0] = S0
-        for n in range(N):
-            if M is None:
-                torch.addcmul(c[n], Ss[n], d[n], out=Ss[n + 1])
-            else:
-                base = c[n] if d is None else torch.addcmul(c[n], Ss[n], d[n])
-                torch.baddbmm(base, M[n], Ss[n], out=Ss[n + 1])
+        S, cs = Ss.unbind(0), c.unbind(0)  # one call for all the per-chunk views
+        ds = d.unbind(0) if d is not None else [None] * N
+        if M is None:
+            for n in range(N):
+                torch.addcmul(cs[n], S[n], ds[n], out=S[n + 1])
+        else:
+            for n, Mn in enumerate(M.unbind(0)):
+                base = cs[n] if ds[n] is None else torch.addcmul(cs[n], S[n], ds[n])
+                torch.baddbmm(base, Mn, S[n], out=S[n + 1])
         o = torch.baddbmm(O.flatten(0, 1), Q.flatten(0, 1), Ss[:N].flatten(0, 1)).view(O.shape)
         ctx.save_for_backward(M, d, Q, Ss)
         return o, Ss[N].clone()
@@ -119,12 +122,15 @@ class _ScanFn(torch.autograd.Function):
         Gs = torch.empty_like(Ss)  # Gs[n]: gradient w.r.t. the state entering chunk n
         Gs[N] = dS
         QdO = Q.mT @ do  # what each chunk's readout sends back to its entering state, (N, BH, K, V)
+        G, qs = Gs.unbind(0), QdO.unbind(0)
+        ds = d.unbind(0) if d is not None else [None] * N
+        Ms = M.mT.unbind(0) if M is not None else None
         for n in reversed(range(N)):
-            if M is None:
-                torch.addcmul(QdO[n], Gs[n + 1], d[n], out=Gs[n])
+            if Ms is None:
+                torch.addcmul(qs[n], G[n + 1], ds[n], out=G[n])
             else:
-                base = QdO[n] if d is None else torch.addcmul(QdO[n], Gs[n + 1], d[n])
-                torch.baddbmm(base, M[n].mT, Gs[n + 1], out=Gs[n])
+                base = qs[n] if ds[n] is None else torch.addcmul(qs[n], G[n + 1], ds[n])
+                torch.baddbmm(base, Ms[n], G[n + 1], out=G[n])
         G1 = Gs[1:]  # gradient w.r.t. each chunk's resulting state = w.r.t. c_n
         need = ctx.needs_input_grad
         dM = G1 @ S_in.mT if M is not None and need[1] else None

@@ -164,9 +164,10 @@ class _DecayScan(torch.autograd.Function):
         N = c.shape[1]
         Ss = c.new_empty(c.shape)
         Ss[:, 0] = S0
+        S, cs, ds = Ss.unbind(1), c.unbind(1), d.unbind(1)
         for n in range(N - 1):
-            torch.addcmul(c[:, n], Ss[:, n], d[:, n], out=Ss[:, n + 1])
-        S_end = torch.addcmul(c[:, N - 1], Ss[:, N - 1], d[:, N - 1])
+            torch.addcmul(cs[n], S[n], ds[n], out=S[n + 1])
+        S_end = torch.addcmul(cs[N - 1], S[N - 1], ds[N - 1])
         ctx.save_for_backward(d, Ss)
         return Ss, S_end
 
@@ -176,8 +177,9 @@ class _DecayScan(torch.autograd.Function):
         N = Ss.shape[1]
         dc = torch.empty_like(Ss)  # dc[:, n]: the gradient w.r.t. S_{n+1}
         dc[:, N - 1] = dS
+        G, gs, ds = dc.unbind(1), dSs.unbind(1), d.unbind(1)
         for n in range(N - 1, 0, -1):  # G_n = dSs_n + d_n ⊙ G_{n+1}
-            torch.addcmul(dSs[:, n], dc[:, n], d[:, n], out=dc[:, n - 1])
+            torch.addcmul(gs[n], G[n], ds[n], out=G[n - 1])
         dS0 = torch.addcmul(dSs[:, 0], dc[:, 0], d[:, 0])
         dd = torch.linalg.vecdot(dc, Ss, dim=2).unsqueeze(2) if ctx.needs_input_grad[1] else None
         return dS0, dd, dc
