@@ -159,14 +159,18 @@ def _causal_conv(x, cache, w, bias):
     return _conv_forward(x, cache, w, bias)
 
 
+def _rstd(x: torch.Tensor, eps: float) -> torch.Tensor:
+    """rsqrt(mean x² + eps) over the last dim, keepdim, without an x² buffer."""
+    return torch.linalg.vector_norm(x, dim=-1, keepdim=True).square_().div_(x.shape[-1]).add_(eps).rsqrt_()
+
+
 class _RMSNormFn(torch.autograd.Function):
     """x·rsqrt(mean x² + eps)·w over the last dim, with a hand-written backward. On CPU ``F.rms_norm``
     is a composite of elementwise ops, about 2x slower than this forward and forward+backward."""
 
     @staticmethod
     def forward(ctx, x, weight, eps):
-        D = x.shape[-1]
-        rstd = torch.linalg.vector_norm(x, dim=-1, keepdim=True).square_().div_(D).add_(eps).rsqrt_()
+        rstd = _rstd(x, eps)
         y = x * rstd
         if weight is not None:
             y.mul_(weight)
@@ -225,8 +229,7 @@ class GatedRMSNorm(nn.Module):
         if no_autograd(x, z, self.weight):  # in place: no fresh full-size buffers
             u = x if self.norm_before_gate else F.silu(z).mul_(x)
             ug = u.unflatten(-1, (-1, self.group))
-            ms = torch.linalg.vector_norm(ug, dim=-1, keepdim=True).square_().div_(self.group)
-            rstd = ms.add_(self.eps).rsqrt_()  # rsqrt(mean u² + eps) without a u² buffer
+            rstd = _rstd(ug, self.eps)
             y = (ug * rstd if self.norm_before_gate else ug.mul_(rstd)).flatten(-2).mul_(self.weight)
             return y.mul_(F.silu(z)) if self.norm_before_gate else y
         if not self.norm_before_gate:
