@@ -135,10 +135,10 @@ class _CausalConvFn(torch.autograd.Function):
             rows = []
             for i in range(W):  # tap i reads x shifted by s = W−1−i rows: Σ_{b,t} g[b, t]·x[b, t − s]
                 s = W - 1 - i
-                row = _dot_bt(g[:, s:], x[:, : L - s]) if s < L else g.new_zeros(g.shape[-1])
+                row = dot_bt(g[:, s:], x[:, : L - s]) if s < L else g.new_zeros(g.shape[-1])
                 if cache is not None and s > 0:
                     n = min(s, L)
-                    row = row + _dot_bt(g[:, :n], cache[:, i : i + n])
+                    row = row + dot_bt(g[:, :n], cache[:, i : i + n])
                 rows.append(row)
             gw = torch.stack(rows)  # (W, D)
         if ctx.has_bias and ctx.needs_input_grad[3]:
@@ -146,7 +146,7 @@ class _CausalConvFn(torch.autograd.Function):
         return gx, gc, gw, gb
 
 
-def _dot_bt(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def dot_bt(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Σ over batch and time of a·b, (B, T, D) -> (D,): one fused product-sum per batch row."""
     return torch.linalg.vecdot(a, b, dim=1).sum(0)
 
@@ -236,9 +236,8 @@ class GatedRMSNorm(nn.Module):
             x = x * F.silu(z)
         shape = x.shape
         xg = x.reshape(*shape[:-1], shape[-1] // self.group, self.group)
-        y = rms_norm(xg, self.weight.view(-1, self.group), self.eps).reshape(
-            shape
-        )  # x·rsqrt(mean x² + eps)·w
+        y = rms_norm(xg, self.weight.view(-1, self.group), self.eps)  # x·rsqrt(mean x² + eps)·w
+        y = y.reshape(shape)
         return y * F.silu(z) if self.norm_before_gate else y
 
 

@@ -14,7 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import no_autograd, run_core, split_heads, squared_relu, token_shift
+from .layers import dot_bt, no_autograd, run_core, split_heads, squared_relu, token_shift
 from .ops import chunk_rwkv7, rwkv7_step
 from .state import MixerState
 
@@ -68,8 +68,7 @@ class _ShiftLerp(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, prev, mu):
-        with torch.no_grad():
-            xx, _ = token_shift(x, prev)
+        xx, _ = token_shift(x, prev)  # (forward runs without a graph)
         ctx.save_for_backward(xx, mu)
         ctx.has_prev = prev is not None
         return tuple(torch.addcmul(x, xx, m) for m in mu)
@@ -85,7 +84,7 @@ class _ShiftLerp(torch.autograd.Function):
             if n:
                 gx.add_(g)
                 gxx.addcmul_(g, mu[i])
-            gmu[i] = torch.linalg.vecdot(g, xx, dim=1).sum(0)  # Σ_{b,t} g·xx
+            gmu[i] = dot_bt(g, xx)  # Σ_{b,t} g·xx
         # xx_t = x_{t−1} − x_t (x_{−1} = prev): x_t gets −gxx_t from its own row, +gxx_{t+1} from the next.
         gx.sub_(gxx)
         gx[:, :-1].add_(gxx[:, 1:])
