@@ -34,6 +34,6 @@ RUN pip install -e ".[gpu]"
 COPY . .
 RUN pip install -e ".[gpu]" --no-deps
 
-# Configs are read from the checkout (conf/), outputs go to outputs/ (mount it to keep runs).
+# Configs ship inside the package (src/lady/conf/), outputs go to outputs/ (mount it to keep runs).
 ENV LADY_ROOT=/workspace/lady
 CMD ["python", "-m", "lady.train", "--help"]

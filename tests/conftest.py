@@ -12,7 +12,7 @@ from omegaconf import DictConfig, open_dict
 
 import lady.utils.config  # noqa: F401  (registers the lady.* resolvers)
 
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+from lady.utils.config import CONF_DIR  # noqa: E402
 
 # Small enough to write in seconds, big enough that every split has a log: 8 logs x 8 frames.
 TINY_LOGS = 8

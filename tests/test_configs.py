@@ -24,8 +24,8 @@ def test_groups_have_the_documented_options():
     assert sorted(p.stem for p in (root / "cross").glob("*.yaml")) == sorted(CROSS)
     assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_paper"]
     assert SWEEPS == ["backbones", "cross", "fsd", "train_frames"]
-    # conf/sweep is the repository's sweeps/ folder.
-    assert (root / "sweep").resolve() == (root.parent / "sweeps").resolve()
+    # The config tree is package data: it lives inside the installed package.
+    assert root.parent.name == "lady" and (root.parent / "__init__.py").is_file()
 
 
 def test_default_is_the_demo(tmp_path):

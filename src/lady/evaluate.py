@@ -35,7 +35,7 @@ from lady.utils.pylogger import RankedLogger
 log = RankedLogger(__name__)
 register_resolvers()
 
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+from lady.utils.config import CONF_DIR
 _DATA_OVERRIDE = re.compile(r"^[+~]*data([.@=]|$)")
 
 

@@ -34,7 +34,7 @@ from lady.utils import RankedLogger, register_resolvers
 log = RankedLogger(__name__)
 register_resolvers()
 
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+from lady.utils.config import CONF_DIR
 PLANNER_NAMES = ("lady", "expert", "expert_tracked", "constant_velocity", "stand_still")
 
 

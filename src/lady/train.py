@@ -4,7 +4,7 @@
     python -m lady.train backbone=gla cross=softmax          # any backbone x cross-attention
     python -m lady.train experiment=navsim_paper data.cache_dir=/data/navsim_cache
     python -m lady.train ckpt_path=outputs/train/runs/<stamp>/checkpoints/last.ckpt   # resume
-    python -m lady.train --multirun sweep=train_frames       # a paper ablation (sweeps/)
+    python -m lady.train --multirun sweep=train_frames       # a paper ablation (conf/sweep/)
     python -m lady.train debug=fdr                           # one batch of each loop
 
 On a fresh clone the default run writes the synthetic cache (``data/``), computes K-means anchors
@@ -42,7 +42,7 @@ from lady.utils import (
 log = RankedLogger(__name__)
 register_resolvers()
 
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+from lady.utils.config import CONF_DIR
 
 
 # ----------------------------------------------------------------------------- data preparation

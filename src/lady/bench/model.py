@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from lady.bench.harness import CSV_COLUMNS, Case, run_cases
 from lady.eval.writers import atomic_write_text, markdown_table, save_figure, write_csv, write_json
-from lady.utils.config import project_root  # also registers the ${lady.*} resolvers
+from lady.utils.config import CONF_DIR  # also registers the ${lady.*} resolvers
 from lady.utils.pylogger import RankedLogger
 
 log = RankedLogger(__name__)
@@ -238,7 +238,7 @@ def _run(cfg: DictConfig, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     return rows
 
 
-@hydra.main(version_base="1.3", config_path=str(Path(project_root()) / "conf"), config_name="benchmark")
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="benchmark")
 def main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 

@@ -1,6 +1,6 @@
 """Config helpers: OmegaConf resolvers, value checks with clear messages, atomic JSON, config printing.
 
-Importing this module registers the resolvers the configs in ``conf/`` use:
+Importing this module registers the resolvers the configs in ``lady/conf/`` use:
 
 - ``${lady.run_stamp:}``: the run directory's name. A timestamp normally; under ``torchrun`` or
   SLURM every rank composes its own config, so the stamp comes from a value all ranks share
@@ -45,10 +45,18 @@ def rank_suffix() -> str:
     return "" if rank == 0 else f"_rank{rank}"
 
 
+# The Hydra config tree ships inside the package (package data), so an installed wheel finds it too.
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+
 def project_root() -> str:
-    """The checkout this package runs from (``src/lady`` -> repo root), else the working directory."""
+    """The checkout this package runs from (``src/lady`` -> repo root), else the working directory.
+
+    An editable install writes data and outputs into its checkout; an installed wheel into the
+    directory the command runs in.
+    """
     here = Path(__file__).resolve().parents[3]
-    if (here / "pyproject.toml").is_file() and (here / "conf").is_dir():
+    if (here / "pyproject.toml").is_file() and (here / "src" / "lady").is_dir():
         return str(here)
     return os.getcwd()
 

@@ -3,7 +3,7 @@
 #   python -m lady.train                                   # the demo (synthetic world, CPU)
 #   python -m lady.train backbone=gla cross=softmax        # any backbone x cross
 #   python -m lady.train experiment=navsim_paper data.cache_dir=/data/navsim_cache
-#   python -m lady.train --multirun sweep=train_frames     # a paper ablation (files in sweeps/)
+#   python -m lady.train --multirun sweep=train_frames     # a paper ablation (files in conf/sweep/)
 defaults:
   - _self_
   - paths: default
