@@ -3,6 +3,7 @@ with CI-safe overrides (lightning-hydra-template style)."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import pytest
@@ -10,9 +11,48 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, open_dict
 
-import lady.utils.config  # noqa: F401  (registers the lady.* resolvers)
+from lady.utils.config import CONF_DIR  # also registers the lady.* resolvers
 
-from lady.utils.config import CONF_DIR  # noqa: E402
+# Which official NAVSIM devkit is importable: "v1.1", "v2" or None. Both devkits hold a package named
+# ``navsim``, so one process sees at most one; .ci/run runs ``pytest -m navsim`` once with each.
+try:
+    import navsim as _navsim  # noqa: F401
+
+    NAVSIM_DEVKIT: str | None = (
+        "v2" if importlib.util.find_spec("navsim.traffic_agents_policies") is not None else "v1.1"
+    )
+except ImportError:
+    NAVSIM_DEVKIT = None
+
+
+def require_navsim(version: str | None = None) -> None:
+    """Skip the calling test unless the NAVSIM devkit (of ``version``, if given) is importable."""
+    if NAVSIM_DEVKIT is None:
+        pytest.skip(
+            "the NAVSIM devkit is not importable: pip install -e '.[navsim]' and put a navsim checkout and "
+            "the nuplan-devkit on PYTHONPATH (docs/navsim.md)"
+        )
+    if version is not None and version != NAVSIM_DEVKIT:
+        pytest.skip(f"needs the NAVSIM {version} devkit; the {NAVSIM_DEVKIT} one is on the path")
+
+
+@pytest.fixture
+def navsim_v1():
+    """The test needs the NAVSIM v1.1 devkit (PDMS)."""
+    require_navsim("v1.1")
+
+
+@pytest.fixture
+def navsim_v2():
+    """The test needs the NAVSIM v2 devkit (EPDMS)."""
+    require_navsim("v2")
+
+
+@pytest.fixture
+def navsim_any():
+    """The test needs a NAVSIM devkit, either version."""
+    require_navsim()
+
 
 # Small enough to write in seconds, big enough that every split has a log: 8 logs x 8 frames.
 TINY_LOGS = 8
