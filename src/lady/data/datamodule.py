@@ -26,6 +26,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from lady.data.cache import builder_path
 from lady.data.collate import collate_windows
 from lady.data.datasets import SkipCounter, TokenReader
 from lady.data.errors import CacheError
@@ -64,6 +65,15 @@ def split_logs(logs: Sequence[str], fractions: Sequence[float], seed: int) -> di
     return {"train": train, "val": val, "test": test}
 
 
+def _refuse_packed(cache_dir: Path) -> None:
+    from lady.data.packed import PACKED_FILE
+
+    if (cache_dir / PACKED_FILE).is_file():
+        raise ValueError(
+            f"{cache_dir} is a packed store ({PACKED_FILE}); read it with format='packed' (data.format=packed)"
+        )
+
+
 class _EpochDataLoader(DataLoader):
     """A DataLoader that tells its route dataset the epoch before each pass.
 
@@ -97,6 +107,8 @@ class DrivingDataModule(L.LightningDataModule):
         load_metric: read ``lady_metric.gz`` when the cache has it (batch key ``metric``).
         expected_profile: the resolution profile the model is built for; a cache at another one raises.
         prepare_cache: ``f(cache_dir)`` that writes the cache when ``index.json`` is missing.
+        format: ``"gzip"`` reads NAVSIM's cache layout; ``"packed"`` reads the per-log shards that
+            ``python -m lady.data.pack`` writes (same batches, bit for bit; much cheaper history windows).
     """
 
     def __init__(
@@ -119,10 +131,14 @@ class DrivingDataModule(L.LightningDataModule):
         expected_profile: str | None = None,
         prepare_cache: Callable[[Path], None] | None = None,
         val_batch_size: int | None = None,
+        format: Literal["gzip", "packed"] = "gzip",
     ):
         super().__init__()
         if mode not in ("windows", "routes"):
             raise ValueError(f"mode must be 'windows' or 'routes', got {mode!r}")
+        if format not in ("gzip", "packed"):
+            raise ValueError(f"format must be 'gzip' or 'packed', got {format!r}")
+        self.format = format
         self.cache_dir = Path(cache_dir)
         self.history_frames = history_frames
         self.batch_size = batch_size
@@ -156,17 +172,23 @@ class DrivingDataModule(L.LightningDataModule):
             return
         meta = read_meta(self.cache_dir)
         self.profile = profile_from_meta(meta, self.expected_profile, path=self.cache_dir / META_FILE)
-        self.index = read_index(self.cache_dir, skip_missing=self.skip_bad_samples)
-        self.split_logs = self._split(sorted(self.index.logs))
-        has_metric = False
-        if self.load_metric:
-            first = next(iter(self.index.logs.items()))
-            has_metric = (self.cache_dir / first[0] / first[1].tokens[0] / f"{METRIC_BUILDER}.gz").is_file()
         # neighbouring windows share T - 1 frames: an LRU of 2T decoded frames serves in-order reads
         cache_frames = 2 * self.history_frames if self.mode == "windows" else 0
-        self.reader = TokenReader(
-            self.cache_dir, self.profile, has_metric=has_metric, frame_cache=cache_frames
-        )
+        if self.format == "packed":
+            from lady.data.packed import open_packed
+
+            self.index, self.reader = open_packed(self.cache_dir, self.profile, load_metric=self.load_metric)
+        else:
+            _refuse_packed(self.cache_dir)
+            self.index = read_index(self.cache_dir, skip_missing=self.skip_bad_samples)
+            has_metric = False
+            if self.load_metric:
+                first = next(iter(self.index.logs.items()))
+                has_metric = builder_path(self.cache_dir, first[0], first[1].tokens[0], METRIC_BUILDER).is_file()
+            self.reader = TokenReader(
+                self.cache_dir, self.profile, has_metric=has_metric, frame_cache=cache_frames
+            )
+        self.split_logs = self._split(sorted(self.index.logs))
         for s in SPLITS:
             self.datasets[s] = self._dataset(s)
 
