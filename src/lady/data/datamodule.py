@@ -70,7 +70,8 @@ def _refuse_packed(cache_dir: Path) -> None:
 
     if (cache_dir / PACKED_FILE).is_file():
         raise ValueError(
-            f"{cache_dir} is a packed store ({PACKED_FILE}); read it with format='packed' (data.format=packed)"
+            f"{cache_dir} is a packed store ({PACKED_FILE}); "
+            "read it with format='packed' (data.format=packed)"
         )
 
 
@@ -184,7 +185,9 @@ class DrivingDataModule(L.LightningDataModule):
             has_metric = False
             if self.load_metric:
                 first = next(iter(self.index.logs.items()))
-                has_metric = builder_path(self.cache_dir, first[0], first[1].tokens[0], METRIC_BUILDER).is_file()
+                has_metric = builder_path(
+                    self.cache_dir, first[0], first[1].tokens[0], METRIC_BUILDER
+                ).is_file()
             self.reader = TokenReader(
                 self.cache_dir, self.profile, has_metric=has_metric, frame_cache=cache_frames
             )
@@ -212,7 +215,13 @@ class DrivingDataModule(L.LightningDataModule):
     def _dataset(self, split: str) -> Any:
         logs = self.split_logs[split]
         if self.mode == "windows":
-            return HistoryWindowDataset(
+            if self.format == "packed":
+                from lady.data.packed import PackedWindowDataset
+
+                window_dataset = PackedWindowDataset
+            else:
+                window_dataset = HistoryWindowDataset
+            return window_dataset(
                 self.reader,
                 self.index,
                 logs,
@@ -253,7 +262,7 @@ class DrivingDataModule(L.LightningDataModule):
             batch_size=self.batch_size if train else self.val_batch_size,
             shuffle=train,
             drop_last=train and len(ds) >= self.batch_size,
-            collate_fn=collate_windows,
+            collate_fn=getattr(ds, "collate_fn", collate_windows),
             generator=torch.Generator().manual_seed(self.seed) if train else None,
             **common,
         )
@@ -311,10 +320,12 @@ def measure_read_throughput(
     batch_size: int = 4,
     max_batches: int = 20,
     shuffle: bool = True,
+    format: Literal["gzip", "packed"] = "gzip",
 ) -> dict[str, float]:
     """Read speed of the train window loader of ``cache_dir``, first batch excluded (worker start-up).
 
     shuffle: random order as in training; False reads in order as validation does.
+    format: the DataModule's ``format`` (``cache_dir`` is a packed store for ``"packed"``).
     Returns ``samples_per_s`` (wall clock) and ``cpu_ms_per_sample`` (this process's CPU time per
     sample: the decoding cost itself with 0 workers, the collation overhead with workers).
     """
@@ -324,6 +335,7 @@ def measure_read_throughput(
         batch_size=batch_size,
         num_workers=num_workers,
         split=(1, 0, 0),
+        format=format,
     )
     dm.setup()
     n, t0, c0 = 0, None, 0.0
@@ -331,7 +343,7 @@ def measure_read_throughput(
         dm.datasets["train"],
         batch_size=batch_size,
         shuffle=shuffle,
-        collate_fn=collate_windows,
+        collate_fn=getattr(dm.datasets["train"], "collate_fn", collate_windows),
         num_workers=num_workers,
         generator=torch.Generator().manual_seed(0),
     )
@@ -350,12 +362,17 @@ def measure_read_throughput(
     }
 
 
+def _disk_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
 def _main(argv: Sequence[str] | None = None) -> None:
     from lady.data.cache import write_random_cache
+    from lady.data.pack import pack_cache
 
     ap = argparse.ArgumentParser(prog="python -m lady.data.datamodule", description="Measure read samples/s.")
     ap.add_argument(
-        "--cache", type=Path, help="an existing cache (default: write a random one in a temp dir)"
+        "--cache", type=Path, help="an existing gzip cache (default: write a random one in a temp dir)"
     )
     ap.add_argument("--profile", default="tiny", help="profile of the random cache")
     ap.add_argument("--tokens", type=int, default=64, help="tokens of the random cache")
@@ -363,6 +380,13 @@ def _main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--batches", type=int, default=20)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    ap.add_argument(
+        "--format",
+        nargs="+",
+        choices=("gzip", "packed"),
+        default=["gzip"],
+        help="read formats, measured alternately; packed packs the cache into a temp dir first",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)  # the machine is shared; DataLoader workers run single-threaded too
     with tempfile.TemporaryDirectory() as tmp:
@@ -370,19 +394,36 @@ def _main(argv: Sequence[str] | None = None) -> None:
         if cache is None:
             cache = Path(tmp) / "cache"
             write_random_cache(cache, args.profile, n_logs=2, frames_per_log=args.tokens // 2, metric=True)
+        stores = {"gzip": cache}
+        if "packed" in args.format:
+            stores["packed"] = Path(tmp) / "packed"
+            r = pack_cache(cache, stores["packed"], progress=False)
+            print(f"packed {r['frames']} frames at {r['frames'] / r['seconds']:.1f} frames/s")
+        for fmt in args.format:
+            print(f"disk {fmt}: {_disk_bytes(stores[fmt]) / 2**20:.1f} MiB")
         for order, w in [(o, w) for o in ("shuffled", "in-order") for w in args.workers]:
-            r = measure_read_throughput(
-                cache,
-                args.history_frames,
-                w,
-                batch_size=args.batch_size,
-                max_batches=args.batches,
-                shuffle=order == "shuffled",
-            )
-            print(
-                f"profile={args.profile} T={args.history_frames} {order} workers={w}: "
-                f"{r['samples_per_s']:.1f} samples/s, main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
-            )
+            cpu = {}
+            for fmt in args.format:
+                r = measure_read_throughput(
+                    stores[fmt],
+                    args.history_frames,
+                    w,
+                    batch_size=args.batch_size,
+                    max_batches=args.batches,
+                    shuffle=order == "shuffled",
+                    format=fmt,
+                )
+                cpu[fmt] = r["cpu_ms_per_sample"]
+                print(
+                    f"profile={args.profile} T={args.history_frames} {order} workers={w} format={fmt}: "
+                    f"{r['samples_per_s']:.1f} samples/s, "
+                    f"main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
+                )
+            if w == 0 and len(cpu) == 2:
+                print(
+                    f"  {order}: packed needs {cpu['gzip'] / cpu['packed']:.1f}x less CPU per sample "
+                    "than gzip"
+                )
 
 
 if __name__ == "__main__":

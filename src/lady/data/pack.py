@@ -98,7 +98,9 @@ def pack_cache(
     (out / PACKED_FILE).unlink(missing_ok=True)  # the store is complete again only after this run
     for stale in [*out.glob(".*.tmp"), *out.glob(".*.old")]:  # left by an interrupted run
         shutil.rmtree(stale, ignore_errors=True)
-    jobs = [(cache, out, lg, list(e.tokens), profile, builders, require_uint8) for lg, e in index.logs.items()]
+    jobs = [
+        (cache, out, lg, list(e.tokens), profile, builders, require_uint8) for lg, e in index.logs.items()
+    ]
     bar = None
     if progress:
         from tqdm import tqdm

@@ -33,18 +33,24 @@ import numpy as np
 import torch
 
 from lady.data.cache import atomic_write_json, check_builder
-from lady.data.datasets import TokenReader
+from lady.data.collate import collate_windows
+from lady.data.datasets import FEATURE_KEYS, TokenReader
 from lady.data.errors import CacheError, CorruptFileError, IndexInvalidError, SchemaMismatchError
 from lady.data.index import CacheIndex, read_index
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, Profile
+from lady.data.windows import HistoryWindowDataset
 
 __all__ = [
     "PACKED_FILE",
     "PACKED_FORMAT",
     "PACKED_VERSION",
     "UINT8_SCALES",
+    "Decoder",
+    "EncodedFrames",
     "PackedLogWriter",
     "PackedTokenReader",
+    "PackedWindowDataset",
+    "collate_packed_windows",
     "Uint8Refusal",
     "is_packed",
     "open_packed",
@@ -133,7 +139,9 @@ class PackedLogWriter:
         return self.tmp / f"{builder}.{key}{suffix}"
 
     def _open(self, builder: str, key: str, dtype: np.dtype, shape: tuple[int, ...]) -> np.ndarray:
-        return np.lib.format.open_memmap(self._file(builder, key), mode="w+", dtype=dtype, shape=(self.n, *shape))
+        return np.lib.format.open_memmap(
+            self._file(builder, key), mode="w+", dtype=dtype, shape=(self.n, *shape)
+        )
 
     def _start_key(self, builder: str, key: str, a: np.ndarray) -> None:
         spec: dict[str, Any] = {"dtype": a.dtype.str, "shape": list(a.shape), "encoding": "raw"}
@@ -198,7 +206,9 @@ class PackedLogWriter:
                     msg = f"{b}[{k!r}] is not an exact 8-bit image ({got})"
                     if self.require_uint8:
                         raise Uint8Refusal(msg + "; pass it through without --require-uint8", token=token)
-                    self.refusals.append(f"token {token} key {k}: {msg}; log {self.log} stores {k} as float32")
+                    self.refusals.append(
+                        f"token {token} key {k}: {msg}; log {self.log} stores {k} as float32"
+                    )
                     self._to_raw(b, k, row)
                 else:
                     self.arrays[b, k][row] = got[0]
@@ -263,11 +273,39 @@ def read_log_manifest(packed: str | os.PathLike, log: str) -> dict[str, Any] | N
 def write_packed_root(packed: str | os.PathLike, logs: Sequence[str], **extra: Any) -> Path:
     """Write ``packed.json`` (last: it declares the store complete)."""
     path = Path(packed) / PACKED_FILE
-    atomic_write_json(path, {"format": PACKED_FORMAT, "version": PACKED_VERSION, "logs": sorted(logs), **extra})
+    atomic_write_json(
+        path, {"format": PACKED_FORMAT, "version": PACKED_VERSION, "logs": sorted(logs), **extra}
+    )
     return path
 
 
 # ---------------------------------------------------------------------------------------------- reading
+
+
+class Decoder:
+    """Decodes 8-bit codes with a (256,) float32 table, bit for bit.
+
+    ``codes / scale`` in float32 is the fast path (vectorised division); it is used only when it
+    reproduces the table for all 256 codes, else the table is gathered (``lut.take``).
+    """
+
+    def __init__(self, lut: np.ndarray, scale: int | None):
+        self.lut = lut
+        self.scale = None
+        if scale:
+            k = np.arange(256, dtype=np.uint8)
+            if np.array_equal(
+                np.divide(k, np.float32(scale), dtype=np.float32).view(np.int32), lut.view(np.int32)
+            ):
+                self.scale = np.float32(scale)
+
+    def __call__(self, codes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """codes (...) uint8 -> (...) float32, written into ``out`` when given."""
+        if out is None:
+            out = np.empty(codes.shape, np.float32)
+        if self.scale is not None:
+            return np.divide(codes, self.scale, out=out, dtype=np.float32)
+        return np.take(self.lut, codes, out=out)
 
 
 class _PackedLog:
@@ -283,7 +321,7 @@ class _PackedLog:
                 path=self.dir / LOG_MANIFEST,
             )
         self.row = {t: i for i, t in enumerate(man["tokens"])}
-        self.arrays: dict[str, dict[str, tuple[np.ndarray, np.ndarray | None]]] = {}
+        self.arrays: dict[str, dict[str, tuple[np.ndarray, Decoder | None]]] = {}
         for builder, keys in man["builders"].items():
             out = {}
             for key, rec in keys.items():
@@ -292,7 +330,7 @@ class _PackedLog:
                     lut = self._load(rec["lut"], None)
                     if lut.dtype != np.float32 or lut.shape != (256,):
                         raise CorruptFileError(f"{rec['lut']} is not a (256,) float32 table", path=self.dir)
-                    out[key] = (out[key][0], np.ascontiguousarray(lut))
+                    out[key] = (out[key][0], Decoder(np.ascontiguousarray(lut), rec.get("scale")))
             self.arrays[builder] = out
             # shapes and dtypes against the profile, from one decoded row (every row has them)
             if out:
@@ -311,7 +349,7 @@ class _PackedLog:
     def _row(self, builder: str, i: int) -> dict[str, torch.Tensor]:
         out = {}
         for key, (a, lut) in self.arrays[builder].items():
-            v = lut.take(a[i]) if lut is not None else np.array(a[i])  # a copy: never a view of the map
+            v = lut(a[i]) if lut is not None else np.array(a[i])  # a copy: never a view of the map
             out[key] = torch.from_numpy(v)
         return out
 
@@ -319,7 +357,9 @@ class _PackedLog:
         i = self.row.get(token)
         if i is None or builder not in self.arrays:
             what = f"token {token}" if i is None else f"builder {builder}"
-            raise IndexInvalidError(f"packed log has no {what}; re-pack the cache", path=self.dir, token=token)
+            raise IndexInvalidError(
+                f"packed log has no {what}; re-pack the cache", path=self.dir, token=token
+            )
         return self._row(builder, i)
 
 
@@ -330,7 +370,9 @@ class PackedTokenReader(TokenReader):
     once, when the log is first opened. Pickling (DataLoader workers under spawn) drops the maps.
     """
 
-    def __init__(self, packed_dir: str | os.PathLike, profile: Profile, *, has_metric: bool, frame_cache: int = 0):
+    def __init__(
+        self, packed_dir: str | os.PathLike, profile: Profile, *, has_metric: bool, frame_cache: int = 0
+    ):
         super().__init__(packed_dir, profile, has_metric=has_metric, check=False, frame_cache=frame_cache)
         self._logs: dict[str, _PackedLog] = {}
 
@@ -380,3 +422,98 @@ def open_packed(
                 token=missing[0],
             )
     return index, reader
+
+
+# ---------------------------------------------------------------------------------------------- windows
+
+
+class EncodedFrames:
+    """The last ``len(rows)`` of a window's ``frames`` frames of one feature key, not yet decoded.
+
+    rows: (n, ...) stored rows (8-bit codes, or float32 for a raw key), a view of the memory map.
+    :func:`collate_packed_windows` decodes them straight into the batch tensor (zero-filled at the front
+    like the gzip path's missing history), so a window is written once instead of stacked twice.
+    """
+
+    __slots__ = ("rows", "decoder", "frames")
+
+    def __init__(self, rows: np.ndarray, decoder: Decoder | None, frames: int):
+        self.rows, self.decoder, self.frames = rows, decoder, frames
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        return tuple(self.rows.shape[1:])
+
+    def decode_into(self, out: np.ndarray) -> None:
+        """Write the window, (frames, ...) float32, into ``out``."""
+        n = len(self.rows)
+        out[: self.frames - n] = 0
+        if self.decoder is not None:
+            self.decoder(self.rows, out[self.frames - n :])
+        else:
+            out[self.frames - n :] = self.rows
+
+    def decode(self) -> torch.Tensor:
+        """(frames, ...) float32."""
+        out = torch.empty((self.frames, *self.frame_shape), dtype=torch.float32)
+        self.decode_into(out.numpy())
+        return out
+
+
+class PackedWindowDataset(HistoryWindowDataset):
+    """:class:`HistoryWindowDataset` over a packed store: each feature key of a window is one slice of
+    the log's array. Samples hold :class:`EncodedFrames`; use ``collate_fn`` (the DataModule does),
+    which gives the gzip path's batch bit for bit. Every packed frame was checked when it was packed,
+    so no history frame is ever unreadable here.
+    """
+
+    reader: PackedTokenReader
+
+    def _load(self, idx: int) -> dict[str, Any]:
+        lg, i, hist = self.samples[idx]
+        entry = self.index.logs[lg]
+        T = self.history_frames
+        n = min(hist, T - 1) + 1  # frames read: the current one and its reachable history
+        token = entry.tokens[i]
+        sample: dict[str, Any] = dict(self.reader.targets(lg, token))
+        if self.reader.has_metric:
+            sample["metric"] = self.reader.metric(lg, token)
+        plog = self.reader.log(lg)
+        rows = [plog.row[t] for t in entry.tokens[i - n + 1 : i + 1]]
+        consecutive = rows[-1] - rows[0] == n - 1
+        for old, new in FEATURE_KEYS.items():
+            a, decoder = plog.arrays[FEATURE_BUILDER][old]
+            part = a[rows[0] : rows[-1] + 1] if consecutive else a[rows]  # (n, ...)
+            sample[new] = EncodedFrames(part, decoder, T)
+        valid = torch.zeros(T, dtype=torch.bool)
+        valid[T - n :] = True
+        sample["valid"] = valid  # (T,)
+        sample["token"] = token
+        sample["log"] = lg
+        sample["scenario"] = entry.scenario_of(i)
+        return sample
+
+    @staticmethod
+    def collate_fn(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        return collate_packed_windows(samples)
+
+
+def collate_packed_windows(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """:func:`~lady.data.collate.collate_windows` for samples holding :class:`EncodedFrames`: those keys
+    are decoded into one (B, T, ...) float32 tensor each; the batch is the gzip path's, key order too."""
+    if not samples:
+        raise ValueError("collate_packed_windows got an empty list of samples")
+    encoded = [k for k, v in samples[0].items() if isinstance(v, EncodedFrames)]
+    rest = collate_windows([{k: v for k, v in s.items() if k not in encoded} for s in samples])
+    out: dict[str, Any] = {}
+    for key in samples[0]:
+        if key not in encoded:
+            out[key] = rest[key]
+            continue
+        first: EncodedFrames = samples[0][key]
+        batch = torch.empty((len(samples), first.frames, *first.frame_shape), dtype=torch.float32)
+        view = batch.numpy()
+        for b, s in enumerate(samples):
+            s[key].decode_into(view[b])
+        out[key] = batch  # (B, T, ...)
+    return out
