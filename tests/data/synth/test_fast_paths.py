@@ -9,7 +9,15 @@ import torch
 
 from lady.data.synth.generate import _TEMPLATES, _pickle_stable, _plain_tensors, stable_dumps
 from lady.data.synth.geometry import Polyline, clip_scalar, ray_box_distances, to_world
-from lady.data.synth.render import CAM_POS, LIDAR_POS, SKY_RGB, SURFACE_RGB, Renderer, _interval_hits
+from lady.data.synth.render import (
+    CAM_POS,
+    LIDAR_POS,
+    SKY_RGB,
+    SURFACE_RGB,
+    Renderer,
+    _interval_hits,
+    to_8bit_image,
+)
 from lady.data.synth.world import World
 
 
@@ -71,7 +79,7 @@ def _camera_box_by_box(r: Renderer, snap, ground):
         depth[:, cols] = np.where(m, hit, sub)
         shade = 0.65 + 0.35 * np.abs(np.cos(r.cam_az[cols] + pose[2] - boxes[b, 2]))
         img[:, cols] = np.where(m[..., None], colours[b][None, None] * shade[None, :, None], img[:, cols])
-    return np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32)
+    return to_8bit_image(np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32))
 
 
 def _lidar_box_by_box(r: Renderer, snap):

@@ -2,9 +2,11 @@
 
     python -m lady.data.synth out=data/synth logs=80 profile=tiny seed=0 workers=2
     python -m lady.data.synth out=data/routes logs=0 routes=4 frames_per_route=480   # long routes
+    python -m lady.data.synth out=data/synth_packed logs=80 format=packed            # packed shards
 
 Arguments are ``key=value``: out (required), logs, profile (tiny | navsim), seed, workers,
-frames_per_log, routes, frames_per_route, metric (1 | 0: write lady_metric.gz).
+frames_per_log, routes, frames_per_route, metric (1 | 0: write lady_metric.gz),
+format (gzip | packed: NAVSIM's token files, or the per-log shards of ``lady.data.pack``).
 A rerun with the same arguments skips finished logs and rewrites partial ones.
 """
 
@@ -23,6 +25,7 @@ DEFAULTS = {
     "routes": 0,
     "frames_per_route": 240,
     "metric": 1,
+    "format": "gzip",
 }
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lady.data import cache
+from lady.data import cache, packed
 from lady.data.schema import (
     FRAME_INTERVAL_S,
     METRIC_BUILDER,
@@ -41,7 +41,8 @@ LOG_MANIFEST = "log.json"
 # world is never silently reused.
 # 2: protected left-turn phases, yielding past the stop line, main-road cars holding for the ego in
 #    priority junctions, bypasses given up when oncoming traffic closes the gap.
-WORLD_VERSION = 2
+# 3: the camera is an 8-bit image / 255 (k / 255 exactly, as NAVSIM's), not float RGB.
+WORLD_VERSION = 3
 TIMESTAMP_BASE_US = 1_600_000_000_000_000
 
 
@@ -270,12 +271,23 @@ def _replace_file(path: str, tmp: str, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
-    """Simulate, render and write one log; returns its manifest (tokens, timestamps, scenario tags)."""
-    out_s, job, profile, metric = args
+def packed_log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
+    """The manifest of a completely written packed log, else None."""
+    man = packed.read_log_manifest(out, job.name)
+    if man is None or len(man["tokens"]) != job.frames or sorted(man["builders"]) != sorted(builders):
+        return None
+    return man
+
+
+def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
+    """Simulate, render and write one log; returns its manifest (tokens, timestamps, scenario tags).
+
+    format ``"packed"`` writes the log's packed directory (``lady.data.packed``) instead of token files.
+    """
+    out_s, job, profile, metric, fmt = args
     out = Path(out_s)
     builders = REQUIRED_BUILDERS + ((METRIC_BUILDER,) if metric else ())
-    done = log_done(out, job, builders)
+    done = (packed_log_done if fmt == "packed" else log_done)(out, job, builders)
     if done is not None:
         return done
     world = build_world(job)
@@ -293,23 +305,33 @@ def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
     renderer = Renderer.get(profile)
     recording = Recording(snaps) if metric else None
     tokens, stamps, tags = [], [], []
+    # the synthetic camera is an exact 8-bit image: anything else is a bug, not a float32 fallback
+    writer = (
+        packed.PackedLogWriter(out, job.name, job.frames, get_profile(profile), require_uint8=True)
+        if fmt == "packed"
+        else None
+    )
     for f in range(job.frames):
         k = f * STEPS_PER_FRAME
         tok = token_name(job.name, f)
         files = token_builders(snaps, k, renderer, world, with_metric=metric, recording=recording)
-        write_token_fast(out, job.name, tok, files)
+        if writer is not None:
+            writer.add(tok, files)
+        else:
+            write_token_fast(out, job.name, tok, files)
         tokens.append(tok)
         stamps.append(TIMESTAMP_BASE_US + int(round(snaps[k].t * 1e6)))
         tags.append(snaps[k].family)
-    man = {
-        "log": job.name,
-        "tokens": tokens,
+    info = {
         "timestamps_us": stamps,
         "scenario": tags,
         "families": list(job.families),
         "seed": job.seed,
         **extra,
     }
+    if writer is not None:
+        return writer.commit(**info)  # atomic: the log's directory appears complete or not at all
+    man = {"log": job.name, "tokens": tokens, **info}
     os.sync()  # the tokens are on disk before the manifest that declares the log complete
     cache.atomic_write_json(out / job.name / LOG_MANIFEST, man)
     return man
@@ -326,14 +348,18 @@ def generate(
     frames_per_route: int = 240,
     metric: bool = True,
     progress: bool = True,
+    format: str = "gzip",
 ) -> Path:
     """Write (or finish writing) a synthetic cache at ``out``; returns the path of its index.json.
 
     ``logs`` short logs of ``frames_per_log`` frames (one scenario family each, in equal shares) and
     ``routes`` long routes of ``frames_per_route`` frames (several families in sequence, tagged per
     token). The defaults make a ~2400-token ``tiny`` cache, about a minute on two cores.
+    ``format="packed"`` writes the packed store that ``python -m lady.data.pack`` would make of it.
     """
     get_profile(profile)  # fail early on a bad name
+    if format not in ("gzip", "packed"):
+        raise ValueError(f"generate: format must be 'gzip' or 'packed', got {format!r}")
     if frames_per_log < 1 or frames_per_route < 1 or logs < 0 or routes < 0:
         raise ValueError(
             f"generate: logs={logs}, routes={routes}, frames_per_log={frames_per_log}, "
@@ -342,7 +368,7 @@ def generate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(seed, logs, frames_per_log, routes, frames_per_route)
-    args = [(str(out), job, profile, metric) for job in jobs]
+    args = [(str(out), job, profile, metric, format) for job in jobs]
     manifests: dict[str, dict] = {}
     bar = None
     if progress:
@@ -377,4 +403,9 @@ def generate(
         frames_per_log=frames_per_log,
         frames_per_route=frames_per_route,
     )
-    return cache.write_index(out, index, FRAME_INTERVAL_S)
+    path = cache.write_index(out, index, FRAME_INTERVAL_S)
+    if format == "packed":  # last: it declares the packed store complete
+        builders = REQUIRED_BUILDERS + ((METRIC_BUILDER,) if metric else ())
+        n = sum(len(e["tokens"]) for e in index.values())
+        packed.write_packed_root(out, list(index), frames=n, builders=list(builders))
+    return path

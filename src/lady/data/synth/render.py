@@ -182,7 +182,8 @@ class Renderer:
 
     # ------------------------------------------------------------------ camera
     def camera(self, snap, ground, return_ids: bool = False):
-        """(3, H, W) float32 RGB in [0, 1]; with ``return_ids`` also (H, W) int64 object ids (-1 none)."""
+        """(3, H, W) float32 RGB, an 8-bit image / 255 (k / 255 exactly, as NAVSIM's camera strip); with
+        ``return_ids`` also (H, W) int64 object ids (-1 none)."""
         pose = snap.ego_pose
         cam_w = to_world(np.array(CAM_POS[:2]), pose)
         code = ground.sample_local(self._ground_x, self._ground_y, pose)
@@ -214,7 +215,7 @@ class Renderer:
                 shade = 0.65 + 0.35 * np.abs(np.cos(self.cam_az[cols[c]] + pose[2] - boxes[b, 2]))
                 img[:, r, cols[c]] = (colours[b] * shade[:, None]).T  # rounded to float32 here
                 id_buf[r, cols[c]] = ids[b]
-        out = img
+        out = to_8bit_image(img)
         return (out, id_buf) if return_ids else out
 
     # ------------------------------------------------------------------ lidar
@@ -321,6 +322,16 @@ class Renderer:
             "lidar_feature": torch.from_numpy(self.lidar(snap)),
             "status_feature": torch.from_numpy(status_vector(snap, world.route)),
         }
+
+
+def to_8bit_image(rgb: np.ndarray) -> np.ndarray:
+    """float RGB in [0, 1] -> the nearest 8-bit image, as float32 ``k / 255`` (k in 0..255).
+
+    NAVSIM's camera is an 8-bit image divided by 255 in float32 (``ToTensor``); rounding to that grid
+    makes the synthetic camera one too, so it packs losslessly into 8 bits (``lady.data.pack``).
+    """
+    codes = np.rint(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+    return np.divide(codes, np.float32(255.0), dtype=np.float32)
 
 
 def _to_local(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
