@@ -36,7 +36,7 @@ def test_default_is_the_demo(tmp_path):
     # The world's version is part of the cache name: a changed world never reuses an old cache.
     from lady.data.synth.generate import WORLD_VERSION
 
-    assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_70x30_seed0_w{WORLD_VERSION}"
+    assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_70x30_seed0_w{WORLD_VERSION}_gzip"
     assert cfg.callbacks.model_checkpoint.monitor == "val/pdms"
     assert cfg.callbacks.model_checkpoint.dirpath == str(tmp_path / "checkpoints")
     assert cfg.logger.tensorboard.save_dir == str(tmp_path / "tensorboard")

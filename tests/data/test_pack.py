@@ -14,13 +14,15 @@ import numpy as np
 import pytest
 import torch
 
+pytest.importorskip("zstandard", reason="packed stores compress with zstd: pip install 'lady[packed]'")
+
 from lady.data import pack as pack_mod
 from lady.data.cache import write_index, write_meta
 from lady.data.datamodule import DrivingDataModule
 from lady.data.errors import CorruptFileError, IndexInvalidError
+from lady.data.pack import Uint8Refusal, pack_cache
 from lady.data.pack import main as pack_main
-from lady.data.pack import pack_cache
-from lady.data.packed import PACKED_FILE, Uint8Refusal, is_packed, open_packed, read_log_manifest
+from lady.data.packed import PACKED_FILE, is_packed, open_packed, read_log_manifest
 from lady.data.schema import FEATURE_BUILDER, TARGET_BUILDER, get_profile
 from lady.data.synth import generate
 from tests.data.test_cache import _navsim_like, _write_by_hand
@@ -113,10 +115,12 @@ def test_synth_writes_the_packed_store_directly(tiny_cache: Path, packed_tiny: P
     for log in json.loads((out / "index.json").read_text())["logs"]:
         a, b = read_log_manifest(out, log), read_log_manifest(packed_tiny, log)
         assert a["tokens"] == b["tokens"] and a["builders"] == b["builders"]
-        for f in sorted(p.name for p in (packed_tiny / log).glob("*.npy")):
-            assert np.load(out / log / f).tobytes() == np.load(packed_tiny / log / f).tobytes(), f
+        files = sorted(p.name for p in (packed_tiny / log).iterdir() if p.name != "manifest.json")
+        assert files == sorted(p.name for p in (out / log).iterdir() if p.name != "manifest.json")
+        for f in files:
+            assert (out / log / f).read_bytes() == (packed_tiny / log / f).read_bytes(), f
     # a rerun finds every log finished and rewrites nothing
-    before = {p: p.stat().st_mtime_ns for p in out.rglob("*.npy")}
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.suffix != ".json"}
     generate(
         out,
         logs=TINY_LOGS,
@@ -126,7 +130,7 @@ def test_synth_writes_the_packed_store_directly(tiny_cache: Path, packed_tiny: P
         progress=False,
         format="packed",
     )
-    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.npy")} == before
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.suffix != ".json"} == before
     assert_same_loaders(tiny_cache, out, history_frames=2, batch_size=4)
 
 
@@ -187,10 +191,17 @@ def test_hand_written_8bit_cache_packs_into_8_bits(tmp_path: Path):
     for log in logs:
         feats = read_log_manifest(tmp_path / "p", log)["builders"][FEATURE_BUILDER]
         assert feats["camera_feature"]["encoding"] == feats["lidar_feature"]["encoding"] == "uint8"
-        assert np.load(tmp_path / "p" / log / feats["camera_feature"]["file"]).dtype == np.uint8
-        cam = tmp_path / "p" / log / feats["camera_feature"]["file"]
-        assert cam.stat().st_size <= 6 * 3 * 64 * 256 + 128  # one byte per value plus the .npy header
+        assert feats["camera_feature"]["storage"] == "zstd" and feats["status_feature"]["storage"] == "npy"
     assert_same_loaders(tmp_path / "c", tmp_path / "p", history_frames=4, batch_size=2, split=(1, 0, 0))
+    # codec none: plain memory-mapped arrays, one byte per camera value
+    pack_cache(tmp_path / "c", tmp_path / "n", progress=False, codec="none")
+    for log in logs:
+        feats = read_log_manifest(tmp_path / "n", log)["builders"][FEATURE_BUILDER]
+        assert feats["camera_feature"]["storage"] == "npy"
+        assert np.load(tmp_path / "n" / log / feats["camera_feature"]["file"]).dtype == np.uint8
+        cam = tmp_path / "n" / log / feats["camera_feature"]["file"]
+        assert cam.stat().st_size <= 6 * 3 * 64 * 256 + 128  # plus the .npy header
+    assert_same_loaders(tmp_path / "c", tmp_path / "n", history_frames=4, batch_size=2, split=(1, 0, 0))
 
 
 def test_one_off_grid_frame_stores_that_log_as_float32(tmp_path: Path):

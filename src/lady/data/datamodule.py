@@ -165,7 +165,9 @@ class DrivingDataModule(L.LightningDataModule):
     # ------------------------------------------------------------------ Lightning hooks
 
     def prepare_data(self) -> None:
-        if not (self.cache_dir / INDEX_FILE).is_file() and self.prepare_cache is not None:
+        # a packed store is complete once packed.json exists (written after index.json)
+        done = INDEX_FILE if self.format == "gzip" else "packed.json"
+        if not (self.cache_dir / done).is_file() and self.prepare_cache is not None:
             self.prepare_cache(self.cache_dir)
 
     def setup(self, stage: str | None = None) -> None:

@@ -1,31 +1,33 @@
-"""Packed sequence shards: one directory of ``.npy`` arrays per log, frames stacked in time order.
+"""Packed sequence shards: one directory of arrays per log, frames as rows in time order.
 
 A history window at NAVSIM resolution reads T camera tensors; from the gzip cache that is T gzip
-decompressions of 3 MB float32 each. Here a log's frames are rows of one memory-mapped array, so a
-window is a slice, and the camera and LiDAR are stored as 8-bit codes with a 256-entry float32 lookup
-table (``lut[code]`` is bit for bit the value the cache holds; the packer checks that for every
-tensor, and stores a key as raw float32 when a single frame of the log is not exact).
+decompressions of 3 MB float32 each. Here the camera and LiDAR are stored as 8-bit codes with a
+256-entry float32 table (``lut[code]`` is bit for bit the value the cache holds; ``lady.data.pack``
+checks that for every tensor and stores a key as float32 when one frame of the log is not exact), and
+every large key's rows are compressed one by one with zstd, so a window is T small decompressions and
+one division straight into the batch.
 
 Layout (``python -m lady.data.pack`` writes it; docs/data.md)::
 
-    <packed>/index.json  meta.json       carried over from the gzip cache
-    <packed>/packed.json                 {"format": "lady-packed", "version": 1, "logs": [...]}, written last
-    <packed>/<log>/manifest.json         tokens, and per builder and key: file, dtype, frame shape, encoding
-    <packed>/<log>/<builder>.<key>.npy   (N, ...) one row per token, in the index's order
-    <packed>/<log>/<builder>.<key>.lut.npy   (256,) float32 for a key stored as 8-bit codes
+    <packed>/index.json  meta.json            carried over from the gzip cache
+    <packed>/packed.json                      {"format": "lady-packed", "version": 1, "logs": [...]}, last
+    <packed>/<log>/manifest.json              tokens; per builder and key: files, dtype, shape, encoding
+    <packed>/<log>/<builder>.<key>.zst        rows compressed one by one (zstd frames), concatenated
+    <packed>/<log>/<builder>.<key>.offsets.npy    (N + 1,) int64 byte offsets of the rows in the .zst
+    <packed>/<log>/<builder>.<key>.npy        (N, ...) rows of a small key (or any key with codec none)
+    <packed>/<log>/<builder>.<key>.lut.npy    (256,) float32 table of a key stored as 8-bit codes
 
-Reading uses ``np.load(..., mmap_mode="r", allow_pickle=False)``: an ``.npy`` file is a header and raw
-bytes, so nothing read from a packed store can execute code. Rows come out as the same tensors the
-gzip cache's :class:`~lady.data.datasets.TokenReader` gives, so batches are identical bit for bit.
+Nothing read from a packed store can execute code: ``.npy`` files are loaded with
+``allow_pickle=False`` (a header and raw bytes) and ``.zst`` rows are raw bytes of the manifest's
+dtype, which must be a plain number type. Rows come out as the same tensors the gzip cache's
+:class:`~lady.data.datasets.TokenReader` gives, so batches are identical bit for bit.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,23 +37,25 @@ import torch
 from lady.data.cache import atomic_write_json, check_builder
 from lady.data.collate import collate_windows
 from lady.data.datasets import FEATURE_KEYS, TokenReader
-from lady.data.errors import CacheError, CorruptFileError, IndexInvalidError, SchemaMismatchError
+from lady.data.errors import CorruptFileError, IndexInvalidError
 from lady.data.index import CacheIndex, read_index
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, Profile
 from lady.data.windows import HistoryWindowDataset
 
 __all__ = [
+    "CODECS",
+    "LOG_MANIFEST",
     "PACKED_FILE",
     "PACKED_FORMAT",
     "PACKED_VERSION",
-    "UINT8_SCALES",
     "Decoder",
     "EncodedFrames",
-    "PackedLogWriter",
+    "NpyRows",
     "PackedTokenReader",
     "PackedWindowDataset",
+    "ZstdRows",
     "collate_packed_windows",
-    "Uint8Refusal",
+    "check_log_name",
     "is_packed",
     "open_packed",
     "read_log_manifest",
@@ -62,9 +66,10 @@ PACKED_FILE = "packed.json"
 PACKED_FORMAT = "lady-packed"
 PACKED_VERSION = 1
 LOG_MANIFEST = "manifest.json"
-# Feature keys that NAVSIM writes as k / scale for an integer k in [0, 255]: the camera strip is an 8-bit
-# image / 255, the LiDAR histogram holds min(count, 5) / 5.
-UINT8_SCALES = {"camera_feature": 255, "lidar_feature": 5}
+CODECS = ("zstd", "none")
+# rows smaller than this stay in a plain .npy (memory-mapped): compressing them saves nothing
+MIN_COMPRESSED_ROW_BYTES = 1024
+_PLAIN_KINDS = "biuf"  # bool, int, uint, float: what a .zst row may hold
 
 
 def is_packed(path: str | os.PathLike) -> bool:
@@ -72,191 +77,23 @@ def is_packed(path: str | os.PathLike) -> bool:
     return (Path(path) / PACKED_FILE).is_file()
 
 
-def _luts(scale: int) -> list[np.ndarray]:
-    """Candidate decode tables, (256,) float32: k / scale divided in float32 (torch's and numpy's
-    ``codes.float() / scale``) and in float64 then rounded once to float32 (``(hist / 5).astype(f32)``)."""
-    k = np.arange(256)
-    f32 = k.astype(np.float32) / np.float32(scale)
-    f64 = (k / scale).astype(np.float32)
-    return [f32] if np.array_equal(f32.view(np.int32), f64.view(np.int32)) else [f32, f64]
+def zstandard_module():
+    """The ``zstandard`` package, or an error naming the extra that installs it."""
+    try:
+        import zstandard
+    except ImportError:
+        raise ImportError(
+            "packed stores compress rows with zstd: install the `zstandard` package "
+            "(pip install 'lady[packed]'), or pack with --codec none (uncompressed, larger); docs/data.md"
+        ) from None
+    return zstandard
 
 
-def _encode_uint8(x: np.ndarray, luts: Sequence[np.ndarray], scale: int) -> tuple[np.ndarray, int] | str:
-    """8-bit codes of ``x`` and the table that decodes them exactly, or why ``x`` is not 8-bit."""
-    y = np.rint(x.astype(np.float64) * scale)
-    if not (y.min() >= 0 and y.max() <= 255):
-        return f"values outside [0, {255 / scale:g}]"
-    codes = y.astype(np.uint8)
-    for i, lut in enumerate(luts):
-        # compare bit patterns: -0.0 and 0.0 differ, and a NaN never passes
-        if np.array_equal(lut.take(codes).view(np.int32), x.view(np.int32)):
-            return codes, i
-    bad = int(np.count_nonzero(luts[0].take(codes) != x))
-    dev = float(np.abs(luts[0].take(codes).astype(np.float64) - x).max()) * scale
-    return f"{bad} values off the k/{scale} grid (up to {dev:.3g}/{scale})"
-
-
-class Uint8Refusal(CacheError):
-    """A feature that should be 8-bit is not exactly ``k / scale`` (raised with ``require_uint8``)."""
-
-
-# ---------------------------------------------------------------------------------------------- writing
-
-
-class PackedLogWriter:
-    """Collects one log's tokens, in time order, and writes its packed directory atomically.
-
-    ``add`` takes each token's builder dicts (``{builder: {key: tensor}}``, as ``cache.write_token``);
-    every builder is checked against ``profile`` first. ``commit`` renames the finished directory into
-    place; until then nothing under ``<out>/<log>`` changes.
-
-    require_uint8: raise :class:`Uint8Refusal` (naming the token and key) instead of falling back to a
-        raw float32 store when a camera / LiDAR tensor is not exact in 8 bits.
-    """
-
-    def __init__(
-        self,
-        out: str | os.PathLike,
-        log: str,
-        n_frames: int,
-        profile: Profile,
-        *,
-        require_uint8: bool = False,
-    ):
-        if not log or "/" in log or "\\" in log or log.startswith(".") or log in (PACKED_FILE,):
-            raise ValueError(f"log name {log!r} cannot be a directory name of a packed store")
-        self.out, self.log, self.n, self.profile = Path(out), log, n_frames, profile
-        self.require_uint8 = require_uint8
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{log}.", suffix=".tmp", dir=self.out))
-        self.tokens: list[str] = []
-        self.arrays: dict[tuple[str, str], np.ndarray] = {}  # (builder, key) -> (N, ...) memmap
-        self.specs: dict[tuple[str, str], dict[str, Any]] = {}
-        self.luts: dict[tuple[str, str], list[np.ndarray]] = {}
-        self.refusals: list[str] = []
-
-    def _file(self, builder: str, key: str, suffix: str = ".npy") -> Path:
-        return self.tmp / f"{builder}.{key}{suffix}"
-
-    def _open(self, builder: str, key: str, dtype: np.dtype, shape: tuple[int, ...]) -> np.ndarray:
-        return np.lib.format.open_memmap(
-            self._file(builder, key), mode="w+", dtype=dtype, shape=(self.n, *shape)
-        )
-
-    def _start_key(self, builder: str, key: str, a: np.ndarray) -> None:
-        spec: dict[str, Any] = {"dtype": a.dtype.str, "shape": list(a.shape), "encoding": "raw"}
-        if builder == FEATURE_BUILDER and key in UINT8_SCALES and a.dtype == np.float32:
-            spec.update(encoding="uint8", scale=UINT8_SCALES[key], lut=None)
-            self.luts[builder, key] = _luts(UINT8_SCALES[key])
-            self.arrays[builder, key] = self._open(builder, key, np.dtype(np.uint8), a.shape)
-        else:
-            self.arrays[builder, key] = self._open(builder, key, a.dtype, a.shape)
-        self.specs[builder, key] = spec
-
-    def _to_raw(self, builder: str, key: str, row: int) -> None:
-        """Re-store an 8-bit key as float32: decode the rows written so far with their table."""
-        spec, codes = self.specs[builder, key], self.arrays[builder, key]
-        lut = self.luts[builder, key][spec["lut"] or 0]
-        path = self._file(builder, key)
-        raw = self._open(builder, key + ".f32", np.dtype(np.float32), tuple(spec["shape"]))
-        for r in range(row):
-            raw[r] = lut.take(codes[r])
-        del codes
-        os.replace(self._file(builder, key + ".f32"), path)
-        self.arrays[builder, key] = raw
-        spec.update(encoding="raw", lut=None)
-        spec.pop("scale")
-
-    def add(self, token: str, builders: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
-        row = len(self.tokens)
-        if row >= self.n:
-            raise ValueError(f"log {self.log}: more than the {self.n} frames announced")
-        for builder, data in builders.items():
-            check_builder(data, builder, self.profile, token=token)
-        keys = {(b, k) for b, d in builders.items() for k in d}
-        if row == 0:
-            for b, d in builders.items():
-                for k, t in d.items():
-                    if t.dtype == torch.bfloat16:
-                        raise SchemaMismatchError(
-                            f"{b}[{k!r}] is bfloat16, which .npy cannot hold; cast it before packing",
-                            token=token,
-                        )
-                    self._start_key(b, k, t.detach().cpu().numpy())
-        elif keys != set(self.specs):
-            diff = sorted(keys ^ set(self.specs))
-            raise SchemaMismatchError(
-                f"log {self.log}: keys {diff} are not in every token's builder files; a packed log stores "
-                "the same keys for every frame",
-                token=token,
-            )
-        for (b, k), spec in self.specs.items():
-            a = builders[b][k].detach().cpu().numpy()
-            if a.dtype.str != spec["dtype"] or list(a.shape) != spec["shape"]:
-                raise SchemaMismatchError(
-                    f"{b}[{k!r}] is {a.dtype} {a.shape}, but earlier frames of log {self.log} are "
-                    f"{np.dtype(spec['dtype'])} {tuple(spec['shape'])}",
-                    token=token,
-                )
-            if spec["encoding"] == "uint8":
-                got = _encode_uint8(a, self.luts[b, k], spec["scale"])
-                if isinstance(got, tuple) and spec["lut"] not in (None, got[1]):
-                    got = "decoded by another table than earlier frames"
-                if isinstance(got, str):
-                    msg = f"{b}[{k!r}] is not an exact 8-bit image ({got})"
-                    if self.require_uint8:
-                        raise Uint8Refusal(msg + "; pass it through without --require-uint8", token=token)
-                    self.refusals.append(
-                        f"token {token} key {k}: {msg}; log {self.log} stores {k} as float32"
-                    )
-                    self._to_raw(b, k, row)
-                else:
-                    self.arrays[b, k][row] = got[0]
-                    spec["lut"] = got[1]
-                    continue
-            self.arrays[b, k][row] = a
-        self.tokens.append(token)
-
-    def commit(self, **extra: Any) -> dict[str, Any]:
-        """Flush, write the manifest, rename into ``<out>/<log>`` (replacing an older one); the manifest."""
-        if len(self.tokens) != self.n:
-            raise ValueError(f"log {self.log}: {len(self.tokens)} frames added, {self.n} announced")
-        arrays: dict[str, dict[str, Any]] = {}
-        for (b, k), spec in self.specs.items():
-            a = self.arrays[b, k]
-            a.flush()
-            rec = {"file": f"{b}.{k}.npy", **spec}
-            if spec["encoding"] == "uint8":
-                np.save(self._file(b, k, ".lut.npy"), self.luts[b, k][spec["lut"] or 0], allow_pickle=False)
-                rec["lut"] = f"{b}.{k}.lut.npy"
-            arrays.setdefault(b, {})[k] = rec
-        self.arrays.clear()
-        for p in self.tmp.iterdir():
-            with open(p, "rb") as f:
-                os.fsync(f.fileno())
-        man = {
-            "format": PACKED_FORMAT,
-            "version": PACKED_VERSION,
-            "log": self.log,
-            "tokens": self.tokens,
-            "builders": arrays,
-            "refusals": self.refusals,
-            **extra,
-        }
-        atomic_write_json(self.tmp / LOG_MANIFEST, man)
-        dst = self.out / self.log
-        if dst.exists():  # an older packing of this log (the cache changed): replace it
-            old = Path(tempfile.mkdtemp(prefix=f".{self.log}.", suffix=".old", dir=self.out))
-            os.replace(dst, old / "x")
-            os.replace(self.tmp, dst)
-            shutil.rmtree(old)
-        else:
-            os.replace(self.tmp, dst)
-        return man
-
-    def abort(self) -> None:
-        self.arrays.clear()
-        shutil.rmtree(self.tmp, ignore_errors=True)
+def check_log_name(log: str) -> str:
+    """A log name is one plain directory name inside the store."""
+    if not isinstance(log, str) or not log or "/" in log or "\\" in log or log.startswith("."):
+        raise ValueError(f"log name {log!r} cannot be a directory of a packed store; expected a plain name")
+    return log
 
 
 def read_log_manifest(packed: str | os.PathLike, log: str) -> dict[str, Any] | None:
@@ -279,6 +116,144 @@ def write_packed_root(packed: str | os.PathLike, logs: Sequence[str], **extra: A
     return path
 
 
+# ------------------------------------------------------------------------------------------ row stores
+
+
+class NpyRows:
+    """Rows of one key in ``<name>.npy``, (N, ...), memory-mapped. Writing: ``append`` in row order."""
+
+    storage = "npy"
+
+    def __init__(self, path: Path, n: int, dtype: np.dtype, shape: tuple[int, ...], *, write: bool = False):
+        self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
+        if write:
+            self.a = np.lib.format.open_memmap(path, mode="w+", dtype=self.dtype, shape=(n, *self.shape))
+            self.n = 0
+            return
+        try:
+            self.a = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise CorruptFileError(f"unreadable .npy ({type(e).__name__}: {e})", path=path) from None
+        if self.a.shape != (n, *self.shape) or self.a.dtype != self.dtype:
+            raise CorruptFileError(
+                f"holds {self.a.dtype} {self.a.shape}, the manifest says {self.dtype} {(n, *self.shape)}",
+                path=path,
+            )
+        self.n = n
+
+    def files(self) -> dict[str, str]:
+        return {"file": self.path.name}
+
+    def append(self, row: np.ndarray) -> None:
+        self.a[self.n] = row
+        self.n += 1
+
+    def row(self, i: int) -> np.ndarray:
+        """Row i, (...): a read-only view of the map."""
+        return self.a[i]
+
+    def rows(self, i0: int, i1: int) -> np.ndarray:
+        """Rows i0 .. i1 - 1, (n, ...): a view."""
+        return self.a[i0:i1]
+
+    def close(self) -> None:
+        self.a.flush()
+        del self.a
+
+
+class ZstdRows:
+    """Rows of one key compressed one by one: ``<name>.zst`` (concatenated zstd frames) and
+    ``<name>.offsets.npy`` ((N + 1,) int64). Writing: ``append`` in row order, then ``close``."""
+
+    storage = "zstd"
+
+    def __init__(
+        self,
+        path: Path,
+        n: int,
+        dtype: np.dtype,
+        shape: tuple[int, ...],
+        *,
+        write: bool = False,
+        level: int = 1,
+    ):
+        zstd = zstandard_module()
+        self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
+        self.offsets_path = path.with_suffix(".offsets.npy")
+        self.nbytes = self.dtype.itemsize * int(np.prod(self.shape, dtype=np.int64))
+        if self.dtype.kind not in _PLAIN_KINDS:
+            raise CorruptFileError(f"dtype {self.dtype} is not a plain number type", path=path)
+        self._error = zstd.ZstdError
+        if write:
+            self._c = zstd.ZstdCompressor(level=level)
+            self._f = open(path, "w+b")  # noqa: SIM115 (closed in close())
+            self.offsets = [0]
+            self._d = zstd.ZstdDecompressor()
+            return
+        try:
+            off = np.load(self.offsets_path, allow_pickle=False)
+            self.blob = (
+                np.memmap(path, dtype=np.uint8, mode="r") if path.stat().st_size else np.zeros(0, np.uint8)
+            )
+        except (OSError, ValueError) as e:
+            raise CorruptFileError(f"unreadable row store ({type(e).__name__}: {e})", path=path) from None
+        ok = off.dtype == np.int64 and off.shape == (n + 1,) and off[0] == 0 and off[-1] == len(self.blob)
+        if not ok or np.any(np.diff(off) <= 0):
+            raise CorruptFileError(
+                f"offsets {off.dtype} {off.shape} do not describe {n} rows of a {len(self.blob)}-byte file",
+                path=self.offsets_path,
+            )
+        self.offsets = off
+        self._d = zstd.ZstdDecompressor()
+
+    def files(self) -> dict[str, str]:
+        return {"file": self.path.name, "offsets": self.offsets_path.name}
+
+    def append(self, row: np.ndarray) -> None:
+        data = self._c.compress(np.ascontiguousarray(row, dtype=self.dtype).tobytes())
+        self._f.write(data)
+        self.offsets.append(self.offsets[-1] + len(data))
+
+    def _frame(self, i: int) -> bytes:
+        if hasattr(self, "_f"):  # still writing: read back what was written
+            self._f.flush()
+            return os.pread(self._f.fileno(), self.offsets[i + 1] - self.offsets[i], self.offsets[i])
+        return self.blob[self.offsets[i] : self.offsets[i + 1]]
+
+    def row(self, i: int) -> np.ndarray:
+        """Row i, (...): a read-only array over the decompressed bytes."""
+        try:
+            raw = self._d.decompress(self._frame(i), max_output_size=self.nbytes)
+        except self._error as e:
+            raise CorruptFileError(f"row {i} is not a valid zstd frame ({e})", path=self.path) from None
+        if len(raw) != self.nbytes:
+            raise CorruptFileError(f"row {i} holds {len(raw)} bytes, expected {self.nbytes}", path=self.path)
+        return np.frombuffer(raw, self.dtype).reshape(self.shape)
+
+    def close(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+        del self._f
+        np.save(self.offsets_path, np.asarray(self.offsets, np.int64), allow_pickle=False)
+
+
+def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
+    """The row store a manifest record describes (reading)."""
+    try:
+        dtype = np.dtype("uint8" if rec["encoding"] == "uint8" else rec["dtype"])
+        shape, name, storage = tuple(int(s) for s in rec["shape"]), rec["file"], rec["storage"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise CorruptFileError(f"bad array record {rec!r} ({e})", path=root / LOG_MANIFEST) from None
+    if "/" in name or "\\" in name or name.startswith("."):
+        raise CorruptFileError(f"array file {name!r} is not a plain file name", path=root / LOG_MANIFEST)
+    if storage == "npy":
+        return NpyRows(root / name, n, dtype, shape)
+    if storage == "zstd":
+        return ZstdRows(root / name, n, dtype, shape)
+    raise CorruptFileError(f"unknown storage {storage!r}; expected npy or zstd", path=root / LOG_MANIFEST)
+
+
 # ---------------------------------------------------------------------------------------------- reading
 
 
@@ -294,9 +269,8 @@ class Decoder:
         self.scale = None
         if scale:
             k = np.arange(256, dtype=np.uint8)
-            if np.array_equal(
-                np.divide(k, np.float32(scale), dtype=np.float32).view(np.int32), lut.view(np.int32)
-            ):
+            fast = np.divide(k, np.float32(scale), dtype=np.float32)
+            if np.array_equal(fast.view(np.int32), lut.view(np.int32)):
                 self.scale = np.float32(scale)
 
     def __call__(self, codes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -309,7 +283,7 @@ class Decoder:
 
 
 class _PackedLog:
-    """One log's arrays, memory-mapped on first use (per process)."""
+    """One log's row stores, opened on first use (per process)."""
 
     def __init__(self, root: Path, log: str, profile: Profile):
         self.dir = root / log
@@ -321,36 +295,30 @@ class _PackedLog:
                 path=self.dir / LOG_MANIFEST,
             )
         self.row = {t: i for i, t in enumerate(man["tokens"])}
-        self.arrays: dict[str, dict[str, tuple[np.ndarray, Decoder | None]]] = {}
+        n = len(self.row)
+        self.arrays: dict[str, dict[str, tuple[NpyRows | ZstdRows, Decoder | None]]] = {}
         for builder, keys in man["builders"].items():
             out = {}
             for key, rec in keys.items():
-                out[key] = (self._load(rec["file"], len(self.row)), None)
-                if rec["encoding"] == "uint8":
-                    lut = self._load(rec["lut"], None)
-                    if lut.dtype != np.float32 or lut.shape != (256,):
-                        raise CorruptFileError(f"{rec['lut']} is not a (256,) float32 table", path=self.dir)
-                    out[key] = (out[key][0], Decoder(np.ascontiguousarray(lut), rec.get("scale")))
+                decoder = None
+                if rec.get("encoding") == "uint8":
+                    lut = NpyRows(self.dir / rec["lut"], 256, np.float32, ()).a
+                    decoder = Decoder(np.ascontiguousarray(lut), rec.get("scale"))
+                out[key] = (open_rows(self.dir, rec, n), decoder)
             self.arrays[builder] = out
             # shapes and dtypes against the profile, from one decoded row (every row has them)
             if out:
                 check_builder(self._row(builder, 0), builder, profile, path=self.dir, check_finite=False)
 
-    def _load(self, name: str, rows: int | None) -> np.ndarray:
-        path = self.dir / name
-        try:
-            a = np.load(path, mmap_mode="r", allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise CorruptFileError(f"unreadable .npy ({type(e).__name__}: {e})", path=path) from None
-        if rows is not None and (a.ndim == 0 or a.shape[0] != rows):
-            raise CorruptFileError(f"holds {a.shape[:1]} rows, the manifest lists {rows} tokens", path=path)
-        return a
-
     def _row(self, builder: str, i: int) -> dict[str, torch.Tensor]:
         out = {}
-        for key, (a, lut) in self.arrays[builder].items():
-            v = lut(a[i]) if lut is not None else np.array(a[i])  # a copy: never a view of the map
-            out[key] = torch.from_numpy(v)
+        for key, (store, decoder) in self.arrays[builder].items():
+            try:
+                v = store.row(i)
+            except CorruptFileError as e:
+                raise CorruptFileError(f"{builder}[{key!r}]: {e.reason}", path=e.path) from None
+            # a copy either way: never a view of the map or of a read-only buffer
+            out[key] = torch.from_numpy(decoder(v) if decoder is not None else np.array(v))
         return out
 
     def read(self, builder: str, token: str) -> dict[str, torch.Tensor]:
@@ -360,7 +328,10 @@ class _PackedLog:
             raise IndexInvalidError(
                 f"packed log has no {what}; re-pack the cache", path=self.dir, token=token
             )
-        return self._row(builder, i)
+        try:
+            return self._row(builder, i)
+        except CorruptFileError as e:
+            raise CorruptFileError(e.reason, path=e.path, token=token) from None
 
 
 class PackedTokenReader(TokenReader):
@@ -406,7 +377,7 @@ def open_packed(
     has_metric = load_metric and first is not None and METRIC_BUILDER in first.get("builders", {})
     reader = PackedTokenReader(packed_dir, profile, has_metric=has_metric, frame_cache=frame_cache)
     for log, entry in index.logs.items():
-        man = read_log_manifest(packed_dir, log)
+        man = read_log_manifest(packed_dir, check_log_name(log))
         if man is None:
             raise CorruptFileError(
                 f"packed log {log} has no valid {LOG_MANIFEST}; re-run `python -m lady.data.pack`",
@@ -430,28 +401,33 @@ def open_packed(
 class EncodedFrames:
     """The last ``len(rows)`` of a window's ``frames`` frames of one feature key, not yet decoded.
 
-    rows: (n, ...) stored rows (8-bit codes, or float32 for a raw key), a view of the memory map.
+    store, rows: the key's row store and the row numbers, oldest first; decoder: for 8-bit codes.
     :func:`collate_packed_windows` decodes them straight into the batch tensor (zero-filled at the front
     like the gzip path's missing history), so a window is written once instead of stacked twice.
     """
 
-    __slots__ = ("rows", "decoder", "frames")
+    __slots__ = ("store", "rows", "decoder", "frames")
 
-    def __init__(self, rows: np.ndarray, decoder: Decoder | None, frames: int):
-        self.rows, self.decoder, self.frames = rows, decoder, frames
+    def __init__(self, store: NpyRows | ZstdRows, rows: list[int], decoder: Decoder | None, frames: int):
+        self.store, self.rows, self.decoder, self.frames = store, rows, decoder, frames
 
     @property
     def frame_shape(self) -> tuple[int, ...]:
-        return tuple(self.rows.shape[1:])
+        return self.store.shape
 
     def decode_into(self, out: np.ndarray) -> None:
         """Write the window, (frames, ...) float32, into ``out``."""
-        n = len(self.rows)
+        n, rows = len(self.rows), self.rows
         out[: self.frames - n] = 0
-        if self.decoder is not None:
-            self.decoder(self.rows, out[self.frames - n :])
+        if isinstance(self.store, NpyRows) and rows[-1] - rows[0] == n - 1:
+            parts = [(self.store.rows(rows[0], rows[-1] + 1), out[self.frames - n :])]  # one slice
         else:
-            out[self.frames - n :] = self.rows
+            parts = [(self.store.row(r), out[self.frames - n + j]) for j, r in enumerate(rows)]
+        for src, dst in parts:
+            if self.decoder is not None:
+                self.decoder(src, dst)
+            else:
+                dst[...] = src
 
     def decode(self) -> torch.Tensor:
         """(frames, ...) float32."""
@@ -480,11 +456,9 @@ class PackedWindowDataset(HistoryWindowDataset):
             sample["metric"] = self.reader.metric(lg, token)
         plog = self.reader.log(lg)
         rows = [plog.row[t] for t in entry.tokens[i - n + 1 : i + 1]]
-        consecutive = rows[-1] - rows[0] == n - 1
         for old, new in FEATURE_KEYS.items():
-            a, decoder = plog.arrays[FEATURE_BUILDER][old]
-            part = a[rows[0] : rows[-1] + 1] if consecutive else a[rows]  # (n, ...)
-            sample[new] = EncodedFrames(part, decoder, T)
+            store, decoder = plog.arrays[FEATURE_BUILDER][old]
+            sample[new] = EncodedFrames(store, rows, decoder, T)
         valid = torch.zeros(T, dtype=torch.bool)
         valid[T - n :] = True
         sample["valid"] = valid  # (T,)

@@ -3,8 +3,9 @@
 # it at each route's first chunk. Default: synthetic routes generated on first use; for an existing
 # route cache set data.cache_dir=... data.prepare_cache=null.
 _target_: lady.data.DrivingDataModule
-cache_dir: ${paths.data_dir}/synthetic_routes_${data.expected_profile}_${data.prepare_cache.routes}x${data.prepare_cache.frames_per_route}_seed${data.prepare_cache.seed}
+cache_dir: ${paths.data_dir}/synthetic_routes_${data.expected_profile}_${data.prepare_cache.routes}x${data.prepare_cache.frames_per_route}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}_${data.format}
 expected_profile: tiny
+format: gzip  # or packed (lady.data.pack); the synthetic routes are written in either
 mode: routes
 # Frames per window are the chunk here; history_frames only sets the model's warm state.
 history_frames: 1
@@ -23,3 +24,4 @@ prepare_cache:
   profile: ${data.expected_profile}
   seed: 0
   workers: 2
+  format: ${data.format}

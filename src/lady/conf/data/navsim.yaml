@@ -3,6 +3,9 @@
 _target_: lady.data.DrivingDataModule
 cache_dir: ???
 expected_profile: navsim
+# gzip reads the NAVSIM cache as it is; for multi-frame training pack it once
+# (`python -m lady.data.pack --cache CACHE --out PACKED`) and set data.format=packed data.cache_dir=PACKED.
+format: gzip
 mode: windows
 history_frames: 10
 chunk_frames: 10

@@ -3,8 +3,11 @@
 # settings and the world's version (lady.data.synth.generate.WORLD_VERSION), so changing either writes a
 # new cache instead of reusing a stale one.
 _target_: lady.data.DrivingDataModule
-cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}
+cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}_${data.format}
 expected_profile: tiny
+# gzip: NAVSIM's token files; packed: per-log shards (lady.data.pack), same batches, far cheaper
+# history windows. The synthetic world writes either directly.
+format: gzip
 mode: windows
 history_frames: 4
 chunk_frames: 8
@@ -22,3 +25,4 @@ prepare_cache:
   profile: ${data.expected_profile}
   seed: 0
   workers: 2
+  format: ${data.format}

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lady.data import cache, packed
+from lady.data import cache, pack, packed
 from lady.data.schema import (
     FRAME_INTERVAL_S,
     METRIC_BUILDER,
@@ -307,7 +307,7 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
     tokens, stamps, tags = [], [], []
     # the synthetic camera is an exact 8-bit image: anything else is a bug, not a float32 fallback
     writer = (
-        packed.PackedLogWriter(out, job.name, job.frames, get_profile(profile), require_uint8=True)
+        pack.PackedLogWriter(out, job.name, job.frames, get_profile(profile), require_uint8=True)
         if fmt == "packed"
         else None
     )
