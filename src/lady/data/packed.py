@@ -69,6 +69,9 @@ LOG_MANIFEST = "manifest.json"
 CODECS = ("zstd", "none")
 # rows smaller than this stay in a plain .npy (memory-mapped): compressing them saves nothing
 MIN_COMPRESSED_ROW_BYTES = 1024
+# zstd level of packed rows: 6 makes the synthetic camera ~25 % smaller than level 1 and decodes as fast
+# (about 7 ms to compress a NAVSIM camera frame, small beside reading it from gzip)
+ZSTD_LEVEL = 6
 _PLAIN_KINDS = "biuf"  # bool, int, uint, float: what a .zst row may hold
 
 
@@ -175,7 +178,7 @@ class ZstdRows:
         shape: tuple[int, ...],
         *,
         write: bool = False,
-        level: int = 1,
+        level: int = ZSTD_LEVEL,
     ):
         zstd = zstandard_module()
         self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
@@ -485,9 +488,10 @@ def collate_packed_windows(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
             out[key] = rest[key]
             continue
         first: EncodedFrames = samples[0][key]
-        batch = torch.empty((len(samples), first.frames, *first.frame_shape), dtype=torch.float32)
-        view = batch.numpy()
+        # numpy's allocator asks for transparent huge pages on large arrays: first-touch page faults of a
+        # fresh 100 MB batch cost about 3x less than with torch.empty (measured on Linux, docs/data.md)
+        view = np.empty((len(samples), first.frames, *first.frame_shape), np.float32)
         for b, s in enumerate(samples):
             s[key].decode_into(view[b])
-        out[key] = batch  # (B, T, ...)
+        out[key] = torch.from_numpy(view)  # (B, T, ...)
     return out
