@@ -304,3 +304,12 @@ def test_a_truncated_array_is_a_corrupt_file(packed_tiny: Path, tmp_path: Path):
     _, reader = open_packed(root, get_profile("tiny"), load_metric=True)
     with pytest.raises(CorruptFileError, match="camera_feature"):
         reader.features(log, man["tokens"][0])
+
+
+def test_synth_command_line_takes_the_format(tmp_path: Path):
+    from lady.data.synth.__main__ import parse
+
+    assert parse([f"out={tmp_path}", "format=packed"])["format"] == "packed"
+    assert parse([f"out={tmp_path}"])["format"] == "gzip"
+    with pytest.raises(ValueError, match="format must be 'gzip' or 'packed'"):
+        generate(tmp_path, logs=1, frames_per_log=1, progress=False, format="zarr")
