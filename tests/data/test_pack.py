@@ -313,3 +313,16 @@ def test_synth_command_line_takes_the_format(tmp_path: Path):
     assert parse([f"out={tmp_path}"])["format"] == "gzip"
     with pytest.raises(ValueError, match="format must be 'gzip' or 'packed'"):
         generate(tmp_path, logs=1, frames_per_log=1, progress=False, format="zarr")
+
+
+def test_a_manifest_naming_a_file_outside_its_log_is_refused(packed_tiny: Path, tmp_path: Path):
+    root = tmp_path / "p"
+    shutil.copytree(packed_tiny, root)
+    log = next(iter(json.loads((root / "index.json").read_text())["logs"]))
+    path = root / log / "manifest.json"
+    man = json.loads(path.read_text())
+    man["builders"][TARGET_BUILDER]["trajectory"]["file"] = "../../index.json"
+    path.write_text(json.dumps(man))
+    _, reader = open_packed(root, get_profile("tiny"), load_metric=True)
+    with pytest.raises(CorruptFileError, match="not a plain file name"):
+        reader.targets(log, man["tokens"][0])

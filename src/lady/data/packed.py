@@ -241,6 +241,13 @@ class ZstdRows:
         np.save(self.offsets_path, np.asarray(self.offsets, np.int64), allow_pickle=False)
 
 
+def _plain_name(root: Path, name: Any) -> str:
+    """A file name from a manifest must name a file inside the log's directory."""
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):
+        raise CorruptFileError(f"array file {name!r} is not a plain file name", path=root / LOG_MANIFEST)
+    return name
+
+
 def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
     """The row store a manifest record describes (reading)."""
     try:
@@ -248,8 +255,7 @@ def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
         shape, name, storage = tuple(int(s) for s in rec["shape"]), rec["file"], rec["storage"]
     except (KeyError, TypeError, ValueError) as e:
         raise CorruptFileError(f"bad array record {rec!r} ({e})", path=root / LOG_MANIFEST) from None
-    if "/" in name or "\\" in name or name.startswith("."):
-        raise CorruptFileError(f"array file {name!r} is not a plain file name", path=root / LOG_MANIFEST)
+    _plain_name(root, name)
     if storage == "npy":
         return NpyRows(root / name, n, dtype, shape)
     if storage == "zstd":
@@ -305,7 +311,7 @@ class _PackedLog:
             for key, rec in keys.items():
                 decoder = None
                 if rec.get("encoding") == "uint8":
-                    lut = NpyRows(self.dir / rec["lut"], 256, np.float32, ()).a
+                    lut = NpyRows(self.dir / _plain_name(self.dir, rec.get("lut")), 256, np.float32, ()).a
                     decoder = Decoder(np.ascontiguousarray(lut), rec.get("scale"))
                 out[key] = (open_rows(self.dir, rec, n), decoder)
             self.arrays[builder] = out
