@@ -326,3 +326,26 @@ def test_a_manifest_naming_a_file_outside_its_log_is_refused(packed_tiny: Path, 
     _, reader = open_packed(root, get_profile("tiny"), load_metric=True)
     with pytest.raises(CorruptFileError, match="not a plain file name"):
         reader.targets(log, man["tokens"][0])
+
+
+def test_training_reads_a_packed_store_through_the_config(
+    packed_tiny: Path, tiny_anchors: Path, tmp_path: Path
+):
+    """The real train config with data.format=packed: one fast_dev_run step, validation and test."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    from lady.train import train
+    from tests.conftest import ci_overrides, compose_train
+
+    cfg = compose_train([*ci_overrides(packed_tiny, tiny_anchors), "data.format=packed"], tmp_path)
+    try:
+        with open_dict(cfg):
+            cfg.trainer.fast_dev_run = True
+        HydraConfig().set_config(cfg)
+        metrics, objects = train(cfg)
+    finally:
+        GlobalHydra.instance().clear()
+    assert objects["trainer"].global_step == 1 and objects["datamodule"].format == "packed"
+    assert 0.0 <= metrics["test/pdms"] <= 1.0
