@@ -36,7 +36,6 @@ log = RankedLogger(__name__)
 register_resolvers()
 
 from lady.utils.config import CONF_DIR
-
 _DATA_OVERRIDE = re.compile(r"^[+~]*data([.@=]|$)")
 
 

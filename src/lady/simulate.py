@@ -35,7 +35,6 @@ log = RankedLogger(__name__)
 register_resolvers()
 
 from lady.utils.config import CONF_DIR
-
 PLANNER_NAMES = ("lady", "expert", "expert_tracked", "constant_velocity", "stand_still")
 
 
