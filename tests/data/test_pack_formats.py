@@ -73,7 +73,7 @@ def test_containers_give_the_same_rows(kind: str, tmp_path: Path) -> None:
     cctx, dctx = zstandard.ZstdCompressor(level=1), zstandard.ZstdDecompressor()
 
     # (a) the packed store's row files
-    w = ZstdRows(tmp_path / "cam.zst", FRAMES, np.uint8, shape, write=True)
+    w = ZstdRows(tmp_path / "cam.zst", FRAMES, np.uint8, shape, write=True, level=1)
     for r in rows:
         w.append(r)
     w.close()
