@@ -26,6 +26,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from lady.data.cache import builder_path
 from lady.data.collate import collate_windows
 from lady.data.datasets import SkipCounter, TokenReader
 from lady.data.errors import CacheError
@@ -64,6 +65,16 @@ def split_logs(logs: Sequence[str], fractions: Sequence[float], seed: int) -> di
     return {"train": train, "val": val, "test": test}
 
 
+def _refuse_packed(cache_dir: Path) -> None:
+    from lady.data.packed import PACKED_FILE
+
+    if (cache_dir / PACKED_FILE).is_file():
+        raise ValueError(
+            f"{cache_dir} is a packed store ({PACKED_FILE}); "
+            "read it with format='packed' (data.format=packed)"
+        )
+
+
 class _EpochDataLoader(DataLoader):
     """A DataLoader that tells its route dataset the epoch before each pass.
 
@@ -97,6 +108,8 @@ class DrivingDataModule(L.LightningDataModule):
         load_metric: read ``lady_metric.gz`` when the cache has it (batch key ``metric``).
         expected_profile: the resolution profile the model is built for; a cache at another one raises.
         prepare_cache: ``f(cache_dir)`` that writes the cache when ``index.json`` is missing.
+        format: ``"gzip"`` reads NAVSIM's cache layout; ``"packed"`` reads the per-log shards that
+            ``python -m lady.data.pack`` writes (same batches, bit for bit; much cheaper history windows).
     """
 
     def __init__(
@@ -119,10 +132,14 @@ class DrivingDataModule(L.LightningDataModule):
         expected_profile: str | None = None,
         prepare_cache: Callable[[Path], None] | None = None,
         val_batch_size: int | None = None,
+        format: Literal["gzip", "packed"] = "gzip",
     ):
         super().__init__()
         if mode not in ("windows", "routes"):
             raise ValueError(f"mode must be 'windows' or 'routes', got {mode!r}")
+        if format not in ("gzip", "packed"):
+            raise ValueError(f"format must be 'gzip' or 'packed', got {format!r}")
+        self.format = format
         self.cache_dir = Path(cache_dir)
         self.history_frames = history_frames
         self.batch_size = batch_size
@@ -148,7 +165,9 @@ class DrivingDataModule(L.LightningDataModule):
     # ------------------------------------------------------------------ Lightning hooks
 
     def prepare_data(self) -> None:
-        if not (self.cache_dir / INDEX_FILE).is_file() and self.prepare_cache is not None:
+        # a packed store is complete once packed.json exists (written after index.json)
+        done = INDEX_FILE if self.format == "gzip" else "packed.json"
+        if not (self.cache_dir / done).is_file() and self.prepare_cache is not None:
             self.prepare_cache(self.cache_dir)
 
     def setup(self, stage: str | None = None) -> None:
@@ -156,17 +175,25 @@ class DrivingDataModule(L.LightningDataModule):
             return
         meta = read_meta(self.cache_dir)
         self.profile = profile_from_meta(meta, self.expected_profile, path=self.cache_dir / META_FILE)
-        self.index = read_index(self.cache_dir, skip_missing=self.skip_bad_samples)
-        self.split_logs = self._split(sorted(self.index.logs))
-        has_metric = False
-        if self.load_metric:
-            first = next(iter(self.index.logs.items()))
-            has_metric = (self.cache_dir / first[0] / first[1].tokens[0] / f"{METRIC_BUILDER}.gz").is_file()
         # neighbouring windows share T - 1 frames: an LRU of 2T decoded frames serves in-order reads
         cache_frames = 2 * self.history_frames if self.mode == "windows" else 0
-        self.reader = TokenReader(
-            self.cache_dir, self.profile, has_metric=has_metric, frame_cache=cache_frames
-        )
+        if self.format == "packed":
+            from lady.data.packed import open_packed
+
+            self.index, self.reader = open_packed(self.cache_dir, self.profile, load_metric=self.load_metric)
+        else:
+            _refuse_packed(self.cache_dir)
+            self.index = read_index(self.cache_dir, skip_missing=self.skip_bad_samples)
+            has_metric = False
+            if self.load_metric:
+                first = next(iter(self.index.logs.items()))
+                has_metric = builder_path(
+                    self.cache_dir, first[0], first[1].tokens[0], METRIC_BUILDER
+                ).is_file()
+            self.reader = TokenReader(
+                self.cache_dir, self.profile, has_metric=has_metric, frame_cache=cache_frames
+            )
+        self.split_logs = self._split(sorted(self.index.logs))
         for s in SPLITS:
             self.datasets[s] = self._dataset(s)
 
@@ -190,7 +217,13 @@ class DrivingDataModule(L.LightningDataModule):
     def _dataset(self, split: str) -> Any:
         logs = self.split_logs[split]
         if self.mode == "windows":
-            return HistoryWindowDataset(
+            if self.format == "packed":
+                from lady.data.packed import PackedWindowDataset
+
+                window_dataset = PackedWindowDataset
+            else:
+                window_dataset = HistoryWindowDataset
+            return window_dataset(
                 self.reader,
                 self.index,
                 logs,
@@ -231,7 +264,7 @@ class DrivingDataModule(L.LightningDataModule):
             batch_size=self.batch_size if train else self.val_batch_size,
             shuffle=train,
             drop_last=train and len(ds) >= self.batch_size,
-            collate_fn=collate_windows,
+            collate_fn=getattr(ds, "collate_fn", collate_windows),
             generator=torch.Generator().manual_seed(self.seed) if train else None,
             **common,
         )
@@ -289,10 +322,12 @@ def measure_read_throughput(
     batch_size: int = 4,
     max_batches: int = 20,
     shuffle: bool = True,
+    format: Literal["gzip", "packed"] = "gzip",
 ) -> dict[str, float]:
     """Read speed of the train window loader of ``cache_dir``, first batch excluded (worker start-up).
 
     shuffle: random order as in training; False reads in order as validation does.
+    format: the DataModule's ``format`` (``cache_dir`` is a packed store for ``"packed"``).
     Returns ``samples_per_s`` (wall clock) and ``cpu_ms_per_sample`` (this process's CPU time per
     sample: the decoding cost itself with 0 workers, the collation overhead with workers).
     """
@@ -302,6 +337,7 @@ def measure_read_throughput(
         batch_size=batch_size,
         num_workers=num_workers,
         split=(1, 0, 0),
+        format=format,
     )
     dm.setup()
     n, t0, c0 = 0, None, 0.0
@@ -309,7 +345,7 @@ def measure_read_throughput(
         dm.datasets["train"],
         batch_size=batch_size,
         shuffle=shuffle,
-        collate_fn=collate_windows,
+        collate_fn=getattr(dm.datasets["train"], "collate_fn", collate_windows),
         num_workers=num_workers,
         generator=torch.Generator().manual_seed(0),
     )
@@ -328,12 +364,17 @@ def measure_read_throughput(
     }
 
 
+def _disk_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
 def _main(argv: Sequence[str] | None = None) -> None:
     from lady.data.cache import write_random_cache
+    from lady.data.pack import pack_cache
 
     ap = argparse.ArgumentParser(prog="python -m lady.data.datamodule", description="Measure read samples/s.")
     ap.add_argument(
-        "--cache", type=Path, help="an existing cache (default: write a random one in a temp dir)"
+        "--cache", type=Path, help="an existing gzip cache (default: write a random one in a temp dir)"
     )
     ap.add_argument("--profile", default="tiny", help="profile of the random cache")
     ap.add_argument("--tokens", type=int, default=64, help="tokens of the random cache")
@@ -341,6 +382,13 @@ def _main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--batches", type=int, default=20)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    ap.add_argument(
+        "--format",
+        nargs="+",
+        choices=("gzip", "packed"),
+        default=["gzip"],
+        help="read formats, measured alternately; packed packs the cache into a temp dir first",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)  # the machine is shared; DataLoader workers run single-threaded too
     with tempfile.TemporaryDirectory() as tmp:
@@ -348,19 +396,36 @@ def _main(argv: Sequence[str] | None = None) -> None:
         if cache is None:
             cache = Path(tmp) / "cache"
             write_random_cache(cache, args.profile, n_logs=2, frames_per_log=args.tokens // 2, metric=True)
+        stores = {"gzip": cache}
+        if "packed" in args.format:
+            stores["packed"] = Path(tmp) / "packed"
+            r = pack_cache(cache, stores["packed"], progress=False)
+            print(f"packed {r['frames']} frames at {r['frames'] / r['seconds']:.1f} frames/s")
+        for fmt in args.format:
+            print(f"disk {fmt}: {_disk_bytes(stores[fmt]) / 2**20:.1f} MiB")
         for order, w in [(o, w) for o in ("shuffled", "in-order") for w in args.workers]:
-            r = measure_read_throughput(
-                cache,
-                args.history_frames,
-                w,
-                batch_size=args.batch_size,
-                max_batches=args.batches,
-                shuffle=order == "shuffled",
-            )
-            print(
-                f"profile={args.profile} T={args.history_frames} {order} workers={w}: "
-                f"{r['samples_per_s']:.1f} samples/s, main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
-            )
+            cpu = {}
+            for fmt in args.format:
+                r = measure_read_throughput(
+                    stores[fmt],
+                    args.history_frames,
+                    w,
+                    batch_size=args.batch_size,
+                    max_batches=args.batches,
+                    shuffle=order == "shuffled",
+                    format=fmt,
+                )
+                cpu[fmt] = r["cpu_ms_per_sample"]
+                print(
+                    f"profile={args.profile} T={args.history_frames} {order} workers={w} format={fmt}: "
+                    f"{r['samples_per_s']:.1f} samples/s, "
+                    f"main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
+                )
+            if w == 0 and len(cpu) == 2:
+                print(
+                    f"  {order}: packed needs {cpu['gzip'] / cpu['packed']:.1f}x less CPU per sample "
+                    "than gzip"
+                )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,503 @@
+"""Packed sequence shards: one directory of arrays per log, frames as rows in time order.
+
+A history window at NAVSIM resolution reads T camera tensors; from the gzip cache that is T gzip
+decompressions of 3 MB float32 each. Here the camera and LiDAR are stored as 8-bit codes with a
+256-entry float32 table (``lut[code]`` is bit for bit the value the cache holds; ``lady.data.pack``
+checks that for every tensor and stores a key as float32 when one frame of the log is not exact), and
+every large key's rows are compressed one by one with zstd, so a window is T small decompressions and
+one division straight into the batch.
+
+Layout (``python -m lady.data.pack`` writes it; docs/data.md)::
+
+    <packed>/index.json  meta.json            carried over from the gzip cache
+    <packed>/packed.json                      {"format": "lady-packed", "version": 1, "logs": [...]}, last
+    <packed>/<log>/manifest.json              tokens; per builder and key: files, dtype, shape, encoding
+    <packed>/<log>/<builder>.<key>.zst        rows compressed one by one (zstd frames), concatenated
+    <packed>/<log>/<builder>.<key>.offsets.npy    (N + 1,) int64 byte offsets of the rows in the .zst
+    <packed>/<log>/<builder>.<key>.npy        (N, ...) rows of a small key (or any key with codec none)
+    <packed>/<log>/<builder>.<key>.lut.npy    (256,) float32 table of a key stored as 8-bit codes
+
+Nothing read from a packed store can execute code: ``.npy`` files are loaded with
+``allow_pickle=False`` (a header and raw bytes) and ``.zst`` rows are raw bytes of the manifest's
+dtype, which must be a plain number type. Rows come out as the same tensors the gzip cache's
+:class:`~lady.data.datasets.TokenReader` gives, so batches are identical bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lady.data.cache import atomic_write_json, check_builder
+from lady.data.collate import collate_windows
+from lady.data.datasets import FEATURE_KEYS, TokenReader
+from lady.data.errors import CorruptFileError, IndexInvalidError
+from lady.data.index import CacheIndex, read_index
+from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, Profile
+from lady.data.windows import HistoryWindowDataset
+
+__all__ = [
+    "CODECS",
+    "LOG_MANIFEST",
+    "PACKED_FILE",
+    "PACKED_FORMAT",
+    "PACKED_VERSION",
+    "Decoder",
+    "EncodedFrames",
+    "NpyRows",
+    "PackedTokenReader",
+    "PackedWindowDataset",
+    "ZstdRows",
+    "collate_packed_windows",
+    "check_log_name",
+    "is_packed",
+    "open_packed",
+    "read_log_manifest",
+    "write_packed_root",
+]
+
+PACKED_FILE = "packed.json"
+PACKED_FORMAT = "lady-packed"
+PACKED_VERSION = 1
+LOG_MANIFEST = "manifest.json"
+CODECS = ("zstd", "none")
+# rows smaller than this stay in a plain .npy (memory-mapped): compressing them saves nothing
+MIN_COMPRESSED_ROW_BYTES = 1024
+# zstd level of packed rows: 6 makes the synthetic camera ~25 % smaller than level 1 and decodes as fast
+# (about 7 ms to compress a NAVSIM camera frame, small beside reading it from gzip)
+ZSTD_LEVEL = 6
+_PLAIN_KINDS = "biuf"  # bool, int, uint, float: what a .zst row may hold
+
+
+def is_packed(path: str | os.PathLike) -> bool:
+    """Whether ``path`` holds a complete packed store (its ``packed.json``)."""
+    return (Path(path) / PACKED_FILE).is_file()
+
+
+def zstandard_module():
+    """The ``zstandard`` package, or an error naming the extra that installs it."""
+    try:
+        import zstandard
+    except ImportError:
+        raise ImportError(
+            "packed stores compress rows with zstd: install the `zstandard` package "
+            "(pip install 'lady[packed]'), or pack with --codec none (uncompressed, larger); docs/data.md"
+        ) from None
+    return zstandard
+
+
+def check_log_name(log: str) -> str:
+    """A log name is one plain directory name inside the store."""
+    if not isinstance(log, str) or not log or "/" in log or "\\" in log or log.startswith("."):
+        raise ValueError(f"log name {log!r} cannot be a directory of a packed store; expected a plain name")
+    return log
+
+
+def read_log_manifest(packed: str | os.PathLike, log: str) -> dict[str, Any] | None:
+    """The manifest of a completely written packed log, else None."""
+    path = Path(packed) / log / LOG_MANIFEST
+    try:
+        man = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    ok = isinstance(man, dict) and man.get("format") == PACKED_FORMAT and man.get("version") == PACKED_VERSION
+    return man if ok else None
+
+
+def write_packed_root(packed: str | os.PathLike, logs: Sequence[str], **extra: Any) -> Path:
+    """Write ``packed.json`` (last: it declares the store complete)."""
+    path = Path(packed) / PACKED_FILE
+    atomic_write_json(
+        path, {"format": PACKED_FORMAT, "version": PACKED_VERSION, "logs": sorted(logs), **extra}
+    )
+    return path
+
+
+# ------------------------------------------------------------------------------------------ row stores
+
+
+class NpyRows:
+    """Rows of one key in ``<name>.npy``, (N, ...), memory-mapped. Writing: ``append`` in row order."""
+
+    storage = "npy"
+
+    def __init__(self, path: Path, n: int, dtype: np.dtype, shape: tuple[int, ...], *, write: bool = False):
+        self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
+        if write:
+            self.a = np.lib.format.open_memmap(path, mode="w+", dtype=self.dtype, shape=(n, *self.shape))
+            self.n = 0
+            return
+        try:
+            self.a = np.load(path, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError) as e:
+            raise CorruptFileError(f"unreadable .npy ({type(e).__name__}: {e})", path=path) from None
+        if self.a.shape != (n, *self.shape) or self.a.dtype != self.dtype:
+            raise CorruptFileError(
+                f"holds {self.a.dtype} {self.a.shape}, the manifest says {self.dtype} {(n, *self.shape)}",
+                path=path,
+            )
+        self.n = n
+
+    def files(self) -> dict[str, str]:
+        return {"file": self.path.name}
+
+    def append(self, row: np.ndarray) -> None:
+        self.a[self.n] = row
+        self.n += 1
+
+    def row(self, i: int) -> np.ndarray:
+        """Row i, (...): a read-only view of the map."""
+        return self.a[i]
+
+    def rows(self, i0: int, i1: int) -> np.ndarray:
+        """Rows i0 .. i1 - 1, (n, ...): a view."""
+        return self.a[i0:i1]
+
+    def close(self) -> None:
+        self.a.flush()
+        del self.a
+
+
+class ZstdRows:
+    """Rows of one key compressed one by one: ``<name>.zst`` (concatenated zstd frames) and
+    ``<name>.offsets.npy`` ((N + 1,) int64). Writing: ``append`` in row order, then ``close``."""
+
+    storage = "zstd"
+
+    def __init__(
+        self,
+        path: Path,
+        n: int,
+        dtype: np.dtype,
+        shape: tuple[int, ...],
+        *,
+        write: bool = False,
+        level: int = ZSTD_LEVEL,
+    ):
+        zstd = zstandard_module()
+        self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
+        self.offsets_path = path.with_suffix(".offsets.npy")
+        self.nbytes = self.dtype.itemsize * int(np.prod(self.shape, dtype=np.int64))
+        if self.dtype.kind not in _PLAIN_KINDS:
+            raise CorruptFileError(f"dtype {self.dtype} is not a plain number type", path=path)
+        self._error = zstd.ZstdError
+        if write:
+            self._c = zstd.ZstdCompressor(level=level)
+            self._f = open(path, "w+b")  # noqa: SIM115 (closed in close())
+            self.offsets = [0]
+            self._d = zstd.ZstdDecompressor()
+            return
+        try:
+            off = np.load(self.offsets_path, allow_pickle=False)
+            self.blob = (
+                np.memmap(path, dtype=np.uint8, mode="r") if path.stat().st_size else np.zeros(0, np.uint8)
+            )
+        except (OSError, ValueError) as e:
+            raise CorruptFileError(f"unreadable row store ({type(e).__name__}: {e})", path=path) from None
+        ok = off.dtype == np.int64 and off.shape == (n + 1,) and off[0] == 0 and off[-1] == len(self.blob)
+        if not ok or np.any(np.diff(off) <= 0):
+            raise CorruptFileError(
+                f"offsets {off.dtype} {off.shape} do not describe {n} rows of a {len(self.blob)}-byte file",
+                path=self.offsets_path,
+            )
+        self.offsets = off
+        self._d = zstd.ZstdDecompressor()
+
+    def files(self) -> dict[str, str]:
+        return {"file": self.path.name, "offsets": self.offsets_path.name}
+
+    def append(self, row: np.ndarray) -> None:
+        data = self._c.compress(np.ascontiguousarray(row, dtype=self.dtype).tobytes())
+        self._f.write(data)
+        self.offsets.append(self.offsets[-1] + len(data))
+
+    def _frame(self, i: int) -> bytes:
+        if hasattr(self, "_f"):  # still writing: read back what was written
+            self._f.flush()
+            return os.pread(self._f.fileno(), self.offsets[i + 1] - self.offsets[i], self.offsets[i])
+        return self.blob[self.offsets[i] : self.offsets[i + 1]]
+
+    def row(self, i: int) -> np.ndarray:
+        """Row i, (...): a read-only array over the decompressed bytes."""
+        try:
+            raw = self._d.decompress(self._frame(i), max_output_size=self.nbytes)
+        except self._error as e:
+            raise CorruptFileError(f"row {i} is not a valid zstd frame ({e})", path=self.path) from None
+        if len(raw) != self.nbytes:
+            raise CorruptFileError(f"row {i} holds {len(raw)} bytes, expected {self.nbytes}", path=self.path)
+        return np.frombuffer(raw, self.dtype).reshape(self.shape)
+
+    def close(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+        del self._f
+        np.save(self.offsets_path, np.asarray(self.offsets, np.int64), allow_pickle=False)
+
+
+def _plain_name(root: Path, name: Any) -> str:
+    """A file name from a manifest must name a file inside the log's directory."""
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):
+        raise CorruptFileError(f"array file {name!r} is not a plain file name", path=root / LOG_MANIFEST)
+    return name
+
+
+def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
+    """The row store a manifest record describes (reading)."""
+    try:
+        dtype = np.dtype("uint8" if rec["encoding"] == "uint8" else rec["dtype"])
+        shape, name, storage = tuple(int(s) for s in rec["shape"]), rec["file"], rec["storage"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise CorruptFileError(f"bad array record {rec!r} ({e})", path=root / LOG_MANIFEST) from None
+    _plain_name(root, name)
+    if storage == "npy":
+        return NpyRows(root / name, n, dtype, shape)
+    if storage == "zstd":
+        return ZstdRows(root / name, n, dtype, shape)
+    raise CorruptFileError(f"unknown storage {storage!r}; expected npy or zstd", path=root / LOG_MANIFEST)
+
+
+# ---------------------------------------------------------------------------------------------- reading
+
+
+class Decoder:
+    """Decodes 8-bit codes with a (256,) float32 table, bit for bit.
+
+    ``codes / scale`` in float32 is the fast path (vectorised division); it is used only when it
+    reproduces the table for all 256 codes, else the table is gathered (``lut.take``).
+    """
+
+    def __init__(self, lut: np.ndarray, scale: int | None):
+        self.lut = lut
+        self.scale = None
+        if scale:
+            k = np.arange(256, dtype=np.uint8)
+            fast = np.divide(k, np.float32(scale), dtype=np.float32)
+            if np.array_equal(fast.view(np.int32), lut.view(np.int32)):
+                self.scale = np.float32(scale)
+
+    def __call__(self, codes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """codes (...) uint8 -> (...) float32, written into ``out`` when given."""
+        if out is None:
+            out = np.empty(codes.shape, np.float32)
+        if self.scale is not None:
+            return np.divide(codes, self.scale, out=out, dtype=np.float32)
+        return np.take(self.lut, codes, out=out)
+
+
+class _PackedLog:
+    """One log's row stores, opened on first use (per process)."""
+
+    def __init__(self, root: Path, log: str, profile: Profile):
+        self.dir = root / log
+        man = read_log_manifest(root, log)
+        if man is None:
+            raise CorruptFileError(
+                f"packed log {log} has no valid {LOG_MANIFEST} (format {PACKED_FORMAT} v{PACKED_VERSION}); "
+                "re-run `python -m lady.data.pack`, which rewrites unfinished logs",
+                path=self.dir / LOG_MANIFEST,
+            )
+        self.row = {t: i for i, t in enumerate(man["tokens"])}
+        n = len(self.row)
+        self.arrays: dict[str, dict[str, tuple[NpyRows | ZstdRows, Decoder | None]]] = {}
+        for builder, keys in man["builders"].items():
+            out = {}
+            for key, rec in keys.items():
+                decoder = None
+                if rec.get("encoding") == "uint8":
+                    lut = NpyRows(self.dir / _plain_name(self.dir, rec.get("lut")), 256, np.float32, ()).a
+                    decoder = Decoder(np.ascontiguousarray(lut), rec.get("scale"))
+                out[key] = (open_rows(self.dir, rec, n), decoder)
+            self.arrays[builder] = out
+            # shapes and dtypes against the profile, from one decoded row (every row has them)
+            if out:
+                check_builder(self._row(builder, 0), builder, profile, path=self.dir, check_finite=False)
+
+    def _row(self, builder: str, i: int) -> dict[str, torch.Tensor]:
+        out = {}
+        for key, (store, decoder) in self.arrays[builder].items():
+            try:
+                v = store.row(i)
+            except CorruptFileError as e:
+                raise CorruptFileError(f"{builder}[{key!r}]: {e.reason}", path=e.path) from None
+            # a copy either way: never a view of the map or of a read-only buffer
+            out[key] = torch.from_numpy(decoder(v) if decoder is not None else np.array(v))
+        return out
+
+    def read(self, builder: str, token: str) -> dict[str, torch.Tensor]:
+        i = self.row.get(token)
+        if i is None or builder not in self.arrays:
+            what = f"token {token}" if i is None else f"builder {builder}"
+            raise IndexInvalidError(
+                f"packed log has no {what}; re-pack the cache", path=self.dir, token=token
+            )
+        try:
+            return self._row(builder, i)
+        except CorruptFileError as e:
+            raise CorruptFileError(e.reason, path=e.path, token=token) from None
+
+
+class PackedTokenReader(TokenReader):
+    """:class:`TokenReader` over a packed store: the same tensors, read from memory-mapped rows.
+
+    Builder files were checked when they were packed; here each log's shapes and dtypes are checked
+    once, when the log is first opened. Pickling (DataLoader workers under spawn) drops the maps.
+    """
+
+    def __init__(
+        self, packed_dir: str | os.PathLike, profile: Profile, *, has_metric: bool, frame_cache: int = 0
+    ):
+        super().__init__(packed_dir, profile, has_metric=has_metric, check=False, frame_cache=frame_cache)
+        self._logs: dict[str, _PackedLog] = {}
+
+    def log(self, log: str) -> _PackedLog:
+        if log not in self._logs:
+            self._logs[log] = _PackedLog(self.cache_dir, log, self.profile)
+        return self._logs[log]
+
+    def _read(self, log: str, token: str, builder: str) -> dict[str, torch.Tensor]:
+        return self.log(log).read(builder, token)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_logs"] = {}
+        return state
+
+
+def open_packed(
+    packed_dir: str | os.PathLike, profile: Profile, *, load_metric: bool, frame_cache: int = 0
+) -> tuple[CacheIndex, PackedTokenReader]:
+    """The index and a reader of a packed store; raises naming the directory when it is not one."""
+    packed_dir = Path(packed_dir)
+    if not is_packed(packed_dir):
+        raise IndexInvalidError(
+            f"{packed_dir} is not a packed store (no {PACKED_FILE}); write one with "
+            f"`python -m lady.data.pack --cache <gzip cache> --out {packed_dir}` or set data.format=gzip",
+            path=packed_dir / PACKED_FILE,
+        )
+    index = read_index(packed_dir, check_tokens=False)
+    first = read_log_manifest(packed_dir, next(iter(index.logs)))
+    has_metric = load_metric and first is not None and METRIC_BUILDER in first.get("builders", {})
+    reader = PackedTokenReader(packed_dir, profile, has_metric=has_metric, frame_cache=frame_cache)
+    for log, entry in index.logs.items():
+        man = read_log_manifest(packed_dir, check_log_name(log))
+        if man is None:
+            raise CorruptFileError(
+                f"packed log {log} has no valid {LOG_MANIFEST}; re-run `python -m lady.data.pack`",
+                path=packed_dir / log / LOG_MANIFEST,
+            )
+        rows = set(man["tokens"])
+        missing = [t for t in entry.tokens if t not in rows]
+        if missing:
+            raise IndexInvalidError(
+                f"index.json names {len(missing)} token(s) of log {log} that its packed directory lacks, "
+                f"first {missing[0]}; re-pack the cache",
+                path=packed_dir / log,
+                token=missing[0],
+            )
+    return index, reader
+
+
+# ---------------------------------------------------------------------------------------------- windows
+
+
+class EncodedFrames:
+    """The last ``len(rows)`` of a window's ``frames`` frames of one feature key, not yet decoded.
+
+    store, rows: the key's row store and the row numbers, oldest first; decoder: for 8-bit codes.
+    :func:`collate_packed_windows` decodes them straight into the batch tensor (zero-filled at the front
+    like the gzip path's missing history), so a window is written once instead of stacked twice.
+    """
+
+    __slots__ = ("store", "rows", "decoder", "frames")
+
+    def __init__(self, store: NpyRows | ZstdRows, rows: list[int], decoder: Decoder | None, frames: int):
+        self.store, self.rows, self.decoder, self.frames = store, rows, decoder, frames
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        return self.store.shape
+
+    def decode_into(self, out: np.ndarray) -> None:
+        """Write the window, (frames, ...) float32, into ``out``."""
+        n, rows = len(self.rows), self.rows
+        out[: self.frames - n] = 0
+        if isinstance(self.store, NpyRows) and rows[-1] - rows[0] == n - 1:
+            parts = [(self.store.rows(rows[0], rows[-1] + 1), out[self.frames - n :])]  # one slice
+        else:
+            parts = [(self.store.row(r), out[self.frames - n + j]) for j, r in enumerate(rows)]
+        for src, dst in parts:
+            if self.decoder is not None:
+                self.decoder(src, dst)
+            else:
+                dst[...] = src
+
+    def decode(self) -> torch.Tensor:
+        """(frames, ...) float32."""
+        out = torch.empty((self.frames, *self.frame_shape), dtype=torch.float32)
+        self.decode_into(out.numpy())
+        return out
+
+
+class PackedWindowDataset(HistoryWindowDataset):
+    """:class:`HistoryWindowDataset` over a packed store: each feature key of a window is one slice of
+    the log's array. Samples hold :class:`EncodedFrames`; use ``collate_fn`` (the DataModule does),
+    which gives the gzip path's batch bit for bit. Every packed frame was checked when it was packed,
+    so no history frame is ever unreadable here.
+    """
+
+    reader: PackedTokenReader
+
+    def _load(self, idx: int) -> dict[str, Any]:
+        lg, i, hist = self.samples[idx]
+        entry = self.index.logs[lg]
+        T = self.history_frames
+        n = min(hist, T - 1) + 1  # frames read: the current one and its reachable history
+        token = entry.tokens[i]
+        sample: dict[str, Any] = dict(self.reader.targets(lg, token))
+        if self.reader.has_metric:
+            sample["metric"] = self.reader.metric(lg, token)
+        plog = self.reader.log(lg)
+        rows = [plog.row[t] for t in entry.tokens[i - n + 1 : i + 1]]
+        for old, new in FEATURE_KEYS.items():
+            store, decoder = plog.arrays[FEATURE_BUILDER][old]
+            sample[new] = EncodedFrames(store, rows, decoder, T)
+        valid = torch.zeros(T, dtype=torch.bool)
+        valid[T - n :] = True
+        sample["valid"] = valid  # (T,)
+        sample["token"] = token
+        sample["log"] = lg
+        sample["scenario"] = entry.scenario_of(i)
+        return sample
+
+    @staticmethod
+    def collate_fn(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        return collate_packed_windows(samples)
+
+
+def collate_packed_windows(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """:func:`~lady.data.collate.collate_windows` for samples holding :class:`EncodedFrames`: those keys
+    are decoded into one (B, T, ...) float32 tensor each; the batch is the gzip path's, key order too."""
+    if not samples:
+        raise ValueError("collate_packed_windows got an empty list of samples")
+    encoded = [k for k, v in samples[0].items() if isinstance(v, EncodedFrames)]
+    rest = collate_windows([{k: v for k, v in s.items() if k not in encoded} for s in samples])
+    out: dict[str, Any] = {}
+    for key in samples[0]:
+        if key not in encoded:
+            out[key] = rest[key]
+            continue
+        first: EncodedFrames = samples[0][key]
+        # numpy's allocator asks for transparent huge pages on large arrays: first-touch page faults of a
+        # fresh 100 MB batch cost about 3x less than with torch.empty (measured on Linux, docs/data.md)
+        view = np.empty((len(samples), first.frames, *first.frame_shape), np.float32)
+        for b, s in enumerate(samples):
+            s[key].decode_into(view[b])
+        out[key] = torch.from_numpy(view)  # (B, T, ...)
+    return out
