@@ -255,18 +255,30 @@ class TruncatedDiffusionDecoder(nn.Module):
         return outputs
 
     def forward(
-        self, context: torch.Tensor, generator: torch.Generator | None = None, ego: torch.Tensor | None = None
+        self,
+        context: torch.Tensor,
+        generator: torch.Generator | None = None,
+        ego: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
     ) -> list[dict[str, torch.Tensor]]:
         """context (N, C, D), ego (N, 1, D) the ego query (or None) -> per-layer outputs of the final
         denoising pass.
 
         Training: one pass from anchors noised to t ~ U{0..train_t_max-1}. Eval: noise to ``infer_t``,
-        then one DDIM step per timestep of ``infer_steps``. ``generator`` fixes the noise (and t).
+        then one DDIM step per timestep of ``infer_steps``. ``noise`` (N, K, 8, 2), standard normal in
+        the normalised anchor space, is the diffusion noise when given (a deterministic step, e.g. an
+        exported one); otherwise it is drawn, from ``generator`` when given (which also fixes t).
         """
         n, device = context.shape[0], context.device
         gen_device = generator.device if generator is not None else device
         shape = (n, *self.anchors.shape)
-        noise = torch.randn(shape, generator=generator, device=gen_device).to(device)  # (N, K, 8, 2)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=gen_device).to(device)  # (N, K, 8, 2)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(
+                f"noise must have shape (N, n_candidates, {NUM_POSES}, 2) = {shape}, got {tuple(noise.shape)}"
+            )
+        noise = noise.to(device=device, dtype=context.dtype)
         x0 = normalize_xy(self.anchors).expand(shape)
         if self.training:
             t = torch.randint(0, self.train_t_max, (n,), generator=generator, device=gen_device).to(device)
