@@ -1,6 +1,7 @@
 """Benchmark entry point.
 
 python -m lady.benchmark mixers [--quick] [--out DIR]   # sequence-mixer throughput / state size
+python -m lady.benchmark breakdown [hydra overrides]    # the parts of one streaming frame (breakdown.csv)
 python -m lady.benchmark [hydra overrides]              # model latency / memory vs history length
 """
 
@@ -15,6 +16,12 @@ def main(argv: list[str] | None = None) -> None:
         from lady.bench.mixers import main as mixers_main
 
         mixers_main(argv[1:])
+        return
+    if argv and argv[0] == "breakdown":
+        from lady.bench.breakdown import main as breakdown_main
+
+        sys.argv = [sys.argv[0], *argv[1:]]  # Hydra reads its overrides from sys.argv
+        breakdown_main()
         return
     try:
         from lady.bench.model import main as model_main

@@ -2,7 +2,6 @@
 
 import csv
 import json
-from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -10,9 +9,9 @@ from hydra.core.global_hydra import GlobalHydra
 
 from lady.bench.harness import CSV_COLUMNS
 from lady.bench.model import run_benchmark
-from lady.utils.config import project_root
+from lady.utils.config import CONF_DIR
 
-CONF = str(Path(project_root()) / "conf")
+CONF = CONF_DIR
 
 
 @pytest.fixture
@@ -27,8 +26,12 @@ def bench_cfg():
     GlobalHydra.instance().clear()
 
 
-def test_tiny_benchmark_writes_every_row(bench_cfg, tmp_path):
+def test_tiny_benchmark_writes_every_row(bench_cfg, tmp_path, capfd):
     rows = run_benchmark(bench_cfg, tmp_path)
+    printed = capfd.readouterr()
+    # It says where the files went, and the memory profiler's per-call log lines stay quiet.
+    assert str(tmp_path / "benchmark.csv") in printed.out
+    assert "USDT" not in printed.err and "SyncActivityProfilerHandler" not in printed.err
     expected = {
         (name, mode, n) for name, spec in bench_cfg.variants.items() for mode in spec.modes for n in (1, 3)
     }

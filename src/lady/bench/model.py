@@ -233,8 +233,10 @@ def _run(cfg: DictConfig, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
             resolve=True,
         ),  # fmt: skip
     }
-    write_benchmark(out_dir, rows, meta)
+    paths = write_benchmark(out_dir, rows, meta)
     log.info("\n" + markdown_table(rows, CSV_COLUMNS, digits=2))
+    names = ", ".join(paths[k].name for k in ("json", "md", "png"))
+    print(f"benchmark: wrote {paths['csv']} and {names}")
     return rows
 
 

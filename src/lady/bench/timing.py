@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import statistics
 import time
 from collections.abc import Callable, Iterable
@@ -152,6 +153,9 @@ def state_bytes(state: Any) -> int:
 
 def cpu_transient_peak_bytes(fn: Callable[[], Any]) -> int:
     """Peak of (bytes allocated - bytes freed) by torch's CPU allocator during one call of ``fn``."""
+    # Kineto logs two USDT lines per profiled call at its default level; above ERROR it is quiet. The
+    # level is read when the profiler first starts, so it must be set before then (a user's setting wins).
+    os.environ.setdefault("KINETO_LOG_LEVEL", "6")
     from torch.profiler import ProfilerActivity, profile
 
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:

@@ -1,0 +1,185 @@
+"""Where a streaming frame's time goes: the parts of ``LADY.plan``, timed interleaved in one process.
+
+    python -m lady.benchmark breakdown                 # model=tiny, rwkv7 x LICA, one thread
+    python -m lady.benchmark breakdown model=paper repeats=5
+
+Parts (batch 1, eval mode, ``torch.inference_mode``, random weights, a warm state):
+
+* ``cnn`` -- the bare camera and LiDAR branches (stem + four stages, no fusion) and the LiDAR FPN:
+  the floor a frame cannot go below.
+* ``encoder`` -- the encoder with the four temporal fusions, carrying the state (what ``plan`` runs).
+* ``queries`` -- the context tokens and the ego / agent query decoder.
+* ``decoder`` -- the truncated-diffusion decoder (every DDIM step over the anchors).
+* ``plan`` -- the whole streaming step.
+
+Each round times one call of every part, so a change of machine load shifts all parts alike.
+Writes ``breakdown.csv`` (``model,part,latency_ms_median,latency_ms_p90,ratio_to_cnn``; ``ratio_to_cnn``
+is the part's median over the CNN's), ``breakdown.json`` (environment, config, the rows and
+``plan_over_cnn``) and ``breakdown.md`` into the Hydra run dir.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from lady.bench.timing import percentile
+
+PARTS = ("cnn", "encoder", "queries", "decoder", "plan")
+CSV_COLUMNS = ("model", "part", "latency_ms_median", "latency_ms_p90", "ratio_to_cnn")
+
+
+def cnn_forward(model: torch.nn.Module, camera: torch.Tensor, lidar: torch.Tensor) -> torch.Tensor:
+    """The image branches and the FPN without any fusion: camera (B, 3, Hc, Wc), lidar (B, 1, Hl, Wl)
+    -> the BEV feature (B, bev_channels, *bev_feature_hw)."""
+    enc = model.encoder
+    cam, lid = enc.camera_branch.stem(camera), enc.lidar_branch.stem(lidar)
+    for cam_stage, lid_stage in zip(enc.camera_branch.stages, enc.lidar_branch.stages, strict=True):
+        cam, lid = cam_stage(cam), lid_stage(lid)
+    return enc.fpn(lid)
+
+
+@torch.inference_mode()
+def breakdown_parts(model: torch.nn.Module, seed: int = 0) -> dict[str, Callable[[], Any]]:
+    """One zero-argument call per part of ``PARTS`` for a batch-1 frame of random inputs."""
+    g = torch.Generator().manual_seed(seed)
+    param = next(model.parameters())
+    device, dtype = param.device, param.dtype
+    frame = {
+        "camera": torch.randn(1, 3, *model.camera_hw, generator=g),
+        "lidar": torch.rand(1, 1, *model.lidar_hw, generator=g),
+        "status": torch.randn(1, 8, generator=g),
+    }
+    frame = {k: v.to(device=device, dtype=dtype) for k, v in frame.items()}
+    noise = torch.randn(1, *model.decoder.anchors.shape, generator=g).to(device=device, dtype=dtype)
+    state = model.init_state(1, device)
+    cam, lid = frame["camera"][:, None], frame["lidar"][:, None]
+    lidar_map, _, _ = model.encoder(cam, lid, state.fusion, keep="last")
+    context = model.context(lidar_map, frame["status"])
+    ego, agents = model.queries(context)
+    tokens = torch.cat([context, agents, ego], dim=1)
+    return {
+        "cnn": lambda: cnn_forward(model, frame["camera"], frame["lidar"]),
+        "encoder": lambda: model.encoder(cam, lid, state.fusion, keep="last"),
+        "queries": lambda: model.queries(model.context(lidar_map, frame["status"])),
+        "decoder": lambda: model.decoder(tokens, ego=ego, noise=noise),
+        "plan": lambda: model.plan(frame, state, noise=noise),
+    }
+
+
+@torch.inference_mode()
+def time_parts(
+    parts: dict[str, Callable[[], Any]], *, warmup: int, repeats: int, device: torch.device
+) -> dict[str, list[float]]:
+    """Milliseconds per call of every part, ``repeats`` interleaved rounds after ``warmup`` rounds."""
+    import time
+
+    if repeats < 1:
+        raise ValueError(f"breakdown repeats={repeats}: time at least one round")
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
+    for _ in range(max(warmup, 0)):
+        for fn in parts.values():
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in parts}
+    for _ in range(repeats):
+        for name, fn in parts.items():
+            sync()
+            t0 = time.perf_counter()
+            fn()
+            sync()
+            samples[name].append((time.perf_counter() - t0) * 1e3)
+    return samples
+
+
+def breakdown_rows(name: str, samples: dict[str, Sequence[float]]) -> list[dict[str, Any]]:
+    """One CSV row per part; ``ratio_to_cnn`` divides the part's median by the CNN's."""
+    cnn = statistics.median(samples["cnn"])
+    rows = []
+    for part, ms in samples.items():
+        med = statistics.median(ms)
+        rows.append(
+            {
+                "model": name,
+                "part": part,
+                "latency_ms_median": med,
+                "latency_ms_p90": percentile(ms, 90.0),
+                "ratio_to_cnn": med / cnn,
+            }
+        )
+    return rows
+
+
+def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """Build the model of ``cfg`` (``model.net.size``, ``backbone``, ``cross``), time its parts, write
+    the files; returns the rows. ``threads`` applies for the run and is restored afterwards."""
+    from omegaconf import OmegaConf
+
+    from lady.bench.model import DTYPES, environment
+    from lady.eval.writers import atomic_write_text, markdown_table, write_csv, write_json
+    from lady.model import build_lady
+
+    if cfg.dtype not in DTYPES:
+        raise ValueError(f"breakdown dtype {cfg.dtype!r} is unknown; expected one of {sorted(DTYPES)}")
+    threads_before = torch.get_num_threads()
+    try:
+        if cfg.get("threads"):
+            torch.set_num_threads(int(cfg.threads))
+        device = torch.device(cfg.device)
+        size = str(cfg.model.net.size)
+        torch.manual_seed(int(cfg.seed))
+        model = build_lady(
+            size, backbone=str(cfg.backbone), cross=str(cfg.cross), history_frames=int(cfg.history_frames)
+        )
+        model = model.to(device=device, dtype=DTYPES[cfg.dtype]).eval()
+        parts = breakdown_parts(model, seed=int(cfg.seed))
+        samples = time_parts(parts, warmup=int(cfg.warmup), repeats=int(cfg.repeats), device=device)
+        rows = breakdown_rows(size, samples)
+        env = environment(device, str(cfg.dtype), cfg.get("threads"))
+    finally:
+        torch.set_num_threads(threads_before)
+    ratio = next(r["ratio_to_cnn"] for r in rows if r["part"] == "plan")
+    out = Path(out_dir)
+    meta = {
+        "size": size,
+        "backbone": str(cfg.backbone),
+        "cross": str(cfg.cross),
+        "environment": env,
+        "config": OmegaConf.to_container(cfg, resolve=False),
+        "plan_over_cnn": ratio,
+        "samples_ms": samples,
+        "columns": list(CSV_COLUMNS),
+        "rows": rows,
+    }
+    write_csv(out / "breakdown.csv", rows, CSV_COLUMNS)
+    write_json(out / "breakdown.json", meta)
+    table = markdown_table(rows, CSV_COLUMNS, digits=2)
+    atomic_write_text(out / "breakdown.md", table + f"\nplan / cnn = {ratio:.2f}\n")
+    print(table)
+    threads = env["torch_threads"]
+    print(f"plan / cnn = {ratio:.2f}  ({size}, {cfg.backbone} x {cfg.cross}, {threads} thread(s))")
+    print(f"breakdown: wrote {out / 'breakdown.csv'}, breakdown.json and breakdown.md")
+    return rows
+
+
+def main() -> None:
+    """``python -m lady.benchmark breakdown [overrides]``: Hydra entry over ``conf/breakdown.yaml``."""
+    import hydra
+
+    from lady.utils.config import CONF_DIR  # also registers the ${lady.*} resolvers
+
+    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="breakdown")
+    def _main(cfg) -> None:
+        from hydra.core.hydra_config import HydraConfig
+
+        run_breakdown(cfg, HydraConfig.get().runtime.output_dir)
+
+    _main()

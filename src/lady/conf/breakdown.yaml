@@ -1,0 +1,25 @@
+# Entry config of `python -m lady.benchmark breakdown`: the parts of one streaming frame (bare CNN,
+# encoder with fusion, context + query decoder, diffusion decoder, the whole plan), timed interleaved.
+#   python -m lady.benchmark breakdown                 # model=tiny, rwkv7 x LICA, one thread
+#   python -m lady.benchmark breakdown model=paper repeats=5 backbone=gla
+defaults:
+  - _self_
+  - paths: default
+  - hydra: default
+  # Only model.net.size is read: the registry entry lady.model.MODEL_CONFIGS[size] is timed.
+  - model: tiny
+
+task_name: breakdown
+seed: 0
+# rwkv7 | gla | mamba2 | deltanet | transformer, and lica | softmax.
+backbone: rwkv7
+cross: lica
+device: cpu
+dtype: float32
+# torch.set_num_threads for the run; null keeps torch's default.
+threads: 1
+# Untimed rounds, then timed rounds (one call of every part per round).
+warmup: 3
+repeats: 15
+# Training window of the timed planner (sets its warm init_state).
+history_frames: 10

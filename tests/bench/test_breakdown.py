@@ -1,0 +1,44 @@
+"""`python -m lady.benchmark breakdown`: the parts of one streaming frame and the files they go to."""
+
+import csv
+import json
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from lady.bench.breakdown import CSV_COLUMNS, PARTS, breakdown_rows, run_breakdown
+from lady.utils.config import CONF_DIR
+
+CONF = CONF_DIR
+
+
+def test_rows_divide_by_the_cnn_median():
+    rows = breakdown_rows("tiny", {"cnn": [2.0, 4.0, 3.0], "plan": [9.0, 6.0, 7.0]})
+    by = {r["part"]: r for r in rows}
+    assert by["cnn"]["ratio_to_cnn"] == 1.0
+    assert by["plan"]["latency_ms_median"] == 7.0 and by["plan"]["ratio_to_cnn"] == pytest.approx(7.0 / 3.0)
+    assert by["plan"]["latency_ms_p90"] == pytest.approx(8.6)
+
+
+def test_tiny_breakdown_writes_every_part(tmp_path, capsys):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("breakdown", overrides=["warmup=0", "repeats=2", "history_frames=2"])
+    GlobalHydra.instance().clear()
+    rows = run_breakdown(cfg, tmp_path)
+    with open(tmp_path / "breakdown.csv") as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == CSV_COLUMNS
+        got = list(reader)
+    assert [r["part"] for r in got] == list(PARTS) and len(rows) == len(PARTS)
+    med = {r["part"]: float(r["latency_ms_median"]) for r in got}
+    assert all(v > 0 for v in med.values())
+    # The whole step contains the CNN branches and the encoder contains them too.
+    assert med["plan"] > med["cnn"] and med["encoder"] > med["cnn"]
+    meta = json.loads((tmp_path / "breakdown.json").read_text())
+    assert meta["plan_over_cnn"] == pytest.approx(med["plan"] / med["cnn"], rel=1e-6)
+    assert meta["size"] == "tiny" and meta["environment"]["torch_threads"] == 1
+    assert len(meta["samples_ms"]["plan"]) == 2
+    assert "plan / cnn" in (tmp_path / "breakdown.md").read_text()
+    assert str(tmp_path / "breakdown.csv") in capsys.readouterr().out
