@@ -123,6 +123,38 @@ def _mlp(d: int, hidden: int, out: int, depth: int = 2, norm: bool = False) -> n
 
 
 # ---------------------------------------------------------------------------------------------
+# DDIM
+# ---------------------------------------------------------------------------------------------
+
+
+class DDIMSchedule(nn.Module):
+    """diffusers' ``DDIMScheduler(num_train_timesteps=1000, beta_schedule="scaled_linear",
+    prediction_type="sample")`` with unit steps (t -> t - 1), clipped x0 and eta = 0, as two tensor
+    formulas over a precomputed table: the same numbers without the scheduler's per-step Python
+    bookkeeping (and without importing diffusers to build a model). tests/model checks it against
+    diffusers."""
+
+    def __init__(self, num_train_timesteps: int = 1000, beta_start: float = 1e-4, beta_end: float = 0.02):
+        super().__init__()
+        betas = torch.linspace(beta_start**0.5, beta_end**0.5, num_train_timesteps, dtype=torch.float32) ** 2
+        # Not persistent: derived from the constants, so checkpoints neither carry nor need it.
+        self.register_buffer("alphas_cumprod", torch.cumprod(1.0 - betas, dim=0), persistent=False)  # (T,)
+
+    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """q(x_t | x0): x0, noise (N, ...), t (N,) integer timesteps -> x_t (N, ...)."""
+        a = self.alphas_cumprod.to(device=x0.device, dtype=x0.dtype)[t]  # (N,)
+        a = a.view(-1, *([1] * (x0.ndim - 1)))
+        return a**0.5 * x0 + (1 - a) ** 0.5 * noise
+
+    def step(self, x0_pred: torch.Tensor, t: int, sample: torch.Tensor) -> torch.Tensor:
+        """One deterministic DDIM step t -> t - 1 from the predicted clean sample (N, ...)."""
+        a_t = self.alphas_cumprod[t]
+        a_prev = self.alphas_cumprod[t - 1] if t > 0 else torch.ones_like(a_t)  # set_alpha_to_one
+        eps = (sample - a_t**0.5 * x0_pred) / (1 - a_t) ** 0.5
+        return a_prev**0.5 * x0_pred.clamp(-1, 1) + (1 - a_prev) ** 0.5 * eps
+
+
+# ---------------------------------------------------------------------------------------------
 # Decoder
 # ---------------------------------------------------------------------------------------------
 
@@ -165,6 +197,18 @@ class CascadeLayer(nn.Module):
         """query (N, M, D) the embedding of the points the layer reads, base (N, M, 8, 2) metric, the
         trajectories the predicted offsets refine, context (N, C, D), time_emb (N, D), ego (N, 1, D)
         the ego query (None: no ego conditioning)."""
+        x, candidates = self.refine(query, base, context, time_emb, ego)
+        return {"candidates": candidates, **self.judge(x, candidates)}
+
+    def refine(
+        self,
+        query: torch.Tensor,
+        base: torch.Tensor,
+        context: torch.Tensor,
+        time_emb: torch.Tensor,
+        ego: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The layer's features x (N, M, D) and its candidates (N, M, 8, 3); arguments as ``forward``."""
         n, m = query.shape[:2]
         if ego is not None:
             query = query + self.ego(ego)
@@ -175,10 +219,14 @@ class CascadeLayer(nn.Module):
         reg = self.regression(x).view(n, m, NUM_POSES, 3)
         xy = base + reg[..., :2]  # residual refinement
         heading = torch.tanh(reg[..., 2:]) * math.pi
-        judged = x + self.candidate_encoder(sine_embed_xy(xy.detach(), x.shape[-1] // 8).flatten(-2))
+        return x, torch.cat([xy, heading], dim=-1)  # (N, M, D), (N, M, 8, 3)
+
+    def judge(self, x: torch.Tensor, candidates: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Confidence (N, M), sub-score logits (N, M, 5) and map logits of the layer's candidates."""
+        xy = candidates[..., :2].detach()
+        judged = x + self.candidate_encoder(sine_embed_xy(xy, x.shape[-1] // 8).flatten(-2))
         maps = self.map(judged)  # (N, M, 2)
         return {
-            "candidates": torch.cat([xy, heading], dim=-1),  # (N, M, 8, 3)
             "confidence": self.confidence(x).squeeze(-1),  # (N, M)
             "scores": self.scores(judged),  # (N, M, 5)
             "on_road": maps[..., 0],
@@ -201,15 +249,10 @@ class TruncatedDiffusionDecoder(nn.Module):
         mixer_kwargs: dict | None = None,
     ):
         super().__init__()
-        from diffusers import DDIMScheduler
-
         # A frozen buffer: saved with the checkpoint, never trained.
         self.register_buffer("anchors", anchors.float().clone())  # (K, 8, 2)
         self.train_t_max, self.infer_t, self.infer_steps = train_t_max, infer_t, tuple(infer_steps)
-        self.scheduler = DDIMScheduler(
-            num_train_timesteps=1000, beta_schedule="scaled_linear", prediction_type="sample"
-        )
-        self.scheduler.set_timesteps(1000)  # unit steps: each DDIM step goes t -> t - 1 as the reference
+        self.scheduler = DDIMSchedule()  # unit steps: each DDIM step goes t -> t - 1 as the reference
         self.num_feats = d_model // 8
         self.point_encoder = nn.Sequential(
             nn.Linear(NUM_POSES * 2 * self.num_feats, d_model),
@@ -230,10 +273,19 @@ class TruncatedDiffusionDecoder(nn.Module):
         return self.anchors.shape[0]
 
     def decode(
-        self, points: torch.Tensor, t: torch.Tensor, context: torch.Tensor, ego: torch.Tensor | None = None
+        self,
+        points: torch.Tensor,
+        t: torch.Tensor,
+        context: torch.Tensor,
+        ego: torch.Tensor | None = None,
+        judge: str = "all",
     ) -> list[dict[str, torch.Tensor]]:
         """One pass of the cascade. points (N, M, 8, 2) the noisy sample x_t in metres, t (N,), ego
         (N, 1, D) the ego query or None -> one output dict per layer.
+
+        ``judge``: which layers run the confidence / score / map heads -- ``all``, ``last`` (the
+        others give candidates only) or ``none`` (an intermediate DDIM step of inference, which reads
+        nothing but the last layer's candidates).
 
         The first layer reads the noisy points but refines each mode's clean anchor; later layers
         refine the previous layer's (detached) output. DiffusionDrive adds the first offsets to the
@@ -242,16 +294,21 @@ class TruncatedDiffusionDecoder(nn.Module):
         it cannot do that well (a two-sample batch kept ~0.5 m of L1 per layer and selected a
         neighbouring mode), so the sample (x0) prediction is anchored where the noise was added.
         """
+        if judge not in ("all", "last", "none"):
+            raise ValueError(f"judge must be 'all', 'last' or 'none', got {judge!r}")
         time_emb = self.time_mlp(timestep_embedding(t, self.d_model))  # (N, D)
         base = self.anchors.expand_as(points)  # (N, M, 8, 2): mode m always starts from anchor m
         outputs = []
-        for layer in self.layers:
+        for i, layer in enumerate(self.layers):
             # Each layer re-encodes the points it reads (DiffusionDrive reads them through its BEV
             # grid sampling; here the cross-attention reads the context, so the points enter the query).
             query = self.point_encoder(sine_embed_xy(points, self.num_feats).flatten(-2))  # (N, M, D)
-            out = layer(query, base, context, time_emb, ego)
+            x, candidates = layer.refine(query, base, context, time_emb, ego)
+            out = {"candidates": candidates}
+            if judge == "all" or (judge == "last" and i == len(self.layers) - 1):
+                out.update(layer.judge(x, candidates))
             outputs.append(out)
-            points = base = out["candidates"][..., :2].detach()
+            points = base = candidates[..., :2].detach()
         return outputs
 
     def forward(
@@ -260,9 +317,10 @@ class TruncatedDiffusionDecoder(nn.Module):
         generator: torch.Generator | None = None,
         ego: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
+        judge: str = "all",
     ) -> list[dict[str, torch.Tensor]]:
         """context (N, C, D), ego (N, 1, D) the ego query (or None) -> per-layer outputs of the final
-        denoising pass.
+        denoising pass (``judge`` as in ``decode``; earlier inference passes never run the heads).
 
         Training: one pass from anchors noised to t ~ U{0..train_t_max-1}. Eval: noise to ``infer_t``,
         then one DDIM step per timestep of ``infer_steps``. ``noise`` (N, K, 8, 2), standard normal in
@@ -283,16 +341,17 @@ class TruncatedDiffusionDecoder(nn.Module):
         if self.training:
             t = torch.randint(0, self.train_t_max, (n,), generator=generator, device=gen_device).to(device)
             x = self.scheduler.add_noise(x0, noise, t).clamp(-1, 1)
-            return self.decode(denormalize_xy(x), t, context, ego)
+            return self.decode(denormalize_xy(x), t, context, ego, judge)
         x = self.scheduler.add_noise(
             x0, noise, torch.full((n,), self.infer_t, device=device, dtype=torch.long)
         )
         outputs: list[dict[str, torch.Tensor]] = []
-        for k in self.infer_steps:
+        for i, k in enumerate(self.infer_steps):
+            final = i == len(self.infer_steps) - 1
             x = x.clamp(-1, 1)
-            outputs = self.decode(
-                denormalize_xy(x), torch.full((n,), k, device=device, dtype=torch.long), context, ego
-            )
-            x0_pred = normalize_xy(outputs[-1]["candidates"][..., :2])
-            x = self.scheduler.step(model_output=x0_pred, timestep=int(k), sample=x).prev_sample
+            t = torch.full((n,), k, device=device, dtype=torch.long)
+            outputs = self.decode(denormalize_xy(x), t, context, ego, judge if final else "none")
+            if not final:  # the last step's x_{t-1} is read by nothing
+                x0_pred = normalize_xy(outputs[-1]["candidates"][..., :2])
+                x = self.scheduler.step(x0_pred, int(k), x)
         return outputs

@@ -122,6 +122,7 @@ class LADY(nn.Module):
         all_frames: bool = False,
         generator: torch.Generator | None = None,
         noise: torch.Tensor | None = None,
+        judge: str = "all",
     ) -> tuple[dict[str, Any], LADYState]:
         """Plan for the batch's frames.
 
@@ -130,6 +131,8 @@ class LADY(nn.Module):
         history inside T); with a state the frames are appended to it. ``all_frames`` returns outputs
         for every frame, flattened to N = B*T rows (route training); otherwise N = B (current frame).
         ``generator`` fixes the diffusion noise; ``noise`` (N, M, 8, 2), standard normal, replaces it.
+        ``judge="last"`` runs the candidate heads (confidence, scores, maps) on the last decoder layer
+        only: the outputs are the same, ``layers`` holds candidates only below the last (inference).
 
         Returns outputs with N rows and M = number of anchors: trajectory (N, 8, 3), candidates
         (N, M, 8, 3), confidence (N, M) logits, scores (N, M, 5) logits of NC, DAC, TTC, EP, C,
@@ -147,7 +150,9 @@ class LADY(nn.Module):
         context = self.context(lidar_map, status)  # (N, n_ctx, D)
         ego, agents = self.queries(context)  # (N, 1, D), (N, 30, D)
         agent_states, agent_logits = self.agent_head(agents)
-        layers = self.decoder(torch.cat([context, agents, ego], dim=1), generator, ego=ego, noise=noise)
+        layers = self.decoder(
+            torch.cat([context, agents, ego], dim=1), generator, ego=ego, noise=noise, judge=judge
+        )
         last = layers[-1]
         pdms = predicted_pdms(last["scores"])  # (N, M)
         ranking = pdms if self.select == "score" else last["confidence"]
@@ -227,14 +232,14 @@ class LADY(nn.Module):
         """One-frame inference. frame: camera (B, 3, Hc, Wc) or (B, 1, 3, Hc, Wc), same for lidar,
         status (B, 8) or (B, 1, 8). ``state=None`` starts from ``init_state``. ``noise``
         (B, n_candidates, 8, 2), standard normal, is the diffusion noise when given (else it is drawn,
-        from ``generator`` when given).
+        from ``generator`` when given). Only the last decoder layer runs the candidate heads.
         Returns trajectory (B, 8, 3), the outputs and the new state."""
         batch = {k: frame[k] for k in ("camera", "lidar", "status")}
         if batch["camera"].ndim == 4:
             batch = {k: v[:, None] for k, v in batch.items()}
         if state is None:
             state = self.init_state(batch["camera"].shape[0], batch["camera"].device)
-        outputs, state = self(batch, state, generator=generator, noise=noise)
+        outputs, state = self(batch, state, generator=generator, noise=noise, judge="last")
         return outputs["trajectory"], outputs, state
 
     # -----------------------------------------------------------------------------------------

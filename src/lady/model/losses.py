@@ -7,7 +7,6 @@ from collections.abc import Callable, Mapping
 
 import torch
 import torch.nn.functional as F
-from scipy.optimize import linear_sum_assignment
 
 from lady.model.diffusion import MAP_NAMES, SCORE_NAMES
 
@@ -63,6 +62,8 @@ def hungarian_match(
     box_weight: float,
 ) -> torch.Tensor:
     """Transfuser's DETR matching. Returns (N, A) indices: prediction perm[i] pairs with GT slot i."""
+    from scipy.optimize import linear_sum_assignment  # seconds to import; a planner that only plans skips it
+
     target = gt_valid.float()
     # ce[n, p, g]: BCE of prediction p's logit against GT slot g's label.
     logit = pred_logits[:, :, None].expand(-1, -1, target.shape[1])
