@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from lady.data.schema import ObjectType
 
@@ -133,6 +132,8 @@ def comfortable_chunks(
     Returns:
         (N // 20,) bool; a trailing partial chunk is dropped (as Bench2Drive does).
     """
+    from scipy.signal import savgol_filter  # scipy.signal costs seconds to import; only this needs it
+
     n = len(lon_accel) // COMFORT_CHUNK
     out = np.zeros(n, dtype=bool)
     for c in range(n):

@@ -1,16 +1,29 @@
-"""Training utilities: instantiators, rank-zero logging, config helpers."""
+"""Training utilities: instantiators, rank-zero logging, config helpers.
 
-from lady.utils.config import check_config, metric_value, register_resolvers, write_json_atomic
-from lady.utils.instantiators import instantiate_callbacks, instantiate_loggers
-from lady.utils.pylogger import RankedLogger, process_rank
+Names are imported on first use (PEP 562), so that a command importing one helper does not pay for
+the others' dependencies.
+"""
 
-__all__ = [
-    "RankedLogger",
-    "check_config",
-    "instantiate_callbacks",
-    "instantiate_loggers",
-    "metric_value",
-    "process_rank",
-    "register_resolvers",
-    "write_json_atomic",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "check_config": "lady.utils.config",
+    "metric_value": "lady.utils.config",
+    "register_resolvers": "lady.utils.config",
+    "write_json_atomic": "lady.utils.config",
+    "instantiate_callbacks": "lady.utils.instantiators",
+    "instantiate_loggers": "lady.utils.instantiators",
+    "RankedLogger": "lady.utils.pylogger",
+    "process_rank": "lady.utils.pylogger",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'lady.utils' has no attribute {name!r}")

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from collections.abc import Mapping
-
-from lightning.pytorch.utilities import rank_zero_only
 
 
 def process_rank() -> int:
@@ -34,7 +33,10 @@ class RankedLogger(logging.LoggerAdapter):
     def log(self, level: int, msg: object, *args, rank: int | None = None, **kwargs) -> None:
         if not self.isEnabledFor(level):
             return
-        current = getattr(rank_zero_only, "rank", None)
+        # Lightning's rank once it has set one; reading it from sys.modules keeps a command that never
+        # imports Lightning from paying for that import.
+        rank_zero = sys.modules.get("lightning_utilities.core.rank_zero")
+        current = getattr(getattr(rank_zero, "rank_zero_only", None), "rank", None)
         if current is None:
             current = process_rank()
         msg, kwargs = self.process(msg, kwargs)
