@@ -3,6 +3,7 @@
 python -m lady.benchmark mixers [--quick] [--out DIR]   # sequence-mixer throughput / state size
 python -m lady.benchmark breakdown [hydra overrides]    # the parts of one streaming frame (breakdown.csv)
 python -m lady.benchmark startup [--rounds N]           # command start-up against `import torch`
+python -m lady.benchmark figures RUN_DIR [...]          # the docs' figures from those runs' CSV files
 python -m lady.benchmark [hydra overrides]              # model latency / memory vs history length
 """
 
@@ -17,6 +18,11 @@ def main(argv: list[str] | None = None) -> None:
         from lady.bench.mixers import main as mixers_main
 
         mixers_main(argv[1:])
+        return
+    if argv and argv[0] == "figures":
+        from lady.bench.figures import main as figures_main
+
+        figures_main(argv[1:])
         return
     if argv and argv[0] == "startup":
         from lady.bench.startup import main as startup_main
