@@ -26,16 +26,18 @@ from omegaconf import DictConfig, OmegaConf
 
 from lady.eval.engine import HistoryEvaluator
 from lady.eval.history import parse_history_lengths
-from lady.eval.planners import OutputsPlanner, checkpoint_run_config, fit_ego_mlp, load_lady
+from lady.eval.planners import OutputsPlanner, checkpoint_run_config, fit_ego_mlp
 from lady.eval.report import write_results
 from lady.eval.sequences import contiguous_pieces, iter_sequences
-from lady.utils.config import register_resolvers
+from lady.lit.checkpoint import check_checkpoint, load_planner
+from lady.utils.allowlist import check_targets
+from lady.utils.cli import one_line_errors
+from lady.utils.config import CONF_DIR, register_resolvers
 from lady.utils.pylogger import RankedLogger
 
 log = RankedLogger(__name__)
 register_resolvers()
 
-from lady.utils.config import CONF_DIR
 _DATA_OVERRIDE = re.compile(r"^[+~]*data([.@=]|$)")
 
 
@@ -47,20 +49,27 @@ def data_overridden(overrides: list[str]) -> bool:
 def data_config(cfg: DictConfig, overrides: list[str]) -> tuple[dict[str, Any], str]:
     """The data config to evaluate on, and where it came from.
 
-    The checkpoint's training run config is used unless the command line overrides ``data``.
+    The checkpoint's training run config is used unless the command line overrides ``data``. That
+    file is data, not the user's command: its targets must pass the allow-list
+    (:func:`lady.utils.allowlist.check_targets`).
     """
     ckpt = cfg.get("ckpt_path")
     run_cfg = checkpoint_run_config(ckpt) if ckpt and not data_overridden(overrides) else None
     if run_cfg is not None:
         train_cfg = OmegaConf.load(run_cfg)
+        if "data" not in train_cfg:
+            raise ValueError(f"{run_cfg} has no 'data' section; pass data=... on the command line")
+        # Checked before resolving: an interpolated target is refused too.
+        check_targets(train_cfg.data, source=run_cfg)
         # Resolve inside the training config so its own ${paths...} / ${seed} are used.
-        return OmegaConf.to_container(train_cfg.data, resolve=True), str(run_cfg)
+        data = OmegaConf.to_container(train_cfg.data, resolve=True)
+        check_targets(data, source=run_cfg)
+        return data, str(run_cfg)
     return OmegaConf.to_container(cfg.data, resolve=True), "eval config"
 
 
-def build_planner(
-    cfg: DictConfig, device: torch.device, datamodule: Any
-) -> tuple[torch.nn.Module, dict[str, Any]]:
+def check_arguments(cfg: DictConfig) -> None:
+    """Everything that can be checked before data or models are built (a typo costs seconds)."""
     name = str(cfg.planner.name)
     if name == "lady":
         if not cfg.get("ckpt_path"):
@@ -68,11 +77,33 @@ def build_planner(
                 "planner=lady needs ckpt_path=<run dir>/checkpoints/last.ckpt (a lady.train checkpoint); "
                 "or evaluate a baseline with planner=constant_velocity"
             )
-        net = load_lady(cfg.ckpt_path, device)
+        check_checkpoint(cfg.ckpt_path, planner=True)
+    elif cfg.planner.get("baseline") is None:
+        raise ValueError(f"planner={name} has no 'baseline' to instantiate; see conf/planner/")
+    parse_history_lengths(OmegaConf.to_container(cfg.eval.frames, resolve=True))
+    try:
+        torch.device(cfg.device)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device={cfg.device!r} is not a torch device; expected cpu, cuda or cuda:N"
+        ) from None
+    for key in ("batch_size", "stream_chunk"):
+        value = cfg.eval.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"eval.{key}={value!r}: expected an integer >= 1")
+    max_logs = cfg.eval.get("max_logs")
+    if max_logs is not None and (not isinstance(max_logs, int) or max_logs < 1):
+        raise ValueError(f"eval.max_logs={max_logs!r}: expected null or an integer >= 1")
+
+
+def build_planner(
+    cfg: DictConfig, device: torch.device, datamodule: Any
+) -> tuple[torch.nn.Module, dict[str, Any]]:
+    name = str(cfg.planner.name)
+    if name == "lady":
+        net = load_planner(cfg.ckpt_path, device)
         info = {"backbone": net.backbone, "cross": net.cross, "ckpt_path": str(cfg.ckpt_path)}
         return net, info
-    if cfg.planner.get("baseline") is None:
-        raise ValueError(f"planner={name} has no 'baseline' to instantiate; see conf/planner/")
     baseline = hydra.utils.instantiate(cfg.planner.baseline)
     info: dict[str, Any] = {}
     if cfg.planner.get("fit") is not None:
@@ -107,6 +138,7 @@ def metrics_for(cfg: DictConfig, has_metric: bool) -> tuple[Any, Any]:
 def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None = None) -> dict[str, Any]:
     """Score the planner at every ``eval.frames`` history length and write the result files."""
     start = time.monotonic()
+    check_arguments(cfg)
     device = torch.device(cfg.device)
     lengths = parse_history_lengths(OmegaConf.to_container(cfg.eval.frames, resolve=True))
     data_cfg, data_source = data_config(cfg, overrides or [])
@@ -163,12 +195,13 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
+@one_line_errors
 def main(cfg: DictConfig) -> None:
     hc = HydraConfig.get()
     evaluate(cfg, hc.runtime.output_dir, list(hc.overrides.task))
 
 
-__all__ = ["evaluate", "data_config", "data_overridden", "main"]
+__all__ = ["evaluate", "check_arguments", "data_config", "data_overridden", "main"]
 
 if __name__ == "__main__":
     main()

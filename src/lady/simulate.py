@@ -24,17 +24,20 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from lady.data.schema import PROFILES
+from lady.eval.history import parse_history_lengths
+from lady.lit.checkpoint import check_checkpoint, load_planner
 from lady.sim.closed_loop import evaluate_planner, write_results
 from lady.sim.interface import Planner
 from lady.sim.planners import ConstantVelocityPlanner, ExpertPlanner, StandStillPlanner
 from lady.sim.runner import RunConfig
 from lady.sim.synth_world import RouteSpec, SynthSimWorld, route_specs
 from lady.utils import RankedLogger, register_resolvers
+from lady.utils.cli import one_line_errors
+from lady.utils.config import CONF_DIR
 
 log = RankedLogger(__name__)
 register_resolvers()
 
-from lady.utils.config import CONF_DIR
 PLANNER_NAMES = ("lady", "expert", "expert_tracked", "constant_velocity", "stand_still")
 
 
@@ -55,27 +58,58 @@ def profile_for(model: torch.nn.Module | None, requested: str | None) -> str:
     )
 
 
-def build_planners(cfg: DictConfig) -> tuple[list[Planner], torch.nn.Module | None]:
-    """The planners of ``sim.planners`` (or ``planner``), LADY once per ``sim.frames`` entry."""
+def planner_names(cfg: DictConfig) -> list[str]:
+    """The planners of ``sim.planners`` (or ``planner``), checked; a LADY entry's checkpoint is checked
+    too (before anything is built)."""
     names = list(cfg.sim.planners) if cfg.sim.get("planners") else [str(cfg.planner.name)]
     unknown = [n for n in names if n not in PLANNER_NAMES]
     if unknown:
         raise ValueError(
             f"unknown planners {unknown} in sim.planners / planner; expected names from {PLANNER_NAMES}"
         )
+    if "lady" in names:
+        if not cfg.get("ckpt_path"):
+            raise ValueError(
+                "planner lady needs ckpt_path=<run dir>/checkpoints/last.ckpt (a lady.train checkpoint); "
+                "or run a baseline with planner=expert / planner=constant_velocity"
+            )
+        check_checkpoint(cfg.ckpt_path, planner=True)
+    return names
+
+
+def check_arguments(cfg: DictConfig) -> list[str]:
+    """Everything that can be checked before a world or a model is built; returns the planner names."""
+    names = planner_names(cfg)
+    try:
+        torch.device(cfg.device)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device={cfg.device!r} is not a torch device; expected cpu, cuda or cuda:N"
+        ) from None
+    routes = cfg.sim.get("routes")
+    if not isinstance(routes, int) or isinstance(routes, bool) or routes < 1:
+        raise ValueError(f"sim.routes={routes!r}: expected an integer >= 1")
+    plan_every = cfg.sim.get("plan_every")
+    if not isinstance(plan_every, int) or plan_every < 1:
+        raise ValueError(f"sim.plan_every={plan_every!r}: expected an integer >= 1")
+    frames = cfg.sim.frames if OmegaConf.is_list(cfg.sim.frames) else [cfg.sim.frames]
+    parse_history_lengths(list(frames))
+    profile = cfg.sim.get("profile")
+    if profile and profile not in PROFILES:
+        raise ValueError(f"sim.profile={profile!r} is unknown; expected one of {sorted(PROFILES)}")
+    return names
+
+
+def build_planners(cfg: DictConfig) -> tuple[list[Planner], torch.nn.Module | None]:
+    """The planners of ``sim.planners`` (or ``planner``), LADY once per ``sim.frames`` entry."""
+    names = planner_names(cfg)
     model = None
     planners: list[Planner] = []
     for name in names:
         if name == "lady":
-            if cfg.get("ckpt_path") is None:
-                raise ValueError(
-                    "planner lady needs ckpt_path=<run dir>/checkpoints/last.ckpt (a lady.train checkpoint); "
-                    "or run a baseline with planner=expert / planner=constant_velocity"
-                )
-            from lady.eval.planners import load_lady
             from lady.sim.lady_planner import LadyPlanner
 
-            model = load_lady(cfg.ckpt_path, torch.device(cfg.device))
+            model = load_planner(cfg.ckpt_path, torch.device(cfg.device))
             frames = cfg.sim.frames if OmegaConf.is_list(cfg.sim.frames) else [cfg.sim.frames]
             planners += [LadyPlanner(model, f, seed=int(cfg.seed)) for f in frames]
         elif name in ("expert", "expert_tracked"):
@@ -90,6 +124,7 @@ def build_planners(cfg: DictConfig) -> tuple[list[Planner], torch.nn.Module | No
 def simulate(cfg: DictConfig, out_dir: str | Path) -> dict[str, Any]:
     """Drive every planner over the route set, write the result files into ``out_dir``; returns the
     per-planner summaries."""
+    check_arguments(cfg)
     torch.manual_seed(int(cfg.seed))
     planners, model = build_planners(cfg)
     profile = profile_for(model, cfg.sim.get("profile"))
@@ -136,6 +171,7 @@ def simulate(cfg: DictConfig, out_dir: str | Path) -> dict[str, Any]:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="simulate")
+@one_line_errors
 def main(cfg: DictConfig) -> float:
     from lady.sim.metrics import summarize
 

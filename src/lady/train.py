@@ -27,6 +27,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from lady.lit.baseline import score_baseline
+from lady.lit.checkpoint import LIGHTNING_CKPT_KEYWORDS, SafeCheckpointIO, check_checkpoint
 from lady.lit.results import format_results_table
 from lady.utils import (
     RankedLogger,
@@ -38,11 +39,11 @@ from lady.utils import (
     register_resolvers,
     write_json_atomic,
 )
+from lady.utils.cli import one_line_errors
+from lady.utils.config import CONF_DIR
 
 log = RankedLogger(__name__)
 register_resolvers()
-
-from lady.utils.config import CONF_DIR
 
 
 # ----------------------------------------------------------------------------- data preparation
@@ -108,10 +109,20 @@ def _check_launch(cfg: DictConfig) -> None:
         )
 
 
+def _check_resume(cfg: DictConfig) -> None:
+    """A resume checkpoint must load weights-only; checked before the data and the model are built."""
+    ckpt = cfg.get("ckpt_path")
+    if ckpt and str(ckpt) not in LIGHTNING_CKPT_KEYWORDS:
+        check_checkpoint(ckpt)
+    if ckpt and not cfg.get("train") and not cfg.get("test"):
+        raise ValueError("ckpt_path is given but train=false and test=false: nothing would use it")
+
+
 def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     """Fit, test and score the baseline; returns the flat metric dict and the built objects."""
     check_config(cfg)
     _check_launch(cfg)
+    _check_resume(cfg)
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
@@ -127,7 +138,10 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
 
     callbacks = instantiate_callbacks(cfg.get("callbacks"))
     loggers = instantiate_loggers(cfg.get("logger"))
-    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    # Every checkpoint Lightning reads (resume, test) goes through lady.lit.checkpoint.load_checkpoint.
+    trainer: L.Trainer = hydra.utils.instantiate(
+        cfg.trainer, callbacks=callbacks, logger=loggers or False, plugins=[SafeCheckpointIO()]
+    )
     objects = {"cfg": cfg, "datamodule": datamodule, "model": model, "trainer": trainer}
 
     metrics: dict[str, float] = {}
@@ -231,6 +245,7 @@ def _rank_overrides() -> None:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+@one_line_errors
 def _hydra_main(cfg: DictConfig) -> float | None:
     metrics, _ = train(cfg)
     return (

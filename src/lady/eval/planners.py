@@ -1,5 +1,8 @@
 """Planners the evaluation can score: a trained LADY checkpoint, or a baseline with the same call.
 
+A LADY checkpoint is read by :func:`lady.lit.checkpoint.load_planner` (weights-only, allow-listed
+config), the one loader of every command that takes ``ckpt_path``.
+
 Every planner is called as ``outputs, state = planner(batch, state, all_frames=..., generator=...)``
 with ``batch`` camera (B, T, 3, H, W), lidar (B, T, 1, H, W), status (B, T, 8), and has
 ``history_frames`` (its training window T_train) and ``init_state(batch_size, device)``.
@@ -19,51 +22,11 @@ from lady.utils.pylogger import RankedLogger
 log = RankedLogger(__name__)
 
 
-def _checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"checkpoint {str(path)!r} does not exist; pass ckpt_path=<run dir>/checkpoints/last.ckpt "
-            "of a `python -m lady.train` run"
-        )
-    # Lightning checkpoints pickle the hyper-parameters (partial optimisers), so they are not
-    # weights-only files; load only checkpoints you trust.
-    return torch.load(path, map_location="cpu", weights_only=False)
-
-
-def load_lady(ckpt_path: str | os.PathLike, device: torch.device | str = "cpu") -> nn.Module:
-    """The planner (``LadyModule.net``) of a training checkpoint, in eval mode on ``device``.
-
-    The net is rebuilt from the model config stored in the checkpoint (``lady_model_config``: the
-    ``build_lady`` arguments) and its weights are the ``net.*`` entries of the state dict.
-    """
-    from hydra.utils import instantiate
-
-    ckpt = _checkpoint(ckpt_path)
-    config = ckpt.get("lady_model_config")
-    if config is None:
-        raise KeyError(
-            f"checkpoint {ckpt_path} has no 'lady_model_config' (the net's build arguments); it was not "
-            "written by lady.train / LadyModule. Re-train, or build the net yourself and load its state dict"
-        )
-    config = dict(config)
-    state = {k[len("net.") :]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
-    # The decoder's anchors are a buffer of the state dict, so the anchor file need not exist here:
-    # build with placeholder anchors of the stored count and let load_state_dict fill them in.
-    if "decoder.anchors" in state and isinstance(config.get("anchors"), str):
-        config["anchors"] = int(state["decoder.anchors"].shape[0])
-    net = instantiate(config)
-    missing, unexpected = net.load_state_dict(state, strict=False)
-    if missing or unexpected:
-        raise RuntimeError(
-            f"checkpoint {ckpt_path} does not match the net it describes: missing {missing[:5]}, "
-            f"unexpected {unexpected[:5]}"
-        )
-    return net.to(device).eval()
-
-
 def checkpoint_run_config(ckpt_path: str | os.PathLike) -> Path | None:
-    """``<run>/.hydra/config.yaml`` of the training run that wrote ``<run>/checkpoints/<x>.ckpt``."""
+    """``<run>/.hydra/config.yaml`` of the training run that wrote ``<run>/checkpoints/<x>.ckpt``.
+
+    Its contents are data: instantiate from it only through :mod:`lady.utils.allowlist`.
+    """
     path = Path(ckpt_path).resolve().parent.parent / ".hydra" / "config.yaml"
     return path if path.is_file() else None
 

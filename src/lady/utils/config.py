@@ -2,9 +2,11 @@
 
 Importing this module registers the resolvers the configs in ``lady/conf/`` use:
 
-- ``${lady.run_stamp:}``: the run directory's name. A timestamp normally; under ``torchrun`` or
-  SLURM every rank composes its own config, so the stamp comes from a value all ranks share
-  (``LADY_RUN_STAMP``, ``SLURM_JOB_ID``, ``TORCHELASTIC_RUN_ID``) and every rank writes into one run dir.
+- ``${lady.run_stamp:PARENT}``: the run directory's name. A timestamp normally, reserved under
+  PARENT with an exclusive ``mkdir`` (``<stamp>_1`` when a run of the same second has it); under
+  ``torchrun`` or SLURM every rank composes its own config, so the stamp comes from a value all ranks
+  share (``LADY_RUN_STAMP``, ``SLURM_JOB_ID``, ``TORCHELASTIC_RUN_ID``) and every rank writes into one
+  run dir.
 - ``${lady.rank_suffix:}``: ``""`` on rank 0, ``"_rank<R>"`` elsewhere (per-rank job log files).
 - ``${lady.project_root:}``: the checkout this package is installed from (editable install).
 - ``${lady.basename:PATH}``: the last component of PATH (names anchor files after their cache).
@@ -26,8 +28,12 @@ from lady.data.cache import atomic_write_bytes
 from lady.utils.pylogger import process_rank
 
 
-def run_stamp() -> str:
-    """A run-directory name that every rank of one distributed job agrees on."""
+def _now_stamp() -> str:
+    return datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def _shared_stamp() -> str | None:
+    """The run name every rank of one distributed job agrees on, from its launcher's environment."""
     if os.environ.get("LADY_RUN_STAMP"):
         return os.environ["LADY_RUN_STAMP"]
     if os.environ.get("SLURM_JOB_ID"):
@@ -37,7 +43,42 @@ def run_stamp() -> str:
     rdzv = os.environ.get("TORCHELASTIC_RUN_ID")
     if rdzv and rdzv != "none":
         return f"torchrun_{rdzv}"
-    return datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    return None
+
+
+def reserve_run_dir(parent: str | os.PathLike, name: str) -> Path:
+    """Create ``parent/name`` (else ``name_1``, ``name_2``, ...) with an exclusive ``mkdir`` and return it.
+
+    ``mkdir`` fails if the directory exists, so two processes never reserve the same one, even on a
+    shared file system: runs started in the same second get ``<stamp>`` and ``<stamp>_1``.
+    """
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    for i in range(10_000):
+        path = parent / (name if i == 0 else f"{name}_{i}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{parent} already holds {name} and 9999 numbered siblings; clean it up")
+
+
+def run_stamp(parent: str | None = None) -> str:
+    """A run-directory name: unique under ``parent``, and one name for every rank of a distributed job.
+
+    With ``parent`` (``${lady.run_stamp:${paths.log_dir}/${task_name}/runs}``) the directory is
+    reserved on the spot (:func:`reserve_run_dir`), so two runs started in the same second never share
+    one. Ranks > 0 of a job that shares no stamp through the environment do not reserve: they take
+    the plain timestamp as before (Lightning's own DDP launcher passes ``hydra.run.dir`` to them).
+    """
+    shared = _shared_stamp()
+    if shared is not None:
+        return shared
+    stamp = _now_stamp()
+    if not parent or process_rank() > 0:
+        return stamp
+    return reserve_run_dir(parent, stamp).name
 
 
 def rank_suffix() -> str:

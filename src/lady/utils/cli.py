@@ -1,0 +1,58 @@
+"""One-line errors for the command-line entry points.
+
+A user's mistake (a missing checkpoint, a bad option value, a corrupt cache file) prints one line,
+``error: <what, where, what to do>``, and exits with status 1. ``HYDRA_FULL_ERROR=1`` or
+``LADY_DEBUG=1`` (``--debug`` for the argparse commands) lets the exception through with its traceback.
+Programming errors (``TypeError``, ``AttributeError``, ...) always keep their traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+__all__ = ["USER_ERRORS", "debug_requested", "one_line_errors", "report_error"]
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from lady.data.errors import CacheError
+
+    return (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError,
+            TimeoutError, CacheError)  # fmt: skip
+
+
+USER_ERRORS = _user_errors()
+
+
+def debug_requested() -> bool:
+    """Whether the user asked for tracebacks (``HYDRA_FULL_ERROR=1`` or ``LADY_DEBUG=1``)."""
+    return any(os.environ.get(v, "") not in ("", "0") for v in ("HYDRA_FULL_ERROR", "LADY_DEBUG"))
+
+
+def report_error(err: BaseException, prog: str | None = None) -> None:
+    """Print ``err`` as one ``error:`` line on stderr (its message's lines joined)."""
+    text = " ".join(line.strip() for line in str(err).splitlines() if line.strip()) or type(err).__name__
+    if isinstance(err, KeyError) and text.startswith("'"):
+        text = text.strip("'")
+    print(f"{prog + ': ' if prog else ''}error: {text}", file=sys.stderr)
+
+
+def one_line_errors(fn: F) -> F:
+    """Decorate a Hydra task function: user errors exit 1 with one line unless debugging was asked for."""
+
+    @functools.wraps(fn)
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except USER_ERRORS as e:
+            if debug_requested():
+                raise
+            report_error(e)
+            sys.exit(1)
+
+    return wrapped  # type: ignore[return-value]
