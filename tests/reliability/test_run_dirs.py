@@ -73,9 +73,7 @@ def test_two_processes_started_together_get_two_run_dirs(tmp_path):
     root = Path(__file__).resolve().parents[2]
     env = {k: v for k, v in os.environ.items() if k not in ("LADY_RUN_STAMP", "SLURM_JOB_ID")}
     env["PYTHONPATH"] = os.pathsep.join([str(root / "src"), str(root)])
-    procs = [
-        subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], env=env, stdout=subprocess.PIPE, text=True)
-        for _ in range(2)
-    ]
+    cmd = [sys.executable, "-c", script, str(tmp_path)]
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]
     dirs = sorted(Path(p.communicate(timeout=300)[0].strip()).name for p in procs)
     assert dirs == [SECOND, f"{SECOND}_1"]

@@ -18,7 +18,6 @@ import json
 import os
 import pickle
 import tempfile
-import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,8 @@ import numpy as np
 import torch
 
 from lady.data.errors import (
+    CacheError,
+    CacheTooLargeError,
     CorruptFileError,
     MissingBuilderError,
     NonFiniteError,
@@ -46,7 +47,7 @@ from lady.data.schema import (
     Profile,
     get_profile,
 )
-from lady.data.unpickle import restricted_loads
+from lady.data.unpickle import ReadLimits, check_file_size, default_limits, gunzip_limited, restricted_loads
 
 __all__ = [
     "builder_path",
@@ -203,18 +204,33 @@ def write_meta(
 # ----------------------------------------------------------------------------- reading
 
 
-def read_builder(path: str | os.PathLike, *, token: str | None = None) -> dict[str, torch.Tensor]:
-    """Read one builder file into a dict of tensors. Raises a :class:`CacheError` naming the file."""
+def read_builder(
+    path: str | os.PathLike, *, token: str | None = None, limits: ReadLimits | None = None
+) -> dict[str, torch.Tensor]:
+    """Read one builder file into a dict of tensors. Raises a :class:`CacheError` naming the file.
+
+    limits: the file-size and inflated-size caps (:class:`lady.data.unpickle.ReadLimits`; default
+    :func:`lady.data.unpickle.default_limits`); over them, :class:`CacheTooLargeError`.
+    """
     path = Path(path)
+    limits = limits or default_limits()
     try:
+        check_file_size(path, limits)
         raw = path.read_bytes()
     except FileNotFoundError:
         raise MissingBuilderError(f"builder file {path.name} is missing", path=path, token=token) from None
+    except CacheError as e:
+        raise type(e)(e.reason, path=path, token=token) from None
+    except (IsADirectoryError, PermissionError, OSError) as e:
+        raise CorruptFileError(f"cannot be read ({type(e).__name__}: {e})", path=path, token=token) from None
     try:
-        payload = gzip.decompress(raw)
-    except (EOFError, OSError, zlib.error) as e:
+        payload = gunzip_limited(raw, limits, source=str(path))
+    except CacheTooLargeError as e:
+        raise CacheTooLargeError(e.reason, path=path, token=token) from None
+    except (CorruptFileError, EOFError, OSError) as e:
+        reason = e.reason if isinstance(e, CacheError) else f"{type(e).__name__}: {e}"
         raise CorruptFileError(
-            f"not a complete gzip file ({type(e).__name__}: {e}); expected gzip(pickle(dict of tensors)): "
+            f"not a complete gzip file ({reason}); expected gzip(pickle(dict of tensors)): "
             "re-create this token",
             path=path,
             token=token,
@@ -223,6 +239,12 @@ def read_builder(path: str | os.PathLike, *, token: str | None = None) -> dict[s
         data = restricted_loads(payload, source=str(path))
     except UnsafePickleError as e:
         raise UnsafePickleError(e.reason, path=path, token=token) from None
+    except CacheTooLargeError as e:
+        raise CacheTooLargeError(e.reason, path=path, token=token) from None
+    except MemoryError:
+        raise CacheTooLargeError(
+            "its pickle asked for more memory than is free; not a cache file", path=path, token=token
+        ) from None
     except Exception as e:  # a damaged pickle can raise almost anything
         raise CorruptFileError(
             f"unreadable pickle ({type(e).__name__}: {e}); expected a pickled dict of tensors",

@@ -54,3 +54,12 @@ class IndexInvalidError(CacheError):
 
 class ProfileMismatchError(CacheError):
     """The cache's resolution profile is not the one the model was configured for."""
+
+
+class CacheTooLargeError(CacheError):
+    """A cache file (or what it decompresses to, or an object its pickle builds) is over the read limits
+    (:class:`lady.data.unpickle.ReadLimits`)."""
+
+
+class UnsafePathError(CacheError):
+    """A token or log name in ``index.json`` would read a file outside the cache root."""

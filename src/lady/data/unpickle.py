@@ -9,6 +9,13 @@ A CPU tensor pickled with plain ``pickle`` (NAVSIM's cache) reduces to
 where ``b`` is a ``torch.save`` of the storage. The stock ``_load_from_bytes`` runs
 ``torch.load(weights_only=False)`` on ``b``, a second unrestricted unpickling; it is replaced here by
 the same call with ``weights_only=True``.
+
+Reading is bounded (:class:`ReadLimits`): a file over ``max_file_bytes`` is not read, a gzip stream
+is inflated to at most ``max_decompressed_bytes`` (a 2 MB file that inflates to 2 GiB stops at the
+cap), and no admitted global allocates a buffer from a size alone
+(``bytearray(1 << 31)`` is refused). Each limit raises :class:`CacheTooLargeError`, a
+:class:`CacheError` that ``skip_bad_samples`` skips. The defaults hold NAVSIM's largest builder
+files (about 4 MB inflated) many times over; ``LADY_CACHE_MAX_MB`` sets both.
 """
 
 from __future__ import annotations
@@ -17,17 +24,120 @@ import _compat_pickle
 import collections
 import importlib
 import io
+import os
 import pickle
+import zlib
+from dataclasses import dataclass
 from typing import IO, Any
 
 import torch
 
-from lady.data.errors import UnsafePickleError
+from lady.data.errors import CacheTooLargeError, CorruptFileError, UnsafePickleError
 
-__all__ = ["RestrictedUnpickler", "restricted_load", "restricted_loads", "ADMITTED_GLOBALS"]
+__all__ = [
+    "ADMITTED_GLOBALS",
+    "ReadLimits",
+    "RestrictedUnpickler",
+    "check_file_size",
+    "default_limits",
+    "gunzip_limited",
+    "restricted_load",
+    "restricted_loads",
+]
+
+_MB = 1 << 20
+
+
+@dataclass(frozen=True)
+class ReadLimits:
+    """Upper bounds for reading one cache file, in bytes."""
+
+    max_file_bytes: int = 256 * _MB  # the .gz (or .pkl) on disk
+    max_decompressed_bytes: int = 256 * _MB  # what its gzip stream inflates to
+
+    def __post_init__(self) -> None:
+        for name in ("max_file_bytes", "max_decompressed_bytes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"ReadLimits.{name}={value!r}: expected an integer number of bytes >= 1")
+
+
+def default_limits() -> ReadLimits:
+    """:class:`ReadLimits` with both bounds set from ``LADY_CACHE_MAX_MB`` when it is set."""
+    text = os.environ.get("LADY_CACHE_MAX_MB")
+    if not text:
+        return ReadLimits()
+    try:
+        mb = float(text)
+    except ValueError:
+        raise ValueError(f"LADY_CACHE_MAX_MB={text!r}: expected a number of megabytes") from None
+    if not mb > 0:
+        raise ValueError(f"LADY_CACHE_MAX_MB={text!r}: expected a number of megabytes > 0")
+    n = max(1, int(mb * _MB))
+    return ReadLimits(n, n)
+
+
+def check_file_size(path: str | os.PathLike, limits: ReadLimits | None = None) -> int:
+    """The size of ``path`` (symlinks followed); :class:`CacheTooLargeError` above ``max_file_bytes``."""
+    cap = (limits or default_limits()).max_file_bytes
+    size = os.stat(path).st_size
+    if size > cap:
+        raise CacheTooLargeError(
+            f"is {size} bytes, over the read limit of {cap} (raise LADY_CACHE_MAX_MB if this file is "
+            "genuine); not read",
+            path=path,
+        )
+    return size
+
+
+def gunzip_limited(raw: bytes, limits: ReadLimits | None = None, *, source: str = "<bytes>") -> bytearray:
+    """Inflate a (possibly multi-member) gzip stream, refusing output beyond
+    ``limits.max_decompressed_bytes`` without inflating past it.
+
+    Raises :class:`CacheTooLargeError` over the cap, :class:`CorruptFileError` on a damaged stream and
+    ``EOFError`` on a truncated one.
+    """
+    cap = (limits or default_limits()).max_decompressed_bytes
+    out = bytearray()
+    member = raw
+    try:
+        while member:
+            d = zlib.decompressobj(wbits=31)  # one gzip member
+            buf = member
+            while not d.eof:
+                chunk = d.decompress(buf, cap + 1 - len(out))  # never more than one byte past the cap
+                out += chunk
+                if len(out) > cap:
+                    raise CacheTooLargeError(
+                        f"inflates to more than {cap} bytes, over the read limit (raise LADY_CACHE_MAX_MB "
+                        "if this file is genuine); a gzip bomb or not a cache file",
+                        path=source,
+                    )
+                buf = d.unconsumed_tail
+                if not buf and not chunk:
+                    break
+            if not d.eof:
+                raise EOFError("compressed file ended before the end-of-stream marker was reached")
+            member = d.unused_data
+            if member and not member.strip(b"\0"):  # zero padding after the last member
+                break
+    except zlib.error as e:
+        raise CorruptFileError(f"not a complete gzip file (zlib.error: {e})", path=source) from None
+    return out
 
 
 _LEGACY_MAGIC = 0x1950A86A20F9469CFC6C  # torch.serialization.MAGIC_NUMBER of the legacy (non-zip) format
+
+
+def _limited_bytearray(*args: Any) -> bytearray:
+    # A real bytearray pickles as bytearray(bytes) (or _codecs.encode); bytearray(int) would allocate
+    # that many bytes from a few pickle bytes.
+    if args and isinstance(args[0], int):
+        raise CacheTooLargeError(
+            f"refused bytearray({args[0]}): a pickle may not allocate a buffer from a size "
+            "(an allocation bomb, not a pickled bytearray)"
+        )
+    return bytearray(*args)
 
 
 class _StorageRef:
@@ -118,7 +228,7 @@ ADMITTED_GLOBALS: dict[tuple[str, str], Any] = {
     ("builtins", "frozenset"): frozenset,
     ("builtins", "complex"): complex,
     ("builtins", "slice"): slice,
-    ("builtins", "bytearray"): bytearray,
+    ("builtins", "bytearray"): _limited_bytearray,
     # protocol-2 pickles spell bytes as _codecs.encode(str, "latin1")
     ("_codecs", "encode"): __import__("codecs").encode,
 }
