@@ -63,3 +63,8 @@ class CacheTooLargeError(CacheError):
 
 class UnsafePathError(CacheError):
     """A token or log name in ``index.json`` would read a file outside the cache root."""
+
+
+class OutOfRangeError(CacheError):
+    """A tensor's values load but are wrong: a class id outside its classes, a magnitude or step length
+    no vehicle reaches, or a value that overflows the batch dtype."""

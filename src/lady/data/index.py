@@ -28,7 +28,14 @@ from typing import Any
 from tqdm import tqdm
 
 from lady.data.cache import builder_path, write_index, write_meta
-from lady.data.errors import CorruptFileError, IndexInvalidError, IndexMissingError, ProfileMismatchError
+from lady.data.errors import (
+    CacheError,
+    CorruptFileError,
+    IndexInvalidError,
+    IndexMissingError,
+    ProfileMismatchError,
+    UnsafePathError,
+)
 from lady.data.schema import (
     FRAME_INTERVAL_S,
     INDEX_FILE,
@@ -38,7 +45,7 @@ from lady.data.schema import (
     Profile,
     get_profile,
 )
-from lady.data.unpickle import restricted_load
+from lady.data.unpickle import check_file_size, restricted_load
 
 __all__ = [
     "LogEntry",
@@ -99,6 +106,50 @@ def _invalid(msg: str, path: Path) -> IndexInvalidError:
     return IndexInvalidError(msg + "; rebuild it with `python -m lady.data.index`", path=path)
 
 
+def _check_name(name: Any, what: str, path: Path) -> str:
+    """A log or token name must be one plain path component: it names a directory under the cache root."""
+    if not isinstance(name, str) or not name:
+        raise _invalid(f"{what} {name!r} is not a non-empty string", path)
+    if name in (".", "..") or "/" in name or "\\" in name or "\0" in name or os.path.isabs(name):
+        raise UnsafePathError(
+            f"{what} {name!r} is not a plain directory name (no '/', '..' or absolute paths): it would "
+            "read files outside its log directory",
+            path=path,
+        )
+    return name
+
+
+def _check_inside(target: Path, root: Path, what: str, path: Path) -> None:
+    """``target`` (symlinks followed) must lie under ``root`` (already resolved)."""
+    real = Path(os.path.realpath(target))
+    if real != root and root not in real.parents:
+        raise UnsafePathError(
+            f"{what} resolves to {real}, outside the cache root {root} (a symlink leaving the cache); "
+            "copy the data into the cache or point data.cache_dir at where it lives",
+            path=path,
+        )
+
+
+def _int_list(values: Any, what: str, path: Path) -> list[int]:
+    if not isinstance(values, list) or not all(
+        isinstance(v, int) and not isinstance(v, bool) for v in values
+    ):
+        kinds = (
+            sorted({type(v).__name__ for v in values}) if isinstance(values, list) else type(values).__name__
+        )
+        raise _invalid(f"{what} must be a list of integers (microseconds), got {kinds}", path)
+    return values
+
+
+def _str_list(values: Any, what: str, path: Path) -> list[str]:
+    if not isinstance(values, list) or not all(isinstance(v, str) for v in values):
+        kinds = (
+            sorted({type(v).__name__ for v in values}) if isinstance(values, list) else type(values).__name__
+        )
+        raise _invalid(f"{what} must be a list of strings, got {kinds}", path)
+    return values
+
+
 def read_index(
     cache_dir: str | os.PathLike,
     *,
@@ -108,9 +159,13 @@ def read_index(
 ) -> CacheIndex:
     """Read and validate ``<cache>/index.json``.
 
-    check_tokens: every indexed token must have all ``builders`` files; a missing one raises
-    :class:`IndexInvalidError` naming the first ones, or, with ``skip_missing``, is dropped and
-    listed in ``CacheIndex.dropped_tokens``.
+    Field types are checked (log and token names strings, timestamps integers), names must be plain
+    directory names (no ``..``, ``/`` or absolute paths: :class:`UnsafePathError`) and a token may
+    appear once in the whole index (a log cannot pull another log's frames).
+
+    check_tokens: every indexed token must have all ``builders`` files, inside the cache root once
+    symlinks are followed; a missing one raises :class:`IndexInvalidError` naming the first ones, or,
+    with ``skip_missing``, is dropped and listed in ``CacheIndex.dropped_tokens``.
     """
     cache_dir = Path(cache_dir)
     path = cache_dir / INDEX_FILE
@@ -125,32 +180,58 @@ def read_index(
         )
     try:
         raw = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(f"index.json is not valid JSON ({e})", path=path) from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise CorruptFileError(f"index.json is not valid JSON ({type(e).__name__}: {e})", path=path) from None
     if not isinstance(raw, dict) or not isinstance(raw.get("logs"), dict):
         raise _invalid('expected {"version": 1, "frame_interval_s": float, "logs": {log: {...}}}', path)
-    interval = float(raw.get("frame_interval_s", FRAME_INTERVAL_S))
+    interval = raw.get("frame_interval_s", FRAME_INTERVAL_S)
+    if isinstance(interval, bool) or not isinstance(interval, int | float) or not 0 < interval < 3600:
+        raise _invalid(f"frame_interval_s={interval!r}: expected a number of seconds > 0", path)
+    interval = float(interval)
+    root = Path(os.path.realpath(cache_dir))
     logs: dict[str, LogEntry] = {}
     dropped: list[tuple[str, str]] = []
     missing: list[tuple[str, str, str]] = []
+    owner: dict[str, str] = {}  # token -> log
     for log, rec in raw["logs"].items():
+        _check_name(log, "log name", path)
         if not isinstance(rec, dict) or "tokens" not in rec or "timestamps_us" not in rec:
             raise _invalid(f"log {log!r} needs 'tokens' and 'timestamps_us' lists", path)
-        tokens, stamps, scenario = rec["tokens"], rec["timestamps_us"], rec.get("scenario")
+        tokens = _str_list(rec["tokens"], f"log {log!r}: tokens", path)
+        stamps = _int_list(rec["timestamps_us"], f"log {log!r}: timestamps_us", path)
+        scenario = rec.get("scenario")
+        if scenario is not None:
+            _str_list(scenario, f"log {log!r}: scenario", path)
         if len(tokens) != len(stamps) or (scenario is not None and len(scenario) != len(tokens)):
             raise _invalid(f"log {log!r}: tokens, timestamps_us and scenario differ in length", path)
         if any(b <= a for a, b in zip(stamps, stamps[1:])):
             raise _invalid(f"log {log!r}: timestamps_us are not strictly increasing", path)
+        for tok in tokens:
+            _check_name(tok, f"log {log!r}: token", path)
+            if tok in owner:
+                where = "twice in" if owner[tok] == log else f"in log {owner[tok]!r} and in"
+                raise _invalid(
+                    f"token {tok!r} is listed {where} log {log!r}; a token is one frame of one log", path
+                )
+            owner[tok] = log
         keep = list(range(len(tokens)))
         if check_tokens:
+            log_dir = cache_dir / log
+            if log_dir.exists():
+                _check_inside(log_dir, root, f"log directory {log!r}", path)
             keep = []
             for i, tok in enumerate(tokens):
                 absent = [b for b in builders if not builder_path(cache_dir, log, tok, b).is_file()]
                 if absent:
                     missing.append((log, tok, absent[0]))
                     dropped.append((log, tok))
-                else:
-                    keep.append(i)
+                    continue
+                _check_inside(cache_dir / log / tok, root, f"token directory {log}/{tok}", path)
+                for b in builders:
+                    _check_inside(
+                        builder_path(cache_dir, log, tok, b), root, f"builder file {log}/{tok}/{b}.gz", path
+                    )
+                keep.append(i)
         if keep:
             logs[log] = LogEntry(
                 tokens=tuple(tokens[i] for i in keep),
@@ -176,6 +257,11 @@ def read_index(
 def read_meta(cache_dir: str | os.PathLike) -> dict[str, Any]:
     """Read ``<cache>/meta.json``; raises :class:`IndexMissingError` if absent."""
     path = Path(cache_dir) / META_FILE
+    if not Path(cache_dir).is_dir():
+        raise IndexMissingError(
+            f"cache directory {cache_dir} does not exist; point data.cache_dir (or --cache) at a "
+            "NAVSIM-format cache, or use data=synthetic to write one"
+        )
     if not path.is_file():
         raise IndexMissingError(
             "cache has no meta.json (resolution profile); write it with lady.data.cache.write_meta or "
@@ -184,9 +270,9 @@ def read_meta(cache_dir: str | os.PathLike) -> dict[str, Any]:
         )
     try:
         meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptFileError(f"meta.json is not valid JSON ({e})", path=path) from None
-    if not isinstance(meta, dict) or "profile" not in meta:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise CorruptFileError(f"meta.json is not valid JSON ({type(e).__name__}: {e})", path=path) from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("profile"), str):
         raise IndexInvalidError('meta.json needs at least {"profile": name, ...}', path=path)
     return meta
 
@@ -219,7 +305,13 @@ def profile_from_meta(
             raise IndexInvalidError(
                 f"meta.json names unregistered profile {name!r} and lacks field {e}", path=path
             ) from None
-        prof = Profile(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+        kw["name"] = name  # the profile the file declares, not a stray "name" field
+        try:
+            prof = Profile(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+        except TypeError as e:
+            raise IndexInvalidError(
+                f"meta.json fields of profile {name!r} are malformed ({e})", path=path
+            ) from None
     if expected_profile is not None:
         want = get_profile(expected_profile)
         got = {f: tuple(getattr(prof, f)) for f in _RESOLUTION_FIELDS}
@@ -228,8 +320,10 @@ def profile_from_meta(
             diff = ", ".join(
                 f"{f} {got[f]} (expected {exp[f]})" for f in _RESOLUTION_FIELDS if got[f] != exp[f]
             )
+            registered = "" if prof.name in PROFILES else " (unregistered, read from meta.json)"
             raise ProfileMismatchError(
-                f"cache is profile {prof.name!r} but the model expects {expected_profile!r}: {diff}; "
+                f"cache is profile {prof.name!r}{registered} at other resolutions than the model's "
+                f"{expected_profile!r}: {diff}; "
                 "point data.cache_dir at a cache of that profile or change the model/data profile",
                 path=path,
             )
@@ -309,11 +403,20 @@ def build_index(
     cached = scan_cache_tokens(cache_dir, builders, progress=progress)
     frames: dict[str, tuple[int, str]] = {}  # token -> (timestamp_us, log_name)
     for pkl in tqdm(_iter_log_pickles(log_pickles), desc="read logs", unit="log", disable=not progress):
+        check_file_size(pkl)
         with open(pkl, "rb") as f:
             try:
                 log_frames = restricted_load(f, source=str(pkl))
             except EOFError:
                 raise CorruptFileError("truncated log pickle", path=pkl) from None
+            except CacheError:
+                raise
+            except Exception as e:  # a damaged or foreign file can raise almost anything
+                raise CorruptFileError(
+                    f"not a readable log pickle ({type(e).__name__}: {e}); expected an OpenScene "
+                    "navsim_logs/<split>/<log>.pkl",
+                    path=pkl,
+                ) from None
         if not isinstance(log_frames, list):
             raise CorruptFileError(
                 f"expected a list of frame dicts, got {type(log_frames).__name__}", path=pkl
@@ -368,7 +471,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument("--force", action="store_true", help="overwrite an existing index.json")
     ap.add_argument("--report", type=Path, help="write the unplaced tokens (log token per line) to this file")
+    ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
     args = ap.parse_args(argv)
+    from lady.utils.cli import USER_ERRORS, debug_requested, report_error
+
+    try:
+        return _run(args, ap)
+    except USER_ERRORS as e:
+        if args.debug or debug_requested():
+            raise
+        report_error(e, ap.prog)
+        return 1
+
+
+def _run(args: argparse.Namespace, ap: argparse.ArgumentParser) -> int:
     if not args.cache.is_dir():
         ap.error(f"--cache {args.cache} is not a directory")
     if args.check:

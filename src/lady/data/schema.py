@@ -197,3 +197,32 @@ ACCEPTED_DTYPES: dict[str, tuple[str, ...]] = {
     "trajectory": ("float64", "float32"),
     "bev_semantic_map": ("float32", "int64", "int32", "uint8"),
 }
+
+
+# ----------------------------------------------------------------------------- value ranges
+# Checked where data enter (lady.data.cache.check_builder), on the values as the batch holds them
+# (after the cast to float32 / long): a float64 1e39 is inf in the batch, a BEV id of 99 breaks the
+# loss, a status of 3e38 breaks the matching. The bounds are far outside real driving and only catch
+# values that are broken.
+
+MAX_ABS_M = 1.0e4  # any position, size or centerline coordinate, metres
+MAX_ABS_STATUS = 1.0e3  # velocities (m/s) and accelerations (m/s^2) of status_feature / ego_dynamics
+MAX_STEP_M = 100.0  # between consecutive trajectory poses (0.5 s): 200 m/s
+MAX_ABS_HEADING = 1.0e3  # radians; headings may be unwrapped, not astronomically large
+
+# key -> inclusive (lo, hi) of every element (after the cast).
+VALUE_RANGES: dict[str, tuple[float, float]] = {
+    "status_feature": (-MAX_ABS_STATUS, MAX_ABS_STATUS),
+    "agent_states": (-MAX_ABS_M, MAX_ABS_M),
+    "centerline": (-MAX_ABS_M, MAX_ABS_M),
+    "objects": (-MAX_ABS_M, MAX_ABS_M),
+    "ego_dynamics": (-MAX_ABS_STATUS, MAX_ABS_STATUS),
+    "expert_progress": (-MAX_ABS_M, MAX_ABS_M),
+    "drivable_origin_res": (-MAX_ABS_M, MAX_ABS_M),
+}
+
+# key -> number of classes: values must be whole numbers in [0, n).
+CLASS_IDS: dict[str, int] = {
+    "bev_semantic_map": NUM_BEV_CLASSES,
+    "objects_type": len(ObjectType),
+}
