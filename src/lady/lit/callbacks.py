@@ -10,7 +10,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, RandomSampler
+from torch.utils.data import DataLoader, RandomSampler, Sampler
 
 from lady.utils.pylogger import RankedLogger
 
@@ -31,15 +31,49 @@ def _numpy_state_from_torch(d: Mapping[str, Any]) -> tuple:
     return (d["name"], d["keys"].numpy().astype(np.uint32), d["pos"], d["has_gauss"], d["gauss"])
 
 
+def epoch_seed(base: int, epoch: int) -> int:
+    return base * 1_000_003 + epoch
+
+
+class EpochSeededSampler(Sampler[int]):
+    """A shuffling sampler whose epoch-``e`` order depends on ``(base, e)`` only.
+
+    ``set_epoch`` (Lightning calls it at every epoch start) also reseeds ``loader_generator``, the
+    generator the DataLoader draws its worker base seed from, so worker seeds are a function of the
+    epoch too. The order equals that of ``DataLoader(shuffle=True, generator=g)`` with ``g`` reseeded
+    to :func:`epoch_seed` at the epoch start: one int64 (the loader's base seed), then ``randperm``.
+    """
+
+    def __init__(self, n: int, base: int, epoch: int, loader_generator: torch.Generator | None = None):
+        self.n, self.base, self.epoch = n, base, -1
+        self.loader_generator = loader_generator
+        self.set_epoch(epoch)
+
+    def set_epoch(self, epoch: int) -> None:
+        if epoch != self.epoch and self.loader_generator is not None:
+            self.loader_generator.manual_seed(epoch_seed(self.base, epoch))
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(epoch_seed(self.base, self.epoch))
+        torch.empty((), dtype=torch.int64).random_(generator=g)  # the loader's base-seed draw
+        yield from torch.randperm(self.n, generator=g).tolist()
+
+
 class RNGStateCheckpoint(L.Callback):
     """Make ``ckpt_path=`` resume the same run, not a similar one.
 
     - Saves the Python, NumPy and torch (CPU and CUDA) generator states in every checkpoint and
       restores them on load, so diffusion noise and dropout continue where they stopped.
-    - Seeds the train sampler's shuffling per epoch (``seed + epoch``): a ``DataLoader`` made with
-      ``shuffle=True, generator=...`` otherwise restarts its draw sequence when the loader is
-      rebuilt, and a resumed run would replay epoch 0's order. (Under DDP Lightning's
-      ``DistributedSampler`` is already epoch-seeded and is left alone.)
+    - Makes the train loader's shuffling a function of (seed, epoch) alone
+      (:class:`EpochSeededSampler`): a ``DataLoader`` made with ``shuffle=True, generator=...``
+      otherwise draws its order from a generator that every iterator made before also drew from,
+      and a run resumed from an epoch-boundary checkpoint shuffled differently from the run it
+      continues. (Under DDP Lightning's ``DistributedSampler`` is already epoch-seeded and is left
+      alone.)
     """
 
     def __init__(self, seed: int | None = None):
@@ -55,23 +89,28 @@ class RNGStateCheckpoint(L.Callback):
         def train_dataloader() -> DataLoader:
             loader = original()
             sampler = getattr(loader, "sampler", None)
-            if isinstance(sampler, RandomSampler) and sampler.generator is not None:
-                gen = sampler.generator
-                seeded = {"epoch": None}
-
-                def set_epoch(epoch: int) -> None:
-                    # Idempotent per epoch: a reseed after the loader's iterator drew its base seed
-                    # (Lightning calls set_epoch after building the first iterator) would shift the
-                    # draws and change the order.
-                    if seeded["epoch"] != epoch:
-                        gen.manual_seed(base * 1_000_003 + epoch)
-                        seeded["epoch"] = epoch
-
-                # Lightning calls sampler.set_epoch(epoch) at each epoch start; the loader may be built
-                # (and with workers, start drawing) before that, so seed for the current epoch now.
-                sampler.set_epoch = set_epoch
-                set_epoch(trainer.current_epoch)
-            return loader
+            if not (isinstance(sampler, RandomSampler) and sampler.generator is not None):
+                return loader
+            # The order must be a function of (seed, epoch) alone. A RandomSampler draws from a
+            # generator that the loader's iterator also draws from, so its order depends on every
+            # iterator made before (a resumed run makes others than an uninterrupted one). The
+            # epoch-seeded sampler below computes the very order an uninterrupted run draws.
+            seeded = EpochSeededSampler(
+                len(sampler.data_source), base, trainer.current_epoch, sampler.generator
+            )
+            return DataLoader(
+                loader.dataset,
+                batch_size=loader.batch_size,
+                sampler=seeded,
+                drop_last=loader.drop_last,
+                collate_fn=loader.collate_fn,
+                num_workers=loader.num_workers,
+                pin_memory=loader.pin_memory,
+                timeout=loader.timeout,
+                worker_init_fn=loader.worker_init_fn,
+                generator=sampler.generator,
+                persistent_workers=loader.persistent_workers,
+            )
 
         dm.train_dataloader = train_dataloader
         dm._lady_epoch_seeded = True
