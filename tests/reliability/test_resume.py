@@ -68,3 +68,21 @@ def test_sigkill_after_the_epoch_checkpoint_then_resume_is_bit_exact(tiny_cache,
             for name, t in st.items():
                 assert torch.equal(t, sb["state"][pid][name]), (i, pid, name)
     assert a["lr_schedulers"] == b["lr_schedulers"]
+
+
+def test_epoch_seeded_order_is_that_of_a_reseeded_shuffling_loader_and_ignores_history():
+    from torch.utils.data import DataLoader
+
+    from lady.lit.callbacks import EpochSeededSampler, epoch_seed
+
+    data = list(range(23))
+    for epoch in (0, 1, 5):
+        g = torch.Generator().manual_seed(epoch_seed(7, epoch))
+        shuffled = [int(x) for b in DataLoader(data, batch_size=4, shuffle=True, generator=g) for x in b]
+        gen = torch.Generator()
+        sampler = EpochSeededSampler(len(data), 7, 0, gen)
+        loader = DataLoader(data, batch_size=4, sampler=sampler, generator=gen)
+        for _ in range(3):  # iterators made before (another epoch, an estimate) change nothing
+            list(loader)
+        sampler.set_epoch(epoch)
+        assert [int(x) for b in loader for x in b] == shuffled
