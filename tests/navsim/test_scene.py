@@ -39,7 +39,7 @@ def test_drive_is_the_cache_writers(navsim_any, logs, tiny_cache):
     """The recorded drive is the one the cache writer recorded: the scene's expert poses are the token's
     target trajectory, and the token names match."""
     from lady.data import cache
-    from lady.navsim.scene import build_scene
+    from lady.navsim.scene import build_scene, find_token
 
     job = JOBS[0]
     log = logs[job.families[0]]
@@ -48,6 +48,7 @@ def test_drive_is_the_cache_writers(navsim_any, logs, tiny_cache):
         path = cache.builder_path(tiny_cache, job.name, scene.token, TARGET_BUILDER)
         target = pickle.loads(gzip.decompress(path.read_bytes()))["trajectory"].numpy()
         np.testing.assert_allclose(scene.expert_poses, target, atol=1e-9)
+        assert find_token(tiny_cache, scene.token) == (job, frame)
 
 
 def test_map_covers_the_road(navsim_any, logs):

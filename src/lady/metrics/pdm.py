@@ -142,11 +142,27 @@ class PDMScorer:
         self.max_pairs = max_pairs
 
     # ------------------------------------------------------------------ entry point
-    def __call__(self, trajectories: Tensor, metric: dict[str, Tensor]) -> dict[str, Tensor]:
-        """trajectories (B, M, P, 3) at 2 Hz, rear-axle frame; metric: batched record -> {key: (B, M)}."""
+    def __call__(
+        self, trajectories: Tensor, metric: dict[str, Tensor], reference: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        """trajectories (B, M, P, 3) at 2 Hz, rear-axle frame; metric: batched record -> {key: (B, M)}.
+
+        reference (B, P, 3), optional: the plan EP is normalised against, scored as NAVSIM scores its
+        PDM-Closed proposal (same tracker; its raw progress times its own NC * DAC) instead of the record's
+        ``expert_progress``.
+        """
         # inference_mode (less per-op bookkeeping than no_grad); the outputs are cloned outside it, so
         # callers can use them like any tensor (e.g. as loss targets saved for backward).
         with torch.inference_mode():
+            if reference is not None:
+                want = (trajectories.shape[0], *trajectories.shape[2:])
+                if tuple(reference.shape) != want:
+                    raise ValueError(
+                        f"PDMScorer: reference must be (B, P, 3) = {want}, got {tuple(reference.shape)}"
+                    )
+                ref = self._score(reference[:, None].to(trajectories), metric)
+                metric = dict(metric)
+                metric["expert_progress"] = (ref["progress"] * ref["nc"] * ref["dac"])[:, 0]
             scores = self._score(trajectories, metric)
         return {k: v.clone() for k, v in scores.items()}
 

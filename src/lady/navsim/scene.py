@@ -145,6 +145,32 @@ def _record_step(world: World) -> RecordedStep:
     return RecordedStep(snap, np.array(vels, dtype=np.float64), float(world.expert.yaw_rate), lights)
 
 
+def log_job(cache_dir: str | Path, log: str) -> LogJob:
+    """The :class:`LogJob` of a log of a synthetic cache, from its manifest ``<log>/log.json``."""
+    import json
+
+    path = Path(cache_dir) / log / "log.json"
+    try:
+        man = json.loads(path.read_text())
+        return LogJob(log, int(man["seed"]), tuple(man["families"]), len(man["tokens"]))
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{path}: not a synthetic log manifest (seed, families, tokens): {e}") from e
+
+
+def find_token(cache_dir: str | Path, token: str) -> tuple[LogJob, int]:
+    """(the log's job, the frame) of ``token`` in a synthetic cache (its ``index.json``)."""
+    import json
+
+    path = Path(cache_dir) / "index.json"
+    index = json.loads(path.read_text())
+    logs = index.get("logs", index)
+    for log, entry in logs.items():
+        tokens = entry.get("tokens", []) if isinstance(entry, dict) else []
+        if token in tokens:
+            return log_job(cache_dir, log), tokens.index(token)
+    raise KeyError(f"{path}: no token {token!r}")
+
+
 # ---------------------------------------------------------------------- the map
 @dataclass
 class MapObject:
@@ -476,6 +502,8 @@ __all__ = [
     "build_scene",
     "detections",
     "ego_state",
+    "find_token",
+    "log_job",
     "record_log",
     "synthetic_map",
     "traffic_lights",
