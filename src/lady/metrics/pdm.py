@@ -15,8 +15,9 @@ what a metric record carries (a drivable raster and one route centerline instead
 - DAC reads the 4 footprint corners from the raster (a corner off the raster is off-road);
 - agent velocities (for "track stopped") are finite differences of the 10 Hz boxes; static objects are
   always stopped, as nuPlan's ``is_track_stopped`` says for non-agents;
-- tracker="none" scores the interpolated poses; "bicycle" tracks them with pure pursuit (tracker.py)
-  instead of NAVSIM's LQR. With "none" the dynamics are finite differences of the 10 Hz poses, so a
+- tracker="none" scores the interpolated poses; "bicycle" tracks them with pure pursuit (tracker.py);
+  "lqr" simulates them as NAVSIM's PDMSimulator does (LQR tracker + kinematic bicycle, tracker.py).
+  With "none" the dynamics are finite differences of the 10 Hz poses, so a
   first pose inconsistent with the measured speed shows up as an acceleration spike (comfort);
 - comfort's lateral acceleration is the centripetal v * yaw rate of the states.
 """
@@ -41,12 +42,20 @@ from lady.metrics.geometry import (
     raster_lookup,
     relative_angle,
 )
-from lady.metrics.tracker import STATE_DT, BicycleConfig, EgoStates, bicycle_rollout, interpolate_states
+from lady.metrics.tracker import (
+    STATE_DT,
+    BicycleConfig,
+    EgoStates,
+    LQRConfig,
+    bicycle_rollout,
+    interpolate_states,
+    lqr_rollout,
+)
 
 SCORE_KEYS = ("nc", "dac", "ttc", "ep", "c", "pdms", "progress", "on_route", "on_road")
 METRIC_KEYS = ("drivable_area", "drivable_origin_res", "centerline", "objects", "objects_valid",
                "objects_type", "expert_progress", "ego_dynamics")  # fmt: skip
-TRACKERS = ("none", "bicycle")
+TRACKERS = ("none", "bicycle", "lqr")
 
 STOPPED_SPEED = 5e-2  # m/s, nuPlan's collision-classification threshold (ego and track)
 TTC_STOPPED_SPEED = 5e-3  # m/s, NAVSIM's TTC skips states slower than this
@@ -129,6 +138,7 @@ class PDMScorer:
         route_tolerance_m: float = 2.0,
         progress_threshold_m: float = 5.0,
         bicycle: BicycleConfig | None = None,
+        lqr: LQRConfig | None = None,
         max_pairs: int = 1 << 22,
     ) -> None:
         if tracker not in TRACKERS:
@@ -139,6 +149,7 @@ class PDMScorer:
         self.route_tolerance_m = route_tolerance_m
         self.progress_threshold_m = progress_threshold_m
         self.bicycle = bicycle or BicycleConfig()
+        self.lqr = lqr or LQRConfig()
         self.max_pairs = max_pairs
 
     # ------------------------------------------------------------------ entry point
@@ -184,6 +195,8 @@ class PDMScorer:
     def _states(self, trajectories: Tensor, ego_dynamics: Tensor) -> EgoStates:
         if self.tracker == "bicycle":
             return bicycle_rollout(trajectories, ego_dynamics, self.vehicle, self.bicycle)
+        if self.tracker == "lqr":
+            return lqr_rollout(trajectories, ego_dynamics, self.vehicle, self.lqr)
         return interpolate_states(trajectories, ego_dynamics)
 
     def _score_chunk(
