@@ -45,6 +45,7 @@ DEFAULTS = {
     "anchors": None,
     "ep_reference": "scored",
     "worst": 20,
+    "inputs": None,
 }
 
 
@@ -183,14 +184,11 @@ def run(cfg: dict, progress: bool = True) -> dict:
     require_devkit("v1.1" if cfg["version"] == "v1" else "v2")
     from lady.data.schema import SCENARIO_FAMILIES
     from lady.data.synth.generate import plan_jobs
-    from lady.data.synth.render import Renderer
-    from lady.data.synth.targets import Recording, metric_record
     from lady.metrics.pdm import PDMScorer
-    from lady.navsim.scene import STEPS_PER_FRAME, build_scene, record_log
-    from lady.navsim.score import OfficialScorer
 
     out = Path(cfg["out"])
     out.mkdir(parents=True, exist_ok=True)
+    trackers = [t for t in str(cfg["tracker"]).split(",") if t]
     n_tokens, frames = cfg["tokens"], cfg["frames"]
     n_logs = max(math.ceil(n_tokens / frames), 1)
     n_logs = max(n_logs, min(len(SCENARIO_FAMILIES), n_tokens))  # every family, when there are tokens for it
@@ -199,6 +197,78 @@ def run(cfg: dict, progress: bool = True) -> dict:
     anchors = default_anchors() if cfg["anchors"] is None else np.load(cfg["anchors"]).astype(np.float64)
     if anchors.ndim != 3 or anchors.shape[1:] != (8, 3):
         raise SystemExit(f"agreement: anchors={cfg['anchors']} has shape {anchors.shape}; expected (K, 8, 3)")
+    if cfg["inputs"] is not None:  # re-score the candidates and official scores of an earlier run
+        saved = torch.load(cfg["inputs"], weights_only=True)  # tensors, lists and strings only
+        records, meta = saved["records"], saved["meta"]
+        cands = list(saved["candidates"].numpy())
+        off_scores = {k: list(v.numpy()) for k, v in saved["official"].items()}
+        t_official, t_build, done = saved["t_official"], saved["t_build"], saved["tokens"]
+    else:
+        collected = _collect(cfg, jobs, per_log, anchors, progress)
+        records, cands, meta, off_scores, t_official, t_build, done = collected
+        saved = {
+            "records": records,
+            "candidates": torch.from_numpy(np.stack(cands)),
+            "meta": meta,
+            "official": {k: torch.from_numpy(np.stack(v)) for k, v in off_scores.items()},
+            "t_official": t_official,
+            "t_build": t_build,
+            "tokens": done,
+        }
+        torch.save(saved, out / "inputs.pt")  # re-score with inputs=<out>/inputs.pt
+    # ours: every token's candidates in one batched call per tracker (the first is the report's main one)
+    batch = {k: torch.stack([r[k] for r in records]) for k in records[0]}
+    traj = torch.from_numpy(np.stack(cands)).float()
+    reference = traj[:, 0] if cfg["ep_reference"] == "scored" else None  # the expert, in PDM-Closed's place
+    offl = {k: np.concatenate(off_scores[k]) for k in KEYS}
+    n_cand = len(meta)
+    by_tracker, ours_main = {}, None
+    for tracker in trackers:
+        scorer = PDMScorer(tracker=tracker)
+        scorer(traj[:1], {k: v[:1] for k, v in batch.items()}, None if reference is None else reference[:1])
+        t0 = time.perf_counter()
+        ours_t = scorer(traj, batch, reference=reference)
+        t_ours = time.perf_counter() - t0
+        ours = {k: ours_t[k].reshape(-1).numpy().astype(np.float64) for k in KEYS}
+        by_tracker[tracker] = {
+            "ours_candidates_per_s": n_cand / max(t_ours, 1e-9),
+            "scores": agreement_stats(ours, offl, meta, cfg["worst"]),
+            "per_family": per_family(ours, offl, meta),
+        }
+        ours_main = ours if ours_main is None else ours_main
+    main_t = by_tracker[trackers[0]]
+    report = {
+        "command": "python -m lady.metrics.agreement "
+        + " ".join(f"{k}={v}" for k, v in cfg.items() if v is not None),
+        "version": cfg["version"],
+        "tracker": trackers[0],
+        "ep_reference": cfg["ep_reference"],
+        "tokens": done,
+        "candidates": n_cand,
+        "candidates_per_token": n_cand // max(done, 1),
+        "families": sorted({m["family"] for m in meta}),
+        "rates": {
+            "ours_candidates_per_s": main_t["ours_candidates_per_s"],
+            "official_candidates_per_s": n_cand / max(t_official, 1e-9),
+            "scene_build_s_per_token": t_build / max(done, 1),
+        },
+        "scores": main_t["scores"],
+        "per_family": main_t["per_family"],
+        "other_trackers": {t: v for t, v in by_tracker.items() if t != trackers[0]},
+    }
+    ours = ours_main
+    _write(out, report, ours, offl, meta)
+    return report
+
+
+def _collect(cfg: dict, jobs: list, per_log: int, anchors: np.ndarray, progress: bool = True) -> tuple:
+    """Build the tokens' scenes and records, and score their candidates with the official scorer."""
+    from lady.data.synth.render import Renderer
+    from lady.data.synth.targets import Recording, metric_record
+    from lady.navsim.scene import STEPS_PER_FRAME, build_scene, record_log
+    from lady.navsim.score import OfficialScorer
+
+    n_tokens = cfg["tokens"]
     renderer = Renderer.get(cfg["profile"])
     official = OfficialScorer()
     cands, records, meta, off_scores = [], [], [], {k: [] for k in KEYS}
@@ -235,43 +305,7 @@ def run(cfg: dict, progress: bool = True) -> dict:
                 print(f"\r{done}/{n_tokens} tokens", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    # ours: every token's candidates in one batched call
-    batch = {k: torch.stack([r[k] for r in records]) for k in records[0]}
-    traj = torch.from_numpy(np.stack(cands)).float()
-    reference = batch_expert = None
-    if cfg["ep_reference"] == "scored":
-        reference = traj[:, 0]  # the expert candidate, scored as NAVSIM scores PDM-Closed's proposal
-    scorer = PDMScorer(tracker=cfg["tracker"])
-    scorer(
-        traj[:1], {k: v[:1] for k, v in batch.items()}, reference=None if reference is None else reference[:1]
-    )
-    t0 = time.perf_counter()
-    ours_t = scorer(traj, batch, reference=reference)
-    t_ours = time.perf_counter() - t0
-    del batch_expert
-    ours = {k: ours_t[k].reshape(-1).numpy().astype(np.float64) for k in KEYS}
-    offl = {k: np.concatenate(off_scores[k]) for k in KEYS}
-    n_cand = len(meta)
-    report = {
-        "command": "python -m lady.metrics.agreement "
-        + " ".join(f"{k}={v}" for k, v in cfg.items() if v is not None),
-        "version": cfg["version"],
-        "tracker": cfg["tracker"],
-        "ep_reference": cfg["ep_reference"],
-        "tokens": done,
-        "candidates": n_cand,
-        "candidates_per_token": n_cand // max(done, 1),
-        "families": sorted({m["family"] for m in meta}),
-        "rates": {
-            "ours_candidates_per_s": n_cand / max(t_ours, 1e-9),
-            "official_candidates_per_s": n_cand / max(t_official, 1e-9),
-            "scene_build_s_per_token": t_build / max(done, 1),
-        },
-        "scores": agreement_stats(ours, offl, meta, cfg["worst"]),
-        "per_family": per_family(ours, offl, meta),
-    }
-    _write(out, report, ours, offl, meta)
-    return report
+    return records, cands, meta, off_scores, t_official, t_build, done
 
 
 def _write(out: Path, report: dict, ours: dict, official: dict, meta: list[dict]) -> None:
@@ -305,6 +339,12 @@ def _write(out: Path, report: dict, ours: dict, official: dict, meta: list[dict]
             f"| {k}{tol} | {s['exact_rate']:.4f} | {s['mae']:.4f} | {sp} | {s['mean_ours']:.4f} | "
             f"{s['mean_official']:.4f} |"
         )
+    for t, other in report.get("other_trackers", {}).items():
+        lines += ["", f"tracker={t} ({other['ours_candidates_per_s']:.0f} candidates/s):", ""]
+        lines += ["| score | exact rate | MAE | Spearman |", "|---|---|---|---|"]
+        for k, sc in other["scores"].items():
+            sp = "n/a" if sc["spearman"] is None else f"{sc['spearman']:.3f}"
+            lines.append(f"| {k} | {sc['exact_rate']:.4f} | {sc['mae']:.4f} | {sp} |")
     r = report["rates"]
     lines += [
         "",
