@@ -141,7 +141,7 @@ def _mixed_batch(road):
     return road.collate(recs), recs, plans  # plans (4, 6, 8, 3)
 
 
-@pytest.mark.parametrize("tracker", ["none", "bicycle"])
+@pytest.mark.parametrize("tracker", ["none", "bicycle", "lqr"])
 def test_batched_equals_one_at_a_time_and_chunked(road, tracker):
     batch, recs, plans = _mixed_batch(road)
     scorer = PDMScorer(tracker=tracker)
@@ -163,7 +163,7 @@ def test_bicycle_tracker_on_a_straight_plan_scores_one(road):
 
 def test_errors_name_the_problem(road):
     with pytest.raises(ValueError, match="tracker"):
-        PDMScorer(tracker="lqr")
+        PDMScorer(tracker="mpc")
     with pytest.raises(ValueError, match=r"trajectories\[:, None\]"):
         SCORER(road.plan(5.0)[None], road.batch())
     rec = road.batch()
@@ -229,3 +229,19 @@ def test_scores_are_ordinary_tensors_usable_as_loss_targets(road):
     loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, out["pdms"])
     loss.backward()  # the target is saved for backward: an inference tensor would raise here
     assert logits.grad is not None
+
+
+def test_ep_against_a_scored_reference(road):
+    """reference=: EP is normalised by the reference plan's own progress times its NC * DAC (NAVSIM's
+    PDM-Closed rule), not by the record's expert_progress."""
+    rec = road.batch(speed=5.0, expert_progress=100.0)  # a record progress that would give EP 0.2
+    plans = torch.stack([road.plan(5.0), road.plan(2.5)])[None]  # (1, 2, 8, 3): 20 m and 10 m
+    out = SCORER(plans, rec, reference=road.plan(5.0)[None])
+    assert out["ep"][0].tolist() == pytest.approx([1.0, 0.5], abs=1e-4)
+    assert SCORER(plans, rec)["ep"][0].tolist() == pytest.approx([0.2, 0.1], abs=1e-4)
+    # a reference that crashes counts no progress: every candidate is normalised by itself
+    crash = road.batch(speed=5.0, expert_progress=100.0, tracks=(road.Track(18.0, 0.0),))
+    out = SCORER(road.plan(2.5)[None, None], crash, reference=road.plan(5.0)[None])
+    assert float(out["ep"][0, 0]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="reference must be"):
+        SCORER(plans, rec, reference=road.plan(5.0))

@@ -65,3 +65,32 @@ def test_interpolation_matrix_cached_in_inference_mode_serves_autograd():
     leaf = traj.clone().requires_grad_(True)
     tracker.interpolate_poses(leaf).sum().backward()
     assert leaf.grad is not None and torch.isfinite(leaf.grad).all()
+
+
+def test_lqr_tracks_a_curve_and_keeps_speed():
+    """tracker="lqr" on a constant turn at the measured speed: stays on the arc, holds the speed."""
+    from lady.metrics.tracker import lqr_rollout
+
+    plan = _arc(8.0, 0.2)
+    # the steering angle of the measured yaw rate: a_y = v * yaw rate
+    states = lqr_rollout(plan, torch.tensor([[8.0, 0.0, 0.0, 1.6]]))
+    ref = interpolate_poses(plan)[0, 0]
+    err = torch.hypot(states.x[0, 0] - ref[:, 0], states.y[0, 0] - ref[:, 1])
+    assert states.x.shape == (1, 1, 41)
+    assert err.max() < 0.15
+    assert torch.allclose(states.speed[0, 0], torch.full((41,), 8.0), atol=0.1)
+    assert torch.count_nonzero(states.a_lat[0, 0, 1:]) == 0  # NAVSIM's model reports no lateral accel
+
+
+def test_lqr_stops_for_a_standstill_plan_and_batches_independently():
+    from lady.metrics.tracker import lqr_rollout
+
+    plan = torch.cat([torch.zeros(1, 1, 8, 3), _arc(8.0, 0.2)], dim=1)  # (1, 2, 8, 3)
+    dyn = torch.tensor([[0.0, 0.0, 0.0, 0.0]])
+    both = lqr_rollout(plan, dyn)
+    alone = lqr_rollout(plan[:, 1:], dyn)
+    assert both.x[0, 0].abs().max() < 1e-6 and both.speed[0, 0].abs().max() < 1e-6  # stopping controller
+    assert torch.allclose(both.x[0, 1], alone.x[0, 0]) and torch.allclose(
+        both.heading[0, 1], alone.heading[0, 0]
+    )
+    assert both.x[0, 1, -1] > 10.0  # accelerates towards the plan from standstill
