@@ -1,6 +1,6 @@
 """Throughput of the PDM scorer: candidates scored per second.
 
-    python -m lady.metrics.bench                       # B = 32, M = 20 and 100, 30 agents, both trackers
+    python -m lady.metrics.bench                       # B = 32, M = 20 and 100, 30 agents, every tracker
     python -m lady.metrics.bench --threads 1 --speed-spread 1.5 --lateral-spread 1   # plans mostly in lane
     python -m lady.metrics.bench --batch 8 --candidates 20 --threads 1 --device cpu
 
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--candidates", type=int, nargs="+", default=[20, 100])
-    parser.add_argument("--trackers", nargs="+", default=["none", "bicycle"])
+    parser.add_argument("--trackers", nargs="+", default=["none", "bicycle", "lqr"])
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = leave as is)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=3)

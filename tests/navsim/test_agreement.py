@@ -1,0 +1,36 @@
+"""python -m lady.metrics.agreement on a few synthetic tokens against the official v1.1 scorer."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytestmark = pytest.mark.navsim
+
+
+def test_agreement_report(navsim_v1, tmp_path):
+    from lady.metrics.agreement import main
+
+    main([f"out={tmp_path}", "tokens=3", "tracker=lqr,none", "frames=4"])
+    report = json.loads((tmp_path / "agreement.json").read_text())
+    assert report["tokens"] == 3 and report["candidates"] == 3 * report["candidates_per_token"] >= 60
+    for key in ("nc", "dac", "ttc", "ep", "c", "pdms"):
+        s = report["scores"][key]
+        assert 0.0 <= s["exact_rate"] <= 1.0 and s["mae"] >= 0.0
+    # with the official tracker, comfort and drivable area agree on these tokens
+    assert report["scores"]["c"]["exact_rate"] == 1.0 and report["scores"]["dac"]["exact_rate"] == 1.0
+    assert set(report["other_trackers"]) == {"none"}
+    assert report["rates"]["ours_candidates_per_s"] > 0 and report["rates"]["official_candidates_per_s"] > 0
+    assert (tmp_path / "agreement.png").stat().st_size > 0
+    assert "| pdms (±0.05) |" in (tmp_path / "agreement.md").read_text()
+    # the expert (candidate 0 of every token) is a clean drive for the official scorer
+    import numpy as np
+
+    scores = np.load(tmp_path / "scores.npz")
+    expert = scores["candidate"] == "expert"
+    assert np.all(scores["official_pdms"][expert] > 0.9)
+    # re-scoring from the saved inputs reproduces the report
+    again = tmp_path / "again"
+    main([f"out={again}", "tokens=3", "tracker=lqr", "frames=4", f"inputs={tmp_path / 'inputs.pt'}"])
+    assert json.loads((again / "agreement.json").read_text())["scores"] == report["scores"]
