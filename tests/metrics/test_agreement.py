@@ -44,4 +44,6 @@ def test_options_are_checked():
         _parse(["out=x", "token=4"])
     with pytest.raises(SystemExit, match="version"):
         _parse(["out=x", "version=v3"])
+    with pytest.raises(SystemExit, match="EPDMS"):
+        _parse(["out=x", "version=v2"])
     assert _parse(["out=x", "tokens=7"])["tokens"] == 7

@@ -16,7 +16,8 @@ both: the expert, anchors (a built-in fan of arcs, or ``anchors=`` a (K, 8, 3) .
 - ``agreement.md``: the table; ``agreement.png``: ours vs official PDMS;
 - ``scores.npz``: every candidate's scores from both.
 
-The official scorer is the devkit's (``version=v1``: NAVSIM v1.1 on the path; v2 needs the v2 devkit).
+The official scorer is the devkit's: ``version=v1`` needs NAVSIM v1.1 on the path. ``version=v2`` (EPDMS
+against the v2 devkit) is refused until ``PDMScorer`` has the EPDMS terms.
 """
 
 from __future__ import annotations
@@ -172,6 +173,11 @@ def _parse(argv: list[str]) -> dict:
         cfg[k] = int(cfg[k])
     if cfg["version"] not in ("v1", "v2"):
         raise SystemExit(f"agreement: version={cfg['version']!r}; expected v1 or v2")
+    if cfg["version"] == "v2":
+        raise SystemExit(
+            "agreement: version=v2 (EPDMS) is not available yet: PDMScorer has no EPDMS terms; "
+            "use version=v1 with the NAVSIM v1.1 devkit (docs/metrics.md)"
+        )
     if cfg["ep_reference"] not in ("expert", "scored"):
         raise SystemExit(f"agreement: ep_reference={cfg['ep_reference']!r}; expected expert or scored")
     return cfg
