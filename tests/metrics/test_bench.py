@@ -4,7 +4,7 @@ from lady.metrics.pdm import PDMScorer
 
 def test_bench_runs_and_reports_rates(capsys):
     rows = main(["--batch", "2", "--candidates", "3", "--repeats", "1"])
-    assert [(r["tracker"], r["candidates"]) for r in rows] == [("none", 3), ("bicycle", 3)]
+    assert [(r["tracker"], r["candidates"]) for r in rows] == [("none", 3), ("bicycle", 3), ("lqr", 3)]
     assert all(r["cand_per_s"] > 0 and r["cand_per_cpu_s"] > 0 for r in rows)
     assert '"tracker": "none"' in capsys.readouterr().out
 
