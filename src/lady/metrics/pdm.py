@@ -10,8 +10,11 @@ what a metric record carries (a drivable raster and one route centerline instead
   interior, |lateral offset| > lane_width / 2 - ego width / 2. It is conservative: driving wholly in an
   adjacent lane also counts, so lateral contacts there are at fault;
 - no intersection layer: TTC's "ego in an intersection" condition is dropped;
-- no traffic lights (NAVSIM v1 has none either) and no PDM-Closed proposal: EP is normalised by the
-  logged expert's progress (``expert_progress``) instead of PDM-Closed's;
+- no traffic lights (NAVSIM v1 has none either) and no PDM-Closed proposal: EP is normalised by a
+  ``reference=`` plan scored alongside (as NAVSIM scores PDM-Closed's), else by the logged expert's
+  progress (``expert_progress``);
+- objects only over the record's 4 s: TTC's projections past 4.0 s meet nothing (NAVSIM v1.1 looks
+  at objects up to 4.9 s), and only the 64 nearest objects within 100 m at t = 0;
 - DAC reads the 4 footprint corners from the raster (a corner off the raster is off-road);
 - agent velocities (for "track stopped") are finite differences of the 10 Hz boxes; static objects are
   always stopped, as nuPlan's ``is_track_stopped`` says for non-agents;
