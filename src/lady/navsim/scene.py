@@ -77,6 +77,7 @@ from lady.data.synth.world import WHEELBASE_M, Snapshot, World  # noqa: E402
 
 MAP_RADIUS_M = 100.0  # MetricCacheProcessor's map radius
 ROADBLOCK_M = 50.0  # longest roadblock piece between junctions
+JOIN_M = 1.0  # overlap of the approach roadblocks with their junction square
 FUTURE_STEPS = 50  # 5 s at 10 Hz: PDM-Closed's trajectory horizon (and v1.1's observation)
 PAST_STEPS = 15  # 1.5 s of ego history (v2's past human trajectory)
 STEPS_PER_FRAME = 5
@@ -265,8 +266,10 @@ def _build_map(route: Route) -> SyntheticMap:
         )
         add(square, SemanticMapLayer.INTERSECTION)
         squares[ji] = square
-        # the stop-line and crosswalk stretches before and after the square
-        for a, b in ((s0, j.s_entry), (j.s_exit, s1)):
+        # the stop-line and crosswalk stretches before and after the square, reaching JOIN_M into it: the
+        # reference's heading at the square's edge already bends into the turn, so a band ending exactly
+        # there would leave a thin wedge of road in no polygon
+        for a, b in ((s0, min(j.s_entry + JOIN_M, j.s_exit)), (max(j.s_exit - JOIN_M, j.s_entry), s1)):
             if b - a > 1e-3:
                 add(_band(ref, a, b, -hw, 0.0), SemanticMapLayer.ROADBLOCK)
                 add(_band(ref, a, b, 0.0, hw), SemanticMapLayer.ROADBLOCK)
