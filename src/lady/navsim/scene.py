@@ -15,6 +15,7 @@ horizon (5 s with v1.1, 4 s with v2) and interpolated to 10 Hz, exactly as for a
     log = record_log(job)                       # job: lady.data.synth.generate.LogJob
     scene = build_scene(log, frame=3)
     cache = scene.metric_cache()                # navsim.planning.metric_caching.MetricCache
+    job, frame = find_token(cache_dir, token)   # a token of a written synthetic cache (log_job: a log)
 
 Map representation (the synthetic road has one cross section everywhere):
 - ROADBLOCK: each direction's half of the road (lanes and shoulder: what the world paints as road),
