@@ -27,7 +27,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from lady.lit.baseline import score_baseline
-from lady.lit.checkpoint import LIGHTNING_CKPT_KEYWORDS, SafeCheckpointIO, check_checkpoint
+from lady.lit.checkpoint import LIGHTNING_CKPT_KEYWORDS, check_checkpoint
+from lady.lit.checkpoint_io import SafeCheckpointIO
 from lady.lit.results import format_results_table
 from lady.utils import (
     RankedLogger,

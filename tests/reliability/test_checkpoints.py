@@ -13,13 +13,8 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from lady.lit.checkpoint import (
-    CheckpointError,
-    SafeCheckpointIO,
-    check_checkpoint,
-    load_checkpoint,
-    load_planner,
-)
+from lady.lit.checkpoint import CheckpointError, check_checkpoint, load_checkpoint, load_planner
+from lady.lit.checkpoint_io import SafeCheckpointIO
 from lady.utils.allowlist import UnsafeConfigError
 
 from .payloads import (

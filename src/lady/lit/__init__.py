@@ -1,17 +1,29 @@
-"""Lightning side of LADY: the LightningModule, callbacks, schedules."""
+"""Lightning side of LADY: the LightningModule, callbacks, schedules, the one checkpoint loader.
 
-from lady.lit.callbacks import BEVImageLogger, RNGStateCheckpoint, render_bev
-from lady.lit.checkpoint import CheckpointError, load_checkpoint, load_planner
-from lady.lit.module import LadyModule
-from lady.lit.schedules import WarmupCosineLR
+Names are imported on first use (PEP 562): ``lady.lit.checkpoint`` (used by evaluate and simulate)
+must not pull Lightning in with the module and callbacks.
+"""
 
-__all__ = [
-    "BEVImageLogger",
-    "CheckpointError",
-    "LadyModule",
-    "RNGStateCheckpoint",
-    "WarmupCosineLR",
-    "load_checkpoint",
-    "load_planner",
-    "render_bev",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "BEVImageLogger": "lady.lit.callbacks",
+    "RNGStateCheckpoint": "lady.lit.callbacks",
+    "render_bev": "lady.lit.callbacks",
+    "CheckpointError": "lady.lit.checkpoint",
+    "load_checkpoint": "lady.lit.checkpoint",
+    "load_planner": "lady.lit.checkpoint",
+    "LadyModule": "lady.lit.module",
+    "WarmupCosineLR": "lady.lit.schedules",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'lady.lit' has no attribute {name!r}")

@@ -13,7 +13,8 @@ Nothing in a checkpoint runs code:
   through the allow-list of :mod:`lady.utils.allowlist`.
 
 ``lady.train ckpt_path=...`` (resume) and the test stage read through :class:`SafeCheckpointIO`,
-the Trainer plugin that routes Lightning's loads here.
+the Trainer plugin that routes Lightning's loads here (``lady.lit.checkpoint_io``: it is the one
+part that needs Lightning, so evaluating or simulating a checkpoint does not import it).
 """
 
 from __future__ import annotations
@@ -26,13 +27,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from torch import nn
 
 __all__ = [
     "CheckpointError",
     "SAFE_GLOBALS",
-    "SafeCheckpointIO",
     "check_checkpoint",
     "checkpoint_file",
     "load_checkpoint",
@@ -189,16 +188,3 @@ def load_planner(ckpt_path: str | os.PathLike, device: str | torch.device = "cpu
             path=path,
         )
     return net.to(device).eval()
-
-
-class SafeCheckpointIO(TorchCheckpointIO):
-    """Lightning's checkpoint IO with loads through :func:`load_checkpoint` (saves unchanged)."""
-
-    def load_checkpoint(
-        self, path: str | os.PathLike, map_location: Any = None, weights_only: bool | None = None
-    ) -> dict[str, Any]:
-        if weights_only is False:
-            raise CheckpointError(
-                "a load with weights_only=False was requested; LADY never does one", path=path
-            )
-        return load_checkpoint(path, map_location=map_location if map_location is not None else "cpu")
