@@ -1,0 +1,1 @@
+"""Hydra configs for NAVSIM's own scripts (``hydra.searchpath`` entry ``pkg://lady.navsim.conf``)."""
