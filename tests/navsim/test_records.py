@@ -28,6 +28,10 @@ def _global(x: float, y: float, origin=ORIGIN) -> tuple[float, float]:
 
 def build_metric_cache(path: Path, speed: float = SPEED, lead_x: float = 30.0):
     """A MetricCache of the scene above, written to ``path`` with the devkit's own dump()."""
+    from navsim.planning.metric_caching.metric_cache import MetricCache
+    from navsim.planning.simulation.planner.pdm_planner.observation.pdm_observation import PDMObservation
+    from navsim.planning.simulation.planner.pdm_planner.observation.pdm_occupancy_map import PDMDrivableMap
+    from navsim.planning.simulation.planner.pdm_planner.utils.pdm_path import PDMPath
     from nuplan.common.actor_state.agent import Agent
     from nuplan.common.actor_state.ego_state import EgoState
     from nuplan.common.actor_state.oriented_box import OrientedBox
@@ -42,11 +46,6 @@ def build_metric_cache(path: Path, speed: float = SPEED, lead_x: float = 30.0):
     from nuplan.planning.simulation.trajectory.interpolated_trajectory import InterpolatedTrajectory
     from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
     from shapely.geometry import Polygon
-
-    from navsim.planning.metric_caching.metric_cache import MetricCache
-    from navsim.planning.simulation.planner.pdm_planner.observation.pdm_observation import PDMObservation
-    from navsim.planning.simulation.planner.pdm_planner.observation.pdm_occupancy_map import PDMDrivableMap
-    from navsim.planning.simulation.planner.pdm_planner.utils.pdm_path import PDMPath
 
     h = ORIGIN[2]
     t0 = TimePoint(1_600_000_000_000_000)
@@ -113,7 +112,18 @@ def build_metric_cache(path: Path, speed: float = SPEED, lead_x: float = 30.0):
         observation_sample_res=1,
     )
     observation.update_detections_tracks(detections)
-    mc = MetricCache(path, trajectory, ego, observation, centerline, ["lane"], drivable)
+    if "log_name" in MetricCache.__dataclass_fields__:  # the v2 devkit's MetricCache
+        from navsim.common.enums import SceneFrameType
+        from navsim.planning.metric_caching.metric_cache import MapParameters
+
+        past = InterpolatedTrajectory([ego_at(-SPEED * 0.5 * k, speed, -500_000 * k) for k in (3, 2, 1, 0)])
+        mc = MetricCache(
+            path, "log", t0, SceneFrameType.ORIGINAL, trajectory, None, past, ego, observation, centerline,
+            ["lane"], drivable, [], detections[:1], detections,
+            MapParameters("", "", "us-nv-las-vegas-strip"),
+        )  # fmt: skip
+    else:
+        mc = MetricCache(path, trajectory, ego, observation, centerline, ["lane"], drivable)
     path.parent.mkdir(parents=True, exist_ok=True)
     mc.dump()
     return mc
@@ -121,7 +131,7 @@ def build_metric_cache(path: Path, speed: float = SPEED, lead_x: float = 30.0):
 
 @pytest.fixture
 def cache_and_metric(tmp_path):
-    """A 1-log random training cache (no metric records) and a metric cache tree for all but its last token."""
+    """A 1-log random training cache (no metric records), a metric cache tree for all but its last token."""
     cache = tmp_path / "cache"
     write_random_cache(cache, "tiny", n_logs=1, frames_per_log=4, metric=False)
     index = read_index(cache)
@@ -212,7 +222,7 @@ def test_metric_cache_outside_the_root_is_refused(navsim_any, cache_and_metric, 
     # a metadata CSV naming a file outside the tree is refused too
     (link / "metric_cache.pkl").unlink()
     (root / "metadata").mkdir()
-    (root / "metadata" / "m.csv").write_text(f"file_name\n../elsewhere/metric_cache.pkl\n")
+    (root / "metadata" / "m.csv").write_text("file_name\n../elsewhere/metric_cache.pkl\n")
     with pytest.raises(MetricCacheError, match="outside the metric cache root"):
         find_metric_caches(root)
 

@@ -13,6 +13,7 @@ frame is planned, exactly as ``LADY.plan`` is stepped in this project.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import replace
 from typing import Any
 
@@ -130,7 +131,12 @@ class LadyAgent(AbstractAgent):
         device: str = "cpu",
         trajectory_sampling: TrajectorySampling | None = None,
     ):
-        super().__init__()
+        sampling = trajectory_sampling or TrajectorySampling(time_horizon=4, interval_length=0.5)
+        if "trajectory_sampling" in inspect.signature(AbstractAgent.__init__).parameters:
+            super().__init__(trajectory_sampling=sampling)  # the v2 devkit keeps it on the agent
+        else:
+            super().__init__()
+        self._trajectory_sampling = sampling
         if checkpoint_path is None and net is None:
             raise ValueError("LadyAgent needs checkpoint_path (a lady.train checkpoint) or net")
         self.checkpoint_path = checkpoint_path
@@ -138,9 +144,6 @@ class LadyAgent(AbstractAgent):
         self.num_history_frames = num_history_frames
         self.seed, self.lr, self.lr_patience, self.lr_factor = seed, lr, lr_patience, lr_factor
         self.device_name = device
-        self._trajectory_sampling = trajectory_sampling or TrajectorySampling(
-            time_horizon=4, interval_length=0.5
-        )
         self.net = net
 
     # ------------------------------------------------------------------ AbstractAgent
