@@ -13,10 +13,11 @@ Read throughput (samples/s, in one run)::
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -32,7 +33,10 @@ from lady.data.errors import CacheError
 from lady.data.index import CacheIndex, profile_from_meta, read_index, read_meta
 from lady.data.routes import RouteChunkDataset
 from lady.data.schema import INDEX_FILE, META_FILE, METRIC_BUILDER, Profile
+from lady.data.splits import official_split
 from lady.data.windows import HistoryWindowDataset
+
+log = logging.getLogger(__name__)
 
 __all__ = ["DrivingDataModule", "split_logs", "measure_read_throughput"]
 
@@ -90,8 +94,10 @@ class DrivingDataModule(L.LightningDataModule):
     Batches follow Contract 3 (see ``lady.data.collate``). Args:
         history_frames: T of a window (windows mode).
         chunk_frames: L of a route chunk (routes mode); one route per batch row.
-        split: (train, val, test) fractions of the logs; ``train_logs`` / ``val_logs`` / ``test_logs``
-            override them (a split not given explicitly is empty).
+        split: (train, val, test) fractions of the logs; or an official NAVSIM split, a name
+            (``navtrain``) or a stage -> name mapping (``lady.data.splits``), read from ``split_dir`` /
+            ``log_split`` (default: the devkit on the path); ``train_logs`` / ``val_logs`` / ``test_logs``
+            override fractions (a split not given explicitly is empty).
         scenarios: keep only samples (windows) or routes tagged with one of these.
         skip_bad_samples: skip unreadable tokens and count them (``num_skipped``) instead of raising.
         load_metric: read ``lady_metric.gz`` when the cache has it (batch key ``metric``).
@@ -109,7 +115,9 @@ class DrivingDataModule(L.LightningDataModule):
         seed: int = 0,
         mode: Literal["windows", "routes"] = "windows",
         chunk_frames: int = 8,
-        split: Sequence[float] = (0.8, 0.1, 0.1),
+        split: Sequence[float] | str | Mapping[str, str] = (0.8, 0.1, 0.1),
+        split_dir: str | os.PathLike | None = None,
+        log_split: str | os.PathLike | None = None,
         train_logs: Sequence[str] | None = None,
         val_logs: Sequence[str] | None = None,
         test_logs: Sequence[str] | None = None,
@@ -132,7 +140,13 @@ class DrivingDataModule(L.LightningDataModule):
         self.seed = seed
         self.mode = mode
         self.chunk_frames = chunk_frames
-        self.split = tuple(split)
+        if isinstance(split, str):
+            self.split: tuple[float, ...] | str | dict[str, str] = split
+        else:
+            self.split = dict(split) if isinstance(split, Mapping) else tuple(split)
+        self.split_dir, self.log_split = split_dir, log_split
+        self.split_tokens: dict[str, frozenset[str]] = {}
+        self.split_missing: dict[str, int] = {}
         self.explicit_logs = {"train": train_logs, "val": val_logs, "test": test_logs}
         self.scenarios = None if scenarios is None else list(scenarios)
         self.skip_bad_samples = skip_bad_samples
@@ -171,6 +185,12 @@ class DrivingDataModule(L.LightningDataModule):
             self.datasets[s] = self._dataset(s)
 
     def _split(self, logs: list[str]) -> dict[str, list[str]]:
+        if isinstance(self.split, (str, dict)):
+            official = official_split(self.split, self.index, self.split_dir, self.log_split)
+            for line in official.report():
+                log.warning(line)
+            self.split_tokens, self.split_missing = official.tokens, official.missing
+            return official.logs
         if all(v is None for v in self.explicit_logs.values()):
             return split_logs(logs, self.split, self.seed)
         out = {s: sorted(v or []) for s, v in self.explicit_logs.items()}
@@ -197,6 +217,7 @@ class DrivingDataModule(L.LightningDataModule):
                 self.history_frames,
                 scenarios=self.scenarios,
                 skip_bad_samples=self.skip_bad_samples,
+                tokens=self.split_tokens.get(split),
             )
         return RouteChunkDataset(
             self.reader,

@@ -8,7 +8,7 @@ paper's rule); frames are never taken across a gap. Targets and metric belong to
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import Any
 
 import torch
@@ -38,6 +38,8 @@ class HistoryWindowDataset(Dataset):
     metric (dict, when the reader has metric files), token, log, scenario (str).
 
     scenarios: keep only samples whose current token's tag is listed (None keeps all).
+    tokens: keep only samples whose current token is listed (an official split); history frames still
+    come from every token of the log.
     skip_bad_samples: a sample whose current token is unreadable is replaced by the next readable
     one (batch shapes stay fixed); an unreadable history frame ends the history there. Both are
     counted in ``skipped``. Without it the :class:`CacheError` propagates.
@@ -52,6 +54,7 @@ class HistoryWindowDataset(Dataset):
         *,
         scenarios: Sequence[str] | None = None,
         skip_bad_samples: bool = False,
+        tokens: Collection[str] | None = None,
     ):
         if history_frames < 1:
             raise ValueError(f"history_frames must be >= 1, got {history_frames}")
@@ -70,7 +73,9 @@ class HistoryWindowDataset(Dataset):
             entry = index.logs[lg]
             hist = history_lengths(entry.follows_previous(index.frame_interval_s))
             for i in range(len(entry)):
-                if keep is None or entry.scenario_of(i) in keep:
+                if (keep is None or entry.scenario_of(i) in keep) and (
+                    tokens is None or entry.tokens[i] in tokens
+                ):
                     self.samples.append((lg, i, hist[i]))
 
     def __len__(self) -> int:
