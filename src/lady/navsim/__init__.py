@@ -1,37 +1,54 @@
-"""LADY on the official NAVSIM devkit: the NAVSIM agent, metric caches in and out (docs/navsim.md).
+"""The official NAVSIM devkit, seen from LADY: scenes of the synthetic world in the devkit's own types.
 
-Nothing here imports the devkit at package import time; the names below load it on first use and
-raise :class:`NavsimDevkitMissing` with what to install when it is not importable.
+The devkit (``navsim`` v1.1 or v2, plus ``nuplan-devkit``) is imported only when a feature of this
+package is used; without it :func:`require_devkit` raises an ``ImportError`` that says how to install
+it (the ``[navsim]`` extra and docs/navsim.md).
+
+    from lady.navsim import devkit_version
+    devkit_version()                      # "v1.1", "v2" or None
+    from lady.navsim.scene import record_log, build_scene   # imports the devkit
+    from lady.navsim import LadyAgent                        # NAVSIM's AbstractAgent around LADY
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from typing import Any
 
-DEVKIT_HELP = (
+INSTALL_HINT = (
     "the official NAVSIM devkit is not importable: pip install -e '.[navsim]' and put a navsim checkout "
-    "(v1.1 or v2) and the nuplan-devkit on PYTHONPATH, as docs/navsim.md describes"
+    "(v1.1 or v2) and the nuplan-devkit on PYTHONPATH (docs/navsim.md)"
 )
 
 
-class NavsimDevkitMissing(ImportError):
-    """The NAVSIM / nuPlan devkit needed by a ``lady.navsim`` feature is not importable."""
+def devkit_version() -> str | None:
+    """Which NAVSIM devkit is importable: "v1.1", "v2" (EPDMS, with ``navsim.traffic_agents_policies``)
+    or None (either ``navsim`` or ``nuplan`` is missing)."""
+    try:
+        if importlib.util.find_spec("navsim") is None or importlib.util.find_spec("nuplan") is None:
+            return None
+        return "v2" if importlib.util.find_spec("navsim.traffic_agents_policies") is not None else "v1.1"
+    except (ImportError, ValueError):
+        return None
 
 
-def require_devkit() -> None:
-    """Raise :class:`NavsimDevkitMissing` unless ``navsim`` and ``nuplan`` import."""
-    for name in ("navsim", "nuplan"):
-        try:
-            importlib.import_module(name)
-        except ImportError as e:
-            raise NavsimDevkitMissing(f"{DEVKIT_HELP} (import {name!r} failed: {e})") from e
+def require_devkit(version: str | None = None) -> str:
+    """The importable devkit's version; ImportError naming the ``[navsim]`` extra when there is none, or
+    when ``version`` ("v1.1" | "v2") is asked for and the other one is on the path."""
+    found = devkit_version()
+    if found is None:
+        raise ImportError(INSTALL_HINT)
+    if version is not None and version != found:
+        raise ImportError(
+            f"NAVSIM {version} is needed but the {found} devkit is the one on the path; put the navsim "
+            f"{version} checkout on PYTHONPATH instead (one per process, docs/navsim.md)"
+        )
+    return found
 
 
-_LAZY = {
-    "LadyAgent": "lady.navsim.agent",
-    "LadyFeatureBuilder": "lady.navsim.agent",
-}
+# Names that import the devkit on first use (``lady.navsim.LadyAgent`` is what NAVSIM's YAML targets).
+_LAZY = {"LadyAgent": "lady.navsim.agent", "LadyFeatureBuilder": "lady.navsim.agent"}
 
 
 def __getattr__(name: str) -> Any:
@@ -41,4 +58,4 @@ def __getattr__(name: str) -> Any:
     return getattr(importlib.import_module(_LAZY[name]), name)
 
 
-__all__ = ["DEVKIT_HELP", "NavsimDevkitMissing", "require_devkit", *_LAZY]
+__all__ = ["INSTALL_HINT", "devkit_version", "require_devkit", *_LAZY]
