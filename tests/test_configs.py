@@ -22,7 +22,7 @@ def test_groups_have_the_documented_options():
     root = Path(CONF_DIR)
     assert sorted(p.stem for p in (root / "backbone").glob("*.yaml")) == sorted(BACKBONES)
     assert sorted(p.stem for p in (root / "cross").glob("*.yaml")) == sorted(CROSS)
-    assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_paper"]
+    assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_diffusiondrive", "navsim_paper"]
     assert SWEEPS == ["backbones", "cross", "fsd", "train_frames"]
     # The config tree is package data: it lives inside the installed package.
     assert root.parent.name == "lady" and (root.parent / "__init__.py").is_file()
@@ -52,7 +52,30 @@ def test_every_backbone_and_cross_composes(backbone, cross, tmp_path):
 def test_paper_experiment_is_the_paper_setting(tmp_path):
     cfg = compose_train(["experiment=navsim_paper", "data.cache_dir=/data/navsim"], tmp_path)
     assert cfg.data.history_frames == 10 and cfg.anchors.k == 100 and cfg.model.net.size == "paper"
+    assert cfg.data.batch_size == 1 and cfg.trainer.devices == 4 and cfg.trainer.strategy == "ddp"
+    assert cfg.model.optimizer._target_ == "torch.optim.Adam" and cfg.model.optimizer.lr == pytest.approx(
+        1e-4
+    )
+    assert cfg.model.scheduler._target_ == "torch.optim.lr_scheduler.ReduceLROnPlateau"
+    assert (cfg.model.scheduler.factor, cfg.model.scheduler.patience, cfg.model.scheduler.mode) == (
+        0.5,
+        10,
+        "max",
+    )
+    assert cfg.model.scheduler_monitor == "val/pdms" and cfg.model.scheduler_interval == "epoch"
+    assert cfg.trainer.max_epochs == 100 and cfg.model.image_encoder_lr_mult == 1.0
+    assert OmegaConf.to_container(cfg.data.split) == {
+        "train": "navtrain",
+        "val": "navtrain",
+        "test": "navtest",
+    }
+
+
+def test_diffusiondrive_experiment_keeps_its_recipe(tmp_path):
+    cfg = compose_train(["experiment=navsim_diffusiondrive", "data.cache_dir=/data/navsim"], tmp_path)
+    assert cfg.data.history_frames == 10 and cfg.anchors.k == 100 and cfg.model.net.size == "paper"
     assert cfg.data.batch_size == 64 and cfg.trainer.devices == 8 and cfg.trainer.strategy == "ddp"
+    assert cfg.model.optimizer._target_ == "torch.optim.AdamW"
     assert cfg.model.optimizer.lr == pytest.approx(
         6e-4
     ) and cfg.model.optimizer.weight_decay == pytest.approx(1e-4)
@@ -60,9 +83,16 @@ def test_paper_experiment_is_the_paper_setting(tmp_path):
     assert cfg.trainer.max_epochs == 100 and cfg.model.image_encoder_lr_mult == pytest.approx(0.5)
 
 
-def test_b2d_experiment_streams_routes(tmp_path):
+def test_b2d_experiment_follows_the_paper(tmp_path):
     cfg = compose_train(["experiment=b2d_paper"], tmp_path)
-    assert cfg.data.mode == "routes" and cfg.data.expected_profile == "navsim"
+    assert (
+        cfg.data.mode == "windows" and cfg.data.history_frames == 10 and cfg.data.expected_profile == "navsim"
+    )
+    assert (
+        cfg.anchors.k == 100 and cfg.trainer.max_epochs == 100 and cfg.model.scheduler_monitor == "val/pdms"
+    )
+    routes = compose_train(["experiment=b2d_paper", "data.mode=routes"], tmp_path)
+    assert routes.data.mode == "routes" and routes.data.chunk_frames == 10
 
 
 @pytest.mark.parametrize("sweep, key, values", [

@@ -103,12 +103,12 @@ def test_fast_dev_run_every_backbone_and_cross(backbone, cross, tiny_cache, tiny
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("experiment", ["demo", "navsim_paper", "b2d_paper"])
+@pytest.mark.parametrize("experiment", ["demo", "navsim_paper", "navsim_diffusiondrive", "b2d_paper"])
 def test_fast_dev_run_every_experiment(experiment, tiny_cache, tiny_routes, tiny_anchors, tmp_path):
     cache = tiny_routes if experiment == "b2d_paper" else tiny_cache
     overrides = [f"experiment={experiment}"] + ci_overrides(cache, tiny_anchors) + [
         # The paper experiments on the tiny world: the tiny network and one CPU process.
-        "data.expected_profile=tiny", "model.net.size=tiny", "trainer.devices=1",
+        "data.expected_profile=tiny", "model.net.size=tiny", "trainer.devices=1", "data.split=[0.8,0.1,0.1]",
         "+trainer.fast_dev_run=true",
         "data.num_workers=0", "data.pin_memory=false",
     ]  # fmt: skip

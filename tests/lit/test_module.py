@@ -127,6 +127,30 @@ def test_warmup_cosine_total_from_trainer():
     assert conf["lr_scheduler"]["interval"] == "epoch" and conf["lr_scheduler"]["scheduler"].total == 7
 
 
+def test_plateau_scheduler_follows_the_monitored_metric():
+    plateau = functools.partial(
+        torch.optim.lr_scheduler.ReduceLROnPlateau, mode="max", factor=0.5, patience=10
+    )
+    mod = LadyModule(
+        FakeNet(),
+        optimizer=functools.partial(torch.optim.Adam, lr=1e-4),
+        scheduler=plateau,
+        scheduler_interval="epoch",
+        scheduler_monitor="val/pdms",
+    )
+    conf = mod.configure_optimizers()["lr_scheduler"]
+    assert conf["monitor"] == "val/pdms" and conf["interval"] == "epoch"
+    sched = conf["scheduler"]
+    for pdms in [0.5] + [0.4] * 11:  # no improvement for 11 epochs: the lr halves once
+        sched.step(pdms)
+    assert sched.optimizer.param_groups[0]["lr"] == pytest.approx(5e-5)
+    no_monitor = LadyModule(
+        FakeNet(), optimizer=functools.partial(torch.optim.Adam, lr=1e-4), scheduler=plateau
+    )
+    with pytest.raises(ValueError, match="scheduler_monitor"):
+        no_monitor.configure_optimizers()
+
+
 @pytest.mark.parametrize(
     "kw, msg",
     [

@@ -51,6 +51,8 @@ class LadyModule(L.LightningModule):
         scheduler: a partial scheduler called with the optimizer; for ``WarmupCosineLR`` a missing
             ``total`` is filled in from the trainer (steps or epochs, per ``scheduler_interval``).
         scheduler_interval: ``"step"`` or ``"epoch"``.
+        scheduler_monitor: the logged metric a scheduler that needs one follows (``ReduceLROnPlateau``
+            on ``val/pdms``); required for such a scheduler.
         image_encoder_lr_mult: lr factor for parameters whose name contains ``image_encoder_key``.
         scorer: the rule-based scorer handed to ``net.loss`` (teacher for the score head).
         metrics: a factory returning a torchmetrics ``Metric`` updated with ``(outputs, batch)``;
@@ -64,6 +66,7 @@ class LadyModule(L.LightningModule):
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
         scheduler_interval: str = "step",
+        scheduler_monitor: str | None = None,
         image_encoder_lr_mult: float = 0.5,
         image_encoder_key: str = "image_encoder",
         scorer: nn.Module | None = None,
@@ -205,14 +208,18 @@ class LadyModule(L.LightningModule):
         if target is WarmupCosineLR and "total" not in getattr(factory, "keywords", {}):
             kwargs["total"] = self._schedule_length()
         scheduler = factory(optimizer, **kwargs)
-        return {
-            "optimizer": optimizer,
-            "lr_scheduler": {
-                "scheduler": scheduler,
-                "interval": self.hparams.scheduler_interval,
-                "frequency": 1,
-            },
-        }
+        config = {"scheduler": scheduler, "interval": self.hparams.scheduler_interval, "frequency": 1}
+        monitor = self.hparams.scheduler_monitor
+        if isinstance(scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau):
+            if not monitor:
+                raise ValueError(
+                    "ReduceLROnPlateau follows a logged metric: set model.scheduler_monitor (e.g. val/pdms) "
+                    "and model.scheduler_interval=epoch"
+                )
+            config["monitor"] = monitor
+        elif monitor:
+            config["monitor"] = monitor
+        return {"optimizer": optimizer, "lr_scheduler": config}
 
     def _schedule_length(self) -> int:
         if self.hparams.scheduler_interval == "step":

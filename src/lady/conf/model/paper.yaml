@@ -3,12 +3,10 @@
 # (reference/navsim.md §6.4): AdamW 6e-4, wd 1e-4, 3 warm-up epochs, cosine to 1e-6, per epoch.
 defaults:
   - tiny
+  - override scheduler: diffusiondrive
   - _self_
 net:
   size: paper
 optimizer:
   lr: 6e-4
-scheduler:
-  warmup: 3
-  min_lr: 1e-6
 scheduler_interval: epoch

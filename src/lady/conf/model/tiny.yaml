@@ -1,5 +1,9 @@
 # LADY at CPU size: every part of the paper model, small widths and the `tiny` data resolutions
 # (lady.model.MODEL_CONFIGS["tiny"]). Keys under net override that registry entry.
+defaults:
+  # model/scheduler/: warmup_cosine | plateau (ReduceLROnPlateau on scheduler_monitor)
+  - scheduler: warmup_cosine
+  - _self_
 _target_: lady.lit.LadyModule
 net:
   _target_: lady.model.build_lady
@@ -16,12 +20,9 @@ optimizer:
   _partial_: true
   lr: 1e-3
   weight_decay: 1e-4
-scheduler:
-  _target_: lady.lit.schedules.WarmupCosineLR
-  _partial_: true
-  warmup: 20
-  min_lr: 1e-6
 scheduler_interval: step
+# The metric a scheduler that needs one (ReduceLROnPlateau) follows; null for the others.
+scheduler_monitor: null
 # DiffusionDrive trains its (ImageNet-initialised) image encoder at half the learning rate; here the
 # image encoder is the camera branch.
 image_encoder_lr_mult: 0.5
