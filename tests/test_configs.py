@@ -64,11 +64,7 @@ def test_paper_experiment_is_the_paper_setting(tmp_path):
     )
     assert cfg.model.scheduler_monitor == "val/pdms" and cfg.model.scheduler_interval == "epoch"
     assert cfg.trainer.max_epochs == 100 and cfg.model.image_encoder_lr_mult == 1.0
-    assert OmegaConf.to_container(cfg.data.split) == {
-        "train": "navtrain",
-        "val": "navtrain",
-        "test": "navtest",
-    }
+    assert (cfg.data.split, cfg.data.test_split) == ("navtrain", "navtest")
 
 
 def test_diffusiondrive_experiment_keeps_its_recipe(tmp_path):

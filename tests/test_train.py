@@ -109,6 +109,7 @@ def test_fast_dev_run_every_experiment(experiment, tiny_cache, tiny_routes, tiny
     overrides = [f"experiment={experiment}"] + ci_overrides(cache, tiny_anchors) + [
         # The paper experiments on the tiny world: the tiny network and one CPU process.
         "data.expected_profile=tiny", "model.net.size=tiny", "trainer.devices=1", "data.split=[0.8,0.1,0.1]",
+        "++data.test_split=null",
         "+trainer.fast_dev_run=true",
         "data.num_workers=0", "data.pin_memory=false",
     ]  # fmt: skip

@@ -22,13 +22,19 @@ def test_cross_attention_interface(name):
     assert out.shape == (2, 5, 32)
     other = block(q, ctx + torch.randn_like(ctx))
     assert (other - out).abs().max() > 1e-4  # the queries read the context
-    if name == "lica":  # causal over the queries: the first query ignores the later ones
-        q2 = q.clone()
-        q2[:, -1] += 1.0
-        out2 = block(q2, ctx)
-        assert torch.allclose(out2[:, 0], out[:, 0], atol=1e-6) and not torch.allclose(
-            out2[:, -1], out[:, -1]
-        )
+    # both encode the queries with the same causal mixer block: the first query ignores the later ones
+    q2 = q.clone()
+    q2[:, -1] += 1.0
+    out2 = block(q2, ctx)
+    assert torch.allclose(out2[:, 0], out[:, 0], atol=1e-6) and not torch.allclose(out2[:, -1], out[:, -1])
+
+
+def test_softmax_baseline_has_licas_query_encoder():
+    lica = build_cross_attention("lica", 32, 2, mixer="rwkv7")
+    soft = build_cross_attention("softmax", 32, 2, mixer="rwkv7")
+    assert type(soft.query_encoder) is type(lica.query_encoder)
+    n = [sum(p.numel() for p in m.query_encoder.parameters()) for m in (lica, soft)]
+    assert n[0] == n[1] > 0
 
 
 def test_normalisation_round_trip_and_range():

@@ -138,3 +138,30 @@ def test_agent_without_checkpoint_or_net_is_refused(navsim_any):
 
     with pytest.raises(ValueError, match="checkpoint_path"):
         LadyAgent()
+
+
+def test_navsims_own_pdm_score_config_finds_the_agent(navsim_any, monkeypatch, tmp_path):
+    """agent=lady_agent composes in NAVSIM's run_pdm_score config with the package's search path entry
+    (the command of docs/navsim.md) and instantiates LadyAgent."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.utils import instantiate
+
+    from lady.navsim import LadyAgent
+
+    monkeypatch.setenv("NAVSIM_EXP_ROOT", str(tmp_path))
+    monkeypatch.setenv("OPENSCENE_DATA_ROOT", str(tmp_path))
+    GlobalHydra.instance().clear()
+    overrides = [
+        "hydra.searchpath=[pkg://navsim.planning.script.config.common,pkg://lady.navsim.conf]",
+        "agent=lady_agent",
+        f"agent.checkpoint_path={tmp_path / 'last.ckpt'}",
+        "experiment_name=lady",
+    ]
+    with initialize_config_module(
+        config_module="navsim.planning.script.config.pdm_scoring", version_base=None
+    ):
+        cfg = compose("default_run_pdm_score", overrides=overrides)
+    GlobalHydra.instance().clear()
+    agent = instantiate(cfg.agent)
+    assert isinstance(agent, LadyAgent) and agent.checkpoint_path == str(tmp_path / "last.ckpt")

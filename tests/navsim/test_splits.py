@@ -94,3 +94,14 @@ def test_the_devkit_splits_read_as_navsim_defines_them(navsim_any):
     assert navtest.log_names <= lists["test"]
     navmini = read_scene_filter("navmini")
     assert len(navmini.tokens) == 396
+
+
+def test_test_split_names_the_test_stage(tiny_cache, tmp_path):
+    folder, log_split, logs, toks = _write_splits(tmp_path, tiny_cache)
+    dm = DrivingDataModule(
+        tiny_cache, history_frames=2, split="mini", test_split="later", split_dir=folder, log_split=log_split
+    )
+    dm.setup()
+    assert dm.split_logs["train"] == logs[:2] and dm.split_logs["test"] == logs[4:6]
+    with pytest.raises(ValueError, match="test_split"):
+        DrivingDataModule(tiny_cache, split=(0.8, 0.1, 0.1), test_split="navtest")

@@ -33,7 +33,7 @@ from lady.data.errors import CacheError
 from lady.data.index import CacheIndex, profile_from_meta, read_index, read_meta
 from lady.data.routes import RouteChunkDataset
 from lady.data.schema import INDEX_FILE, META_FILE, METRIC_BUILDER, Profile
-from lady.data.splits import official_split
+from lady.data.splits import official_split, split_names
 from lady.data.windows import HistoryWindowDataset
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,9 @@ class DrivingDataModule(L.LightningDataModule):
         chunk_frames: L of a route chunk (routes mode); one route per batch row.
         split: (train, val, test) fractions of the logs; or an official NAVSIM split, a name
             (``navtrain``) or a stage -> name mapping (``lady.data.splits``), read from ``split_dir`` /
-            ``log_split`` (default: the devkit on the path); ``train_logs`` / ``val_logs`` / ``test_logs``
+            ``log_split`` (default: the devkit on the path); ``test_split`` names the test stage's
+            scene filter in place of ``split``'s (navtrain for training, navtest for test);
+            ``train_logs`` / ``val_logs`` / ``test_logs``
             override fractions (a split not given explicitly is empty).
         scenarios: keep only samples (windows) or routes tagged with one of these.
         skip_bad_samples: skip unreadable tokens and count them (``num_skipped``) instead of raising.
@@ -116,6 +118,7 @@ class DrivingDataModule(L.LightningDataModule):
         mode: Literal["windows", "routes"] = "windows",
         chunk_frames: int = 8,
         split: Sequence[float] | str | Mapping[str, str] = (0.8, 0.1, 0.1),
+        test_split: str | None = None,
         split_dir: str | os.PathLike | None = None,
         log_split: str | os.PathLike | None = None,
         train_logs: Sequence[str] | None = None,
@@ -144,6 +147,12 @@ class DrivingDataModule(L.LightningDataModule):
             self.split: tuple[float, ...] | str | dict[str, str] = split
         else:
             self.split = dict(split) if isinstance(split, Mapping) else tuple(split)
+        if test_split is not None and not isinstance(self.split, (str, dict)):
+            raise ValueError(
+                f"data.test_split={test_split!r} names an official split for the test stage, but data.split "
+                f"is the fractions {list(self.split)}; set data.test_split=null or name an official split"
+            )
+        self.test_split = test_split
         self.split_dir, self.log_split = split_dir, log_split
         self.split_tokens: dict[str, frozenset[str]] = {}
         self.split_missing: dict[str, int] = {}
@@ -186,7 +195,10 @@ class DrivingDataModule(L.LightningDataModule):
 
     def _split(self, logs: list[str]) -> dict[str, list[str]]:
         if isinstance(self.split, (str, dict)):
-            official = official_split(self.split, self.index, self.split_dir, self.log_split)
+            names = split_names(self.split)
+            if self.test_split is not None:
+                names["test"] = self.test_split
+            official = official_split(names, self.index, self.split_dir, self.log_split)
             for line in official.report():
                 log.warning(line)
             self.split_tokens, self.split_missing = official.tokens, official.missing

@@ -45,10 +45,21 @@ class LinearCrossAttention(nn.Module):
 
 
 class SoftmaxCrossAttention(nn.Module):
-    """Pre-norm multi-head cross-attention block followed by an FFN, both residual."""
+    """The softmax baseline of LICA: the same query encoder (one mixer block over the queries), then a
+    pre-norm multi-head softmax cross-attention to the context and an FFN, both residual. Only the way
+    the queries read the context differs from LICA, so the two compare like with like."""
 
-    def __init__(self, d_model: int, n_heads: int, ffn_mult: int = 4, dropout: float = 0.0, **_: Any):
+    def __init__(
+        self,
+        d_model: int,
+        n_heads: int,
+        mixer: str = "rwkv7",
+        mixer_kwargs: dict | None = None,
+        ffn_mult: int = 4,
+        dropout: float = 0.0,
+    ):
         super().__init__()
+        self.query_encoder = mixer_stack(mixer, d_model, n_heads, 1, **dict(mixer_kwargs or {}))
         self.norm_q = nn.LayerNorm(d_model)
         self.norm_kv = nn.LayerNorm(d_model)
         self.attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
@@ -59,8 +70,9 @@ class SoftmaxCrossAttention(nn.Module):
 
     def forward(self, queries: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """queries (B, M, D), context (B, N, D) -> (B, M, D)."""
+        q, _ = self.query_encoder(queries, state=None)  # (B, M, D)
         kv = self.norm_kv(context)
-        x = queries + self.attn(self.norm_q(queries), kv, kv, need_weights=False)[0]  # (B, M, D)
+        x = q + self.attn(self.norm_q(q), kv, kv, need_weights=False)[0]  # (B, M, D)
         return x + self.ffn(self.norm_ffn(x))
 
 
@@ -73,9 +85,7 @@ CROSS_ATTENTION: dict[str, type[nn.Module]] = {
 def build_cross_attention(
     name: str, d_model: int, n_heads: int, mixer: str = "rwkv7", mixer_kwargs: dict | None = None
 ) -> nn.Module:
-    """The cross-attention block registered as ``name`` (``lica`` uses the ``mixer`` backbone)."""
+    """The cross-attention block registered as ``name``; both encode the queries with a ``mixer`` block."""
     if name not in CROSS_ATTENTION:
         raise ValueError(f"unknown cross-attention {name!r}; expected one of {sorted(CROSS_ATTENTION)}")
-    if name == "lica":
-        return LinearCrossAttention(d_model, n_heads, mixer=mixer, mixer_kwargs=mixer_kwargs)
-    return CROSS_ATTENTION[name](d_model, n_heads)
+    return CROSS_ATTENTION[name](d_model, n_heads, mixer=mixer, mixer_kwargs=mixer_kwargs)

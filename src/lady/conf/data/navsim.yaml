@@ -11,10 +11,12 @@ num_workers: 8
 pin_memory: true
 seed: ${seed}
 # NAVSIM's official splits (lady.data.splits): navtrain divided into training and validation by NAVSIM's
-# log lists (as its run_training.py does), navtest for test. A name (data.split=navmini) takes every stage
-# from one scene filter. Read from the devkit on the path, or from split_dir (the scene_filter/ folder)
-# and log_split (default_train_val_test_log_split.yaml).
-split: {train: navtrain, val: navtrain, test: navtest}
+# log lists (as its run_training.py does), navtest for test. data.split=navmini data.test_split=null
+# takes every stage from one scene filter; data.split=[0.8,0.1,0.1] data.test_split=null is a random log
+# split. Read from the devkit on the path, or from split_dir (the scene_filter/ folder) and log_split
+# (default_train_val_test_log_split.yaml).
+split: navtrain
+test_split: navtest
 split_dir: null
 log_split: null
 prepare_cache: null
