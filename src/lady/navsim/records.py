@@ -197,9 +197,12 @@ def record_from_metric_cache(mc: Any, profile: Profile) -> dict[str, torch.Tenso
 
     # objects: boxes of the 10 Hz occupancy maps, t = 0 ... 4 s
     tracks: dict[str, np.ndarray] = {}
+    unique = mc.observation.unique_objects
     for t in range(METRIC_NUM_STATES):
         occ = mc.observation[t]
         for token, polygon in zip(occ.tokens, occ._geometries):
+            if token not in unique:
+                continue  # the v2 devkit also puts red-light polygons in the maps; the record has no lights
             if token not in tracks:
                 tracks[token] = np.full((METRIC_NUM_STATES, 5), np.nan)
             tracks[token][t] = _box_from_polygon(polygon)
@@ -215,7 +218,6 @@ def record_from_metric_cache(mc: Any, profile: Profile) -> dict[str, torch.Tenso
         if dist < OBJECT_RADIUS_M:
             ranked.append((first > 0, dist, token))
     ranked.sort()
-    unique = mc.observation.unique_objects
     for slot, (_, _, token) in enumerate(ranked[:METRIC_MAX_OBJECTS]):
         boxes = tracks[token]
         ok = ~np.isnan(boxes[:, 0])
