@@ -107,8 +107,11 @@ def test_round_trip_scores_like_the_direct_record(round_trip, tiny_cache):
     tok = index.logs[lg].tokens[3]
     direct = load_token(tiny_cache, lg, tok, (METRIC_BUILDER,))
     trip = load_token(back, lg, tok, (METRIC_BUILDER,))
-    n = int(direct["objects_valid"][:, 0].sum())
-    torch.testing.assert_close(trip["objects"][:n, 0], direct["objects"][:n, 0], atol=1e-3, rtol=0)
+    # (as sets: tracks at equal distance may take their slots in another order)
+    want = direct["objects"][direct["objects_valid"][:, 0], 0]  # (n, 5)
+    got = trip["objects"][trip["objects_valid"][:, 0], 0]
+    gap = (want[:, None, :2] - got[None, :, :2]).norm(dim=-1).min(1).values  # (n,)
+    assert len(want) > 0 and gap.max() < 1e-3
     torch.testing.assert_close(trip["centerline"], direct["centerline"], atol=0.01, rtol=0)
     assert (trip["drivable_area"] != direct["drivable_area"]).float().mean() < 0.03
 
