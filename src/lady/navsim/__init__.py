@@ -7,11 +7,14 @@ it (the ``[navsim]`` extra and docs/navsim.md).
     from lady.navsim import devkit_version
     devkit_version()                      # "v1.1", "v2" or None
     from lady.navsim.scene import record_log, build_scene   # imports the devkit
+    from lady.navsim import LadyAgent                        # NAVSIM's AbstractAgent around LADY
 """
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
+from typing import Any
 
 INSTALL_HINT = (
     "the official NAVSIM devkit is not importable: pip install -e '.[navsim]' and put a navsim checkout "
@@ -44,4 +47,15 @@ def require_devkit(version: str | None = None) -> str:
     return found
 
 
-__all__ = ["INSTALL_HINT", "devkit_version", "require_devkit"]
+# Names that import the devkit on first use (``lady.navsim.LadyAgent`` is what NAVSIM's YAML targets).
+_LAZY = {"LadyAgent": "lady.navsim.agent", "LadyFeatureBuilder": "lady.navsim.agent"}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'lady.navsim' has no attribute {name!r}")
+    require_devkit()
+    return getattr(importlib.import_module(_LAZY[name]), name)
+
+
+__all__ = ["INSTALL_HINT", "devkit_version", "require_devkit", *_LAZY]
