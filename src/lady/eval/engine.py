@@ -11,7 +11,9 @@ planner's outputs for every frame are produced by the rule of :mod:`lady.eval.hi
   sequence so far, which is exactly the ``inf`` input, and take the ``inf`` outputs;
 * padded ``N``: one parallel call over the zero-filled ``T_train`` window from the empty state.
 
-The diffusion noise is drawn from a generator seeded per call, so a run is reproducible.
+The diffusion noise of a planner with a ``noise_shape`` (LADY) is drawn per (log, frame, candidate)
+from the seed (:mod:`lady.eval.noise`), so a frame's plan never depends on which other frames or
+history lengths were requested with it; other planners get a generator seeded per call.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import torch
 from tqdm import tqdm
 
 from lady.eval.history import HistoryLength, padded_window
+from lady.eval.noise import sample_noise
 from lady.eval.sequences import FrameSequence
 
 # Per-frame outputs kept for scoring: everything with one row per frame except the big or nested ones.
@@ -118,12 +121,22 @@ class HistoryEvaluator:
 
     # ------------------------------------------------------------------ planner calls
 
-    def _call(self, frames: dict[str, torch.Tensor], state: Any, all_frames: bool = False) -> dict[str, Any]:
+    def _call(
+        self,
+        frames: dict[str, torch.Tensor],
+        state: Any,
+        keys: Sequence[tuple[str, str]],
+        all_frames: bool = False,
+    ) -> dict[str, Any]:
+        """One planner call; ``keys`` names the (log, token) of each output row, for the noise."""
         self._calls += 1
         g = _generator(self.device, self.seed * 1_000_003 + self._calls)
         batch = {k: v.to(self.device) for k, v in frames.items()}
-        outputs, new_state = self.planner(batch, state, all_frames=all_frames, generator=g)
-        return outputs, new_state
+        shape = getattr(self.planner, "noise_shape", None)
+        if shape is None:
+            return self.planner(batch, state, all_frames=all_frames, generator=g)
+        noise = sample_noise(self.seed, keys, tuple(shape), self.device)
+        return self.planner(batch, state, all_frames=all_frames, generator=g, noise=noise)
 
     def stream(self, seq: FrameSequence, upto: int) -> dict[str, torch.Tensor]:
         """Outputs for frames ``0 .. upto-1`` with the state carried from ``init_state`` (rows = frames)."""
@@ -132,7 +145,8 @@ class HistoryEvaluator:
         for s in range(0, upto, self.stream_chunk):
             e = min(upto, s + self.stream_chunk)
             chunk = {k: v[None, s:e] for k, v in seq.frames.items()}  # (1, c, ...)
-            outputs, state = self._call(chunk, state, all_frames=True)
+            keys = [(seq.log, tok) for tok in seq.tokens[s:e]]
+            outputs, state = self._call(chunk, state, keys, all_frames=True)
             parts.append(_keep(outputs, e - s))
         return _cat(parts)
 
@@ -145,7 +159,7 @@ class HistoryEvaluator:
                 k: torch.stack([v[t - n + 1 : t + 1] for t in ts]) for k, v in seq.frames.items()
             }  # (b, n, ...)
             state = self.planner.init_state(len(ts), self.device)
-            outputs, _ = self._call(windows, state)
+            outputs, _ = self._call(windows, state, [(seq.log, seq.tokens[t]) for t in ts])
             parts.append(_keep(outputs, len(ts)))
         return _cat(parts)
 
@@ -160,7 +174,7 @@ class HistoryEvaluator:
                 k: torch.stack([torch.stack([zero[k] if i is None else v[i] for i in sl]) for sl in slots])
                 for k, v in seq.frames.items()
             }  # (b, T_train, ...)
-            outputs, _ = self._call(windows, None)
+            outputs, _ = self._call(windows, None, [(seq.log, seq.tokens[t]) for t in ts])
             parts.append(_keep(outputs, len(ts)))
         return _cat(parts)
 

@@ -255,18 +255,29 @@ class TruncatedDiffusionDecoder(nn.Module):
         return outputs
 
     def forward(
-        self, context: torch.Tensor, generator: torch.Generator | None = None, ego: torch.Tensor | None = None
+        self,
+        context: torch.Tensor,
+        generator: torch.Generator | None = None,
+        ego: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
     ) -> list[dict[str, torch.Tensor]]:
         """context (N, C, D), ego (N, 1, D) the ego query (or None) -> per-layer outputs of the final
         denoising pass.
 
         Training: one pass from anchors noised to t ~ U{0..train_t_max-1}. Eval: noise to ``infer_t``,
-        then one DDIM step per timestep of ``infer_steps``. ``generator`` fixes the noise (and t).
+        then one DDIM step per timestep of ``infer_steps``. ``generator`` fixes the noise (and t);
+        ``noise`` (N, K, 8, 2), standard normal in the normalised space, is used instead of drawing it
+        (evaluation draws it per sample so that a row's plan does not depend on its batch).
         """
         n, device = context.shape[0], context.device
         gen_device = generator.device if generator is not None else device
         shape = (n, *self.anchors.shape)
-        noise = torch.randn(shape, generator=generator, device=gen_device).to(device)  # (N, K, 8, 2)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=gen_device).to(device)  # (N, K, 8, 2)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise must have shape {shape} (rows, anchors, 8, 2), got {tuple(noise.shape)}")
+        else:
+            noise = noise.to(device=device, dtype=context.dtype)
         x0 = normalize_xy(self.anchors).expand(shape)
         if self.training:
             t = torch.randint(0, self.train_t_max, (n,), generator=generator, device=gen_device).to(device)

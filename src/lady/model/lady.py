@@ -8,7 +8,8 @@
 
 Pipeline: MultiFrameEncoder (two four-stage branches, TemporalFusion after each stage, LiDAR FPN)
 -> ContextEncoder (BEV tokens + ego-status token, feature state dropout) -> QueryDecoder (1 ego +
-30 agent queries) -> AgentHead, BEVSemanticHead and TruncatedDiffusionDecoder (scored candidates).
+30 agent queries) -> AgentHead, AgentPredictionHead (agents' futures), BEVSemanticHead and
+TruncatedDiffusionDecoder (scored candidates).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from lady.model.diffusion import SCORE_NAMES, TruncatedDiffusionDecoder, load_an
 from lady.model.encoder import MultiFrameEncoder
 from lady.model.heads import AgentHead, BEVSemanticHead, ContextEncoder, QueryDecoder
 from lady.model.losses import DEFAULT_LOSS_WEIGHTS, agent_loss, distillation_loss, trajectory_loss
+from lady.model.prediction import AgentPredictionHead, prediction_loss, prediction_targets
 from lady.model.state import LADYState, map_state, state_tensors, zip_state
 
 SELECTIONS = ("score", "confidence")
@@ -93,6 +95,7 @@ class LADY(nn.Module):
         )
         self.queries = QueryDecoder(d_model, n_heads, query_layers, cross, backbone, mixer_kwargs)
         self.agent_head = AgentHead(d_model, agent_hidden)
+        self.prediction_head = AgentPredictionHead(d_model, agent_hidden)
         self.bev_head = BEVSemanticHead(bev_channels, bev_hw)
         self.decoder = TruncatedDiffusionDecoder(
             load_anchors(anchors), d_model, n_heads, decoder_layers, cross, backbone,
@@ -121,6 +124,7 @@ class LADY(nn.Module):
         *,
         all_frames: bool = False,
         generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> tuple[dict[str, Any], LADYState]:
         """Plan for the batch's frames.
 
@@ -128,13 +132,13 @@ class LADY(nn.Module):
         order. ``state=None`` starts from an empty history (training windows carry their zero-filled
         history inside T); with a state the frames are appended to it. ``all_frames`` returns outputs
         for every frame, flattened to N = B*T rows (route training); otherwise N = B (current frame).
-        ``generator`` fixes the diffusion noise.
+        ``generator`` fixes the diffusion noise; ``noise`` (N, M, 8, 2) gives it (``noise_shape`` per row).
 
         Returns outputs with N rows and M = number of anchors: trajectory (N, 8, 3), candidates
         (N, M, 8, 3), confidence (N, M) logits, scores (N, M, 5) logits of NC, DAC, TTC, EP, C,
         predicted_pdms (N, M), on_road / on_route (N, M) logits, agent_states (N, 30, 5), agent_logits
-        (N, 30), bev_semantic_map (N, 7, Hb, Wb) logits, layers (per-layer dicts of the candidate
-        outputs), and the new state.
+        (N, 30), agent_future (N, 30, 8, 2) displacements at 0.5 ... 4 s, bev_semantic_map (N, 7, Hb, Wb)
+        logits, layers (per-layer dicts of the candidate outputs), and the new state.
         """
         self._check_frames(batch)
         t = batch["camera"].shape[1]
@@ -146,7 +150,7 @@ class LADY(nn.Module):
         context = self.context(lidar_map, status)  # (N, n_ctx, D)
         ego, agents = self.queries(context)  # (N, 1, D), (N, 30, D)
         agent_states, agent_logits = self.agent_head(agents)
-        layers = self.decoder(torch.cat([context, agents, ego], dim=1), generator, ego=ego)
+        layers = self.decoder(torch.cat([context, agents, ego], dim=1), generator, ego=ego, noise=noise)
         last = layers[-1]
         pdms = predicted_pdms(last["scores"])  # (N, M)
         ranking = pdms if self.select == "score" else last["confidence"]
@@ -159,10 +163,16 @@ class LADY(nn.Module):
             "predicted_pdms": pdms,
             "agent_states": agent_states,
             "agent_logits": agent_logits,
+            "agent_future": self.prediction_head(agents),
             "bev_semantic_map": self.bev_head(bev_feature),
             "layers": layers,
         }
         return outputs, LADYState(fusion=fusion, frames=prev.frames + t)
+
+    @property
+    def noise_shape(self) -> tuple[int, int, int]:
+        """Shape of one row's diffusion noise: (M anchors, 8, 2)."""
+        return tuple(self.decoder.anchors.shape)
 
     # -----------------------------------------------------------------------------------------
     # Streaming
@@ -221,6 +231,7 @@ class LADY(nn.Module):
         frame: Mapping[str, torch.Tensor],
         state: LADYState | None = None,
         generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, Any], LADYState]:
         """One-frame inference. frame: camera (B, 3, Hc, Wc) or (B, 1, 3, Hc, Wc), same for lidar,
         status (B, 8) or (B, 1, 8). ``state=None`` starts from ``init_state``.
@@ -230,7 +241,7 @@ class LADY(nn.Module):
             batch = {k: v[:, None] for k, v in batch.items()}
         if state is None:
             state = self.init_state(batch["camera"].shape[0], batch["camera"].device)
-        outputs, state = self(batch, state, generator=generator)
+        outputs, state = self(batch, state, generator=generator, noise=noise)
         return outputs["trajectory"], outputs, state
 
     # -----------------------------------------------------------------------------------------
@@ -252,7 +263,7 @@ class LADY(nn.Module):
         cls, l1, traj = trajectory_loss(
             outputs["layers"], targets["trajectory"].float(), self.decoder.anchors, w
         )
-        box, agent_cls = agent_loss(
+        box, agent_cls, perm = agent_loss(
             outputs["agent_states"], outputs["agent_logits"], targets["agent_states"].float(),
             targets["agent_labels"].bool(), w,
         )  # fmt: skip
@@ -261,6 +272,14 @@ class LADY(nn.Module):
         terms["bev_semantic"] = bev
         total = w["trajectory"] * traj + w["agent_class"] * agent_cls + w["agent_box"] * box
         total = total + w["bev_semantic"] * bev
+        if targets["metric"] is not None and "objects" in targets["metric"]:
+            future, valid = prediction_targets(
+                targets["agent_states"].float(), targets["agent_labels"].bool(), targets["metric"]
+            )
+            terms["agent_prediction"], terms["agent_ade"] = prediction_loss(
+                outputs["agent_future"], perm, future, valid
+            )
+            total = total + w["agent_prediction"] * terms["agent_prediction"]
         if scorer is not None and batch.get("metric") is not None:
             score, map_ = distillation_loss(outputs["layers"], targets["metric"], scorer)
             terms["score"], terms["map"] = score, map_

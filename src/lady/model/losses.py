@@ -17,6 +17,7 @@ DEFAULT_LOSS_WEIGHTS = {
     "trajectory_l1": 8.0,
     "agent_class": 10.0,
     "agent_box": 1.0,
+    "agent_prediction": 1.0,  # L1 of the matched agents' future displacements (lady.model.prediction)
     "bev_semantic": 14.0,
     "score": 1.0,
     "map": 1.0,
@@ -84,15 +85,16 @@ def agent_loss(
     gt_states: torch.Tensor,
     gt_valid: torch.Tensor,
     w: Mapping[str, float],
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Box L1 (sum over 5 dims, valid GT, / number of GT boxes) and class BCE (mean), after matching."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Box L1 (sum over 5 dims, valid GT, / number of GT boxes), class BCE (mean) and the matching
+    perm (N, A) they used (prediction ``perm[n, i]`` pairs with GT slot i)."""
     perm = hungarian_match(pred_states, pred_logits, gt_states, gt_valid, w["agent_class"], w["agent_box"])
     states = torch.gather(pred_states, 1, perm[..., None].expand(-1, -1, pred_states.shape[-1]))  # (N, A, 5)
     logits = torch.gather(pred_logits, 1, perm)  # (N, A)
     valid = gt_valid.float()
     box = (F.l1_loss(states, gt_states, reduction="none").sum(-1) * valid).sum() / valid.sum().clamp(min=1)
     cls = F.binary_cross_entropy_with_logits(logits, valid)
-    return box, cls
+    return box, cls, perm
 
 
 def distillation_loss(

@@ -1,0 +1,107 @@
+"""Agent prediction head: targets from the metric record's 10 Hz boxes, the matched loss, its ADE."""
+
+from __future__ import annotations
+
+import torch
+
+from lady.data.schema import METRIC_NUM_STATES, NUM_AGENTS
+from lady.model.prediction import PREDICTION_STEPS, AgentPredictionHead, prediction_loss, prediction_targets
+
+from .conftest import build_micro, make_batch
+
+
+def moving_objects(gt_states: torch.Tensor, gt_valid: torch.Tensor, speed: float = 5.0, slots: int = 64):
+    """A metric record whose first A objects sit at the GT boxes and drive along +x at ``speed``."""
+    n, a = gt_valid.shape
+    t = torch.arange(METRIC_NUM_STATES, dtype=torch.float32) * 0.1  # (41,)
+    objects = torch.zeros(n, slots, METRIC_NUM_STATES, 5)
+    objects[:, :a] = gt_states[:, :, None, :].float()
+    objects[:, :a, :, 0] += speed * t
+    valid = torch.zeros(n, slots, METRIC_NUM_STATES, dtype=torch.bool)
+    valid[:, :a] = gt_valid[:, :, None]
+    return {"objects": objects, "objects_valid": valid}
+
+
+def test_targets_are_the_matched_objects_future_displacement():
+    batch = make_batch(b=2, t=1)
+    states, labels = batch["agent_states"], batch["agent_labels"]
+    metric = moving_objects(states, labels)
+    # Shuffle the metric slots: matching is by position, not by slot.
+    perm = torch.randperm(64, generator=torch.Generator().manual_seed(0))
+    metric = {k: v[:, perm] for k, v in metric.items()}
+    target, valid = prediction_targets(states, labels, metric)
+    assert target.shape == (2, NUM_AGENTS, 8, 2) and valid.shape == (2, NUM_AGENTS, 8)
+    assert torch.equal(valid, labels[..., None].expand(-1, -1, 8))
+    expected_dx = 5.0 * torch.tensor(PREDICTION_STEPS, dtype=torch.float32) * 0.1  # 2.5 m ... 20 m
+    assert torch.allclose(target[labels][..., 0], expected_dx.expand(int(labels.sum()), -1), atol=1e-4)
+    assert torch.allclose(target[labels][..., 1], torch.zeros(()), atol=1e-5)
+
+
+def test_unmatched_and_vanished_agents_are_not_supervised():
+    states, labels = torch.zeros(1, NUM_AGENTS, 5), torch.zeros(1, NUM_AGENTS, dtype=torch.bool)
+    states[0, :3, :2] = torch.tensor([[10.0, 0.0], [0.0, 8.0], [-6.0, -4.0]])
+    labels[0, :3] = True
+    metric = moving_objects(states, labels)
+    metric["objects"][0, 1, :, :2] += 5.0  # agent 1 has no metric object within 1 m
+    metric["objects_valid"][0, 2, 21:] = False  # agent 2 leaves the record after 2 s
+    _, valid = prediction_targets(states, labels, metric)
+    assert valid[0, 0].all()
+    assert not valid[0, 1].any()
+    assert valid[0, 2, :4].all() and not valid[0, 2, 4:].any()  # steps 0.5 .. 2 s kept
+    assert not valid[0, 3:].any()
+
+
+def test_loss_is_zero_for_the_exact_future_and_ade_is_the_mean_distance():
+    target = torch.zeros(1, 3, 8, 2)
+    target[..., 0] = torch.arange(1, 9).float()
+    valid = torch.ones(1, 3, 8, dtype=torch.bool)
+    perm = torch.tensor([[2, 0, 1]])  # prediction perm[i] detects GT slot i
+    future = torch.zeros(1, 3, 8, 2)
+    future[0, perm[0]] = target[0]
+    l1, ade = prediction_loss(future, perm, target, valid)
+    assert float(l1) == 0.0 and float(ade) == 0.0
+    future[0, 2, :, 1] += 3.0  # GT slot 0's prediction is 3 m off laterally at every step
+    valid[0, 2] = False  # and slot 2 is not supervised
+    l1, ade = prediction_loss(future, perm, target, valid)
+    assert abs(float(l1) - 3.0 * 8 / 16) < 1e-6 and abs(float(ade) - 3.0 * 8 / 16) < 1e-6
+
+
+def test_head_starts_at_a_standing_agent():
+    head = AgentPredictionHead(16, 32)
+    assert torch.equal(head(torch.randn(2, 5, 16)), torch.zeros(2, 5, 8, 2))
+
+
+def test_model_loss_has_prediction_terms_that_reach_the_temporal_fusion():
+    torch.manual_seed(0)
+    model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
+    batch = make_batch(b=2, t=2)
+    batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"])
+    out, _ = model(batch, generator=torch.Generator().manual_seed(0))
+    assert out["agent_future"].shape == (2, NUM_AGENTS, 8, 2)
+    losses = model.loss(out, batch)
+    assert float(losses["agent_prediction"]) > 0 and float(losses["agent_ade"]) > 0
+    model.zero_grad(set_to_none=True)
+    losses["agent_prediction"].backward()
+    grads = {n for n, p in model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    # The zero-initialised last layer gets a gradient first; the rest follows after one step.
+    assert any(n.startswith("prediction_head.net.4") for n in grads)
+    assert not any(n.startswith(("decoder", "bev_head", "agent_head")) for n in grads)
+
+
+def test_a_few_steps_fit_the_future_and_reach_the_encoder():
+    torch.manual_seed(0)
+    model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
+    batch = make_batch(b=2, t=2)
+    batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"])
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for step in range(30):
+        out, _ = model(batch, generator=torch.Generator().manual_seed(step))
+        loss = model.loss(out, batch)["agent_prediction"]
+        first = float(loss) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        if step == 1:
+            assert model.encoder.fusions[0].parameters().__next__().grad is not None
+        opt.step()
+    assert float(loss) < 0.3 * first
