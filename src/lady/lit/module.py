@@ -141,7 +141,7 @@ class LadyModule(L.LightningModule):
         if metrics is not None:
             update_metrics(metrics, outputs, targets)
         if "agent_future" in outputs and targets.get("metric") is not None:
-            # The prediction head's ADE (m) on held-out logs; the loss terms give it, the scorer is not needed.
+            # The prediction head's ADE (m) on held-out logs (a loss term; no scorer needed).
             ade = self.net.loss(outputs, targets)["agent_ade"]
             self.log(f"{loop}/agent_ade", ade, on_epoch=True, batch_size=batch_size_of(targets))
         return outputs

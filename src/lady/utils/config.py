@@ -73,6 +73,12 @@ def synth_world_version() -> int:
     return WORLD_VERSION
 
 
+def recovery_suffix(share: float | str) -> str:
+    """Part of the synthetic cache's name: ``""`` without recovery samples, else ``_rec<share>``."""
+    value = float(share)
+    return "" if value == 0 else f"_rec{value:g}"
+
+
 def register_resolvers() -> None:
     """Register the ``lady.*`` resolvers once (idempotent)."""
     resolvers = (
@@ -81,6 +87,7 @@ def register_resolvers() -> None:
         ("lady.project_root", project_root),
         ("lady.basename", basename),
         ("lady.synth_world_version", synth_world_version),
+        ("lady.recovery_suffix", recovery_suffix),
     )
     for name, fn in resolvers:
         if not OmegaConf.has_resolver(name):

@@ -3,7 +3,7 @@
 # settings and the world's version (lady.data.synth.generate.WORLD_VERSION), so changing either writes a
 # new cache instead of reusing a stale one.
 _target_: lady.data.DrivingDataModule
-cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}
+cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}${lady.recovery_suffix:${data.prepare_cache.recovery}}
 expected_profile: tiny
 mode: windows
 history_frames: 4
@@ -22,3 +22,7 @@ prepare_cache:
   profile: ${data.expected_profile}
   seed: 0
   workers: 2
+  # Share of the logs recorded with recovery samples (the ego put off the expert's path every 3 s, the
+  # expert's drive back as the target; lady.data.synth.generate.simulate). 0: none (the cache name is
+  # unchanged); e.g. 0.3 writes a cache named ..._rec0.3 whose other logs are the same as without.
+  recovery: 0.0

@@ -51,6 +51,7 @@ class LogJob:
     seed: int
     families: tuple[str, ...]  # one: a short log placed before the family's event; several: a route
     frames: int
+    recovery: bool = False  # the ego is knocked off the expert's path every few seconds (see recovery_steps)
 
 
 def log_seed(seed: int, index: int, kind: str) -> int:
@@ -58,15 +59,30 @@ def log_seed(seed: int, index: int, kind: str) -> int:
 
 
 def plan_jobs(
-    seed: int, logs: int, frames_per_log: int, routes: int = 0, frames_per_route: int = 240
+    seed: int,
+    logs: int,
+    frames_per_log: int,
+    routes: int = 0,
+    frames_per_route: int = 240,
+    recovery: float = 0.0,
 ) -> list[LogJob]:
-    """The logs of a cache: ``logs`` short logs (families in equal shares) and ``routes`` long ones."""
+    """The logs of a cache: ``logs`` short logs (families in equal shares) and ``routes`` long ones.
+
+    ``recovery``: the share of short logs recorded with recovery perturbations. Which logs they are
+    depends on (seed, log index) only, and every other log is the same as in a cache without them
+    (same names, same content), so the train / val / test split of the logs is unchanged."""
+    if not 0.0 <= recovery <= 1.0:
+        raise ValueError(
+            f"prepare_cache.recovery={recovery} is a share of the logs; expected 0 <= share <= 1"
+        )
     jobs = []
     rng = np.random.default_rng(seed)
     offset = int(rng.integers(len(SCENARIO_FAMILIES)))
     for i in range(logs):
         fam = SCENARIO_FAMILIES[(i + offset) % len(SCENARIO_FAMILIES)]
-        jobs.append(LogJob(f"synth-{seed:04d}-log{i:05d}", log_seed(seed, i, "log"), (fam,), frames_per_log))
+        rec = recovery > 0 and np.random.default_rng([seed, i, 2]).random() < recovery
+        name = f"synth-{seed:04d}-log{i:05d}"
+        jobs.append(LogJob(name, log_seed(seed, i, "log"), (fam,), frames_per_log, bool(rec)))
     for i in range(routes):
         s = log_seed(seed, i, "route")
         fams = route_families(s, frames_per_route, FRAME_INTERVAL_S)
@@ -90,11 +106,45 @@ def build_world(job: LogJob, sized: bool = False) -> World:
     return World(plan, job.seed)
 
 
-def simulate(world: World, frames: int) -> list:
-    """Snapshots of every 10 Hz step for ``frames`` tokens plus the 4 s future of the last one."""
+# Recovery samples (DAgger by perturbation): the ego is put off the expert's path at one 10 Hz step
+# every RECOVERY_EVERY_S, at a token's time, and the expert drives on from there, so the recorded
+# future of that token and the next ones is the expert's plan back to its lane and speed.
+RECOVERY_EVERY_S = 3.0
+RECOVERY_LATERAL_M = (0.4, 1.2)  # |offset| across the lane, either side
+RECOVERY_SPEED = (0.7, 1.3)  # factor on the current speed
+
+
+def recovery_steps(frames: int) -> list[int]:
+    """The 10 Hz steps of a recovery log at which the ego is perturbed (token steps from 1.5 s on)."""
+    every = int(round(RECOVERY_EVERY_S / FRAME_INTERVAL_S)) * STEPS_PER_FRAME
+    return list(range(every // 2, frames * STEPS_PER_FRAME, every))
+
+
+def perturb_ego(world: World, rng: np.random.Generator) -> tuple[float, float]:
+    """Shift the ego across its heading and scale its speed; returns (lateral m, speed factor).
+
+    The heading is left alone: the expert's kinematics follow its route coordinates (heading from the
+    lateral rate), so a heading offset would vanish after one step instead of being driven back."""
+    lateral = float(rng.uniform(*RECOVERY_LATERAL_M)) * (1 if rng.random() < 0.5 else -1)
+    factor = float(rng.uniform(*RECOVERY_SPEED))
+    ex = world.expert
+    x, y, h = ex.pose
+    pose = np.array([x - lateral * np.sin(h), y + lateral * np.cos(h), h])
+    ex.set_pose(pose, ex.v * factor, ex.a)
+    return lateral, factor
+
+
+def simulate(world: World, frames: int, recovery_seed: int | None = None) -> list:
+    """Snapshots of every 10 Hz step for ``frames`` tokens plus the 4 s future of the last one.
+
+    ``recovery_seed``: perturb the ego at :func:`recovery_steps` (drawn from this seed)."""
+    perturb = set(recovery_steps(frames)) if recovery_seed is not None else set()
+    rng = np.random.default_rng(recovery_seed) if perturb else None
     snaps = [world.snapshot()]
-    for _ in range((frames - 1) * STEPS_PER_FRAME + FUTURE_STEPS):
+    for k in range(1, (frames - 1) * STEPS_PER_FRAME + FUTURE_STEPS + 1):
         world.step(events=False)
+        if k in perturb:
+            perturb_ego(world, rng)
         snaps.append(world.snapshot())
     return snaps
 
@@ -279,7 +329,7 @@ def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
     if done is not None:
         return done
     world = build_world(job)
-    snaps = simulate(world, job.frames)
+    snaps = simulate(world, job.frames, recovery_seed=job.seed + 1 if job.recovery else None)
     extra = {}
     if len(job.families) > 1:  # a long route: its goal is where the expert is near the end of the log
         world.goal_s = goal_for_frames(np.array([sn.ego_s for sn in snaps]), job.frames, world.route.length)
@@ -308,6 +358,7 @@ def run_log(args: tuple[str, LogJob, str, bool]) -> dict:
         "scenario": tags,
         "families": list(job.families),
         "seed": job.seed,
+        "recovery": job.recovery,
         **extra,
     }
     os.sync()  # the tokens are on disk before the manifest that declares the log complete
@@ -326,12 +377,14 @@ def generate(
     frames_per_route: int = 240,
     metric: bool = True,
     progress: bool = True,
+    recovery: float = 0.0,
 ) -> Path:
     """Write (or finish writing) a synthetic cache at ``out``; returns the path of its index.json.
 
     ``logs`` short logs of ``frames_per_log`` frames (one scenario family each, in equal shares) and
     ``routes`` long routes of ``frames_per_route`` frames (several families in sequence, tagged per
     token). The defaults make a ~2400-token ``tiny`` cache, about a minute on two cores.
+    ``recovery``: the share of short logs recorded with recovery perturbations (:func:`simulate`).
     """
     get_profile(profile)  # fail early on a bad name
     if frames_per_log < 1 or frames_per_route < 1 or logs < 0 or routes < 0:
@@ -341,7 +394,7 @@ def generate(
         )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = plan_jobs(seed, logs, frames_per_log, routes, frames_per_route)
+    jobs = plan_jobs(seed, logs, frames_per_log, routes, frames_per_route, recovery)
     args = [(str(out), job, profile, metric) for job in jobs]
     manifests: dict[str, dict] = {}
     bar = None
@@ -376,5 +429,6 @@ def generate(
         seed=seed,
         frames_per_log=frames_per_log,
         frames_per_route=frames_per_route,
+        recovery=recovery,
     )
     return cache.write_index(out, index, FRAME_INTERVAL_S)
