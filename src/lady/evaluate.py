@@ -36,6 +36,7 @@ log = RankedLogger(__name__)
 register_resolvers()
 
 from lady.utils.config import CONF_DIR
+
 _DATA_OVERRIDE = re.compile(r"^[+~]*data([.@=]|$)")
 
 
@@ -90,7 +91,12 @@ def metrics_for(cfg: DictConfig, has_metric: bool) -> tuple[Any, Any]:
     if has_metric:
         from lady.lit.module import update_metrics
 
-        return hydra.utils.instantiate(cfg.metrics), update_metrics
+        def update_scored(metric: Any, outputs: dict, batch: dict) -> None:
+            if hasattr(metric, "set_logs"):  # the bootstrap over logs needs each row's log
+                metric.set_logs(batch["log"])
+            update_metrics(metric, outputs, batch)
+
+        return hydra.utils.instantiate(cfg.metrics), update_scored
     from lady.metrics import DisplacementMetric
 
     log.warning(

@@ -30,14 +30,18 @@ eval:
   stream_chunk: 16
   # Evaluate only the first max_logs logs of the split (null: all).
   max_logs: null
-  # Seed of the diffusion noise (drawn per call, so a run is reproducible).
+  # Seed of the diffusion noise, drawn per (log, frame, candidate): a frame's plan does not depend on
+  # which other frames or history lengths are evaluated with it.
   seed: 0
 
-# The scorer's metric collection: PDMS and sub-scores, Best-of-N, ADE/FDE, per scenario family.
+# The scorer's metric collection: PDMS and sub-scores, Best-of-N, ADE/FDE, per scenario family, each
+# with a 95 % bootstrap-over-logs interval (ci_lo/<key>, ci_hi/<key>; lady.eval.bootstrap).
 # The scorer is the training default (no LQR tracker; see docs/metrics.md).
 metrics:
-  _target_: lady.metrics.DrivingMetrics
+  _target_: lady.eval.bootstrap.LogBootstrapMetrics
   _partial_: true
+  resamples: 1000
+  level: 0.95
   scorer:
     _target_: lady.metrics.PDMScorer
     tracker: none

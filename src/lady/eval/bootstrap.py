@@ -1,0 +1,127 @@
+"""Confidence intervals by a bootstrap over logs.
+
+Frames of one log are strongly correlated (the same scene 0.5 s apart), so a confidence interval that
+resamples frames is far too narrow; the unit of resampling is the log. :class:`LogBootstrapMetrics`
+is :class:`lady.metrics.DrivingMetrics` that also keeps each log's sums and counts, and adds to its
+``compute()`` the percentile interval of every mean over ``resamples`` resamplings of the logs:
+
+    metric = LogBootstrapMetrics(PDMScorer(), resamples=1000, level=0.95)
+    metric.set_logs(batch["log"]); update_metrics(metric, outputs, batch)
+    metric.compute()  # {"pdms": ..., "ci_lo/pdms": ..., "ci_hi/pdms": ..., "ci_lo/pdms/merging": ...}
+
+A difference between two planners (or two history lengths) is an effect only when it exceeds both
+this interval and the spread over training seeds (docs/results.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lady.data.schema import SCENARIO_FAMILIES
+from lady.metrics.driving import DrivingMetrics
+from lady.metrics.pdm import PDMScorer
+
+CI_KEYS = ("pdms", "nc", "dac", "ttc", "ep", "c", "bon_pdms", "ade")
+
+
+def bootstrap_interval(
+    sums: np.ndarray, counts: np.ndarray, resamples: int = 1000, level: float = 0.95, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile interval of the pooled mean sum(sums) / sum(counts) when the L units are resampled.
+
+    sums, counts (L, K) per unit (log) and key. Returns lo, hi (K,); NaN where no unit has a count.
+    Units are drawn with replacement from those with a count for the key, so a key measured on a few
+    logs gets the (wide) interval of a few logs.
+    """
+    if not 0 < level < 1 or resamples < 1:
+        raise ValueError(f"bootstrap: level={level} must be in (0, 1) and resamples={resamples} >= 1")
+    rng = np.random.default_rng(seed)
+    k = sums.shape[1]
+    lo, hi = np.full(k, np.nan), np.full(k, np.nan)
+    for j in range(k):
+        have = counts[:, j] > 0
+        s, c = sums[have, j], counts[have, j]
+        if not len(s):
+            continue
+        pick = rng.integers(0, len(s), size=(resamples, len(s)))  # (R, L)
+        means = s[pick].sum(1) / c[pick].sum(1)
+        lo[j], hi[j] = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return lo, hi
+
+
+class LogBootstrapMetrics(DrivingMetrics):
+    """:class:`DrivingMetrics` plus bootstrap-over-logs intervals (``ci_lo/<key>``, ``ci_hi/<key>``,
+    and per tag ``ci_lo/<key>/<tag>``) for ``ci_keys``. Call :meth:`set_logs` with the batch's log
+    names before each ``update``. Not synchronised across processes (evaluation runs in one)."""
+
+    def __init__(
+        self,
+        scorer: PDMScorer,
+        tags: Sequence[str] | None = SCENARIO_FAMILIES,
+        ci_keys: Sequence[str] = CI_KEYS,
+        resamples: int = 1000,
+        level: float = 0.95,
+        seed: int = 0,
+        **kwargs,
+    ) -> None:
+        super().__init__(scorer, tags, **kwargs)
+        unknown = [k for k in ci_keys if k not in self.keys]
+        if unknown:
+            raise ValueError(f"ci_keys {unknown} are not metric keys; expected names from {list(self.keys)}")
+        self.ci_keys = tuple(ci_keys)
+        self.resamples, self.level, self.seed = int(resamples), float(level), int(seed)
+        self._logs: list[str] | None = None
+        self._per_log: dict[str, tuple[Tensor, Tensor]] = {}
+
+    def set_logs(self, logs: Sequence[str]) -> None:
+        """The log of each row of the next ``update``."""
+        self._logs = list(logs)
+
+    def _accumulate(self, values: dict[str, Tensor], scenario: Sequence[str] | None) -> None:
+        super()._accumulate(values, scenario)
+        batch = next(iter(values.values())).shape[0]
+        if self._logs is None or len(self._logs) != batch:
+            got = None if self._logs is None else len(self._logs)
+            raise ValueError(
+                f"LogBootstrapMetrics: set_logs() must give one log per row before update ({batch} rows, "
+                f"{got} logs)"
+            )
+        member = self._groups(batch, scenario)  # (B, G)
+        for row, log in enumerate(self._logs):
+            table = torch.zeros(len(self.keys), dtype=torch.float64)
+            present = torch.zeros_like(table)
+            for j, key in enumerate(self.keys):
+                if key in values:
+                    table[j] = float(values[key][row])
+                    present[j] = 1
+            m = member[row].cpu()[:, None]  # (G, 1)
+            sums, counts = self._per_log.get(
+                log, (torch.zeros(m.shape[0], len(self.keys), dtype=torch.float64),) * 2
+            )
+            self._per_log[log] = (sums + m * table, counts + m * present)
+        self._logs = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._per_log = {}
+
+    def compute(self) -> dict[str, float]:
+        out = super().compute()
+        if not self._per_log:
+            return out
+        sums = torch.stack([s for s, _ in self._per_log.values()]).numpy()  # (L, G, K)
+        counts = torch.stack([c for _, c in self._per_log.values()]).numpy()
+        cols = [self.keys.index(k) for k in self.ci_keys]
+        for g, tag in enumerate(("", *self.tags)):
+            lo, hi = bootstrap_interval(
+                sums[:, g, cols], counts[:, g, cols], self.resamples, self.level, self.seed
+            )
+            for key, a, b in zip(self.ci_keys, lo, hi, strict=True):
+                if np.isfinite(a):
+                    name = key if not tag else f"{key}/{tag}"
+                    out[f"ci_lo/{name}"], out[f"ci_hi/{name}"] = float(a), float(b)
+        return out
