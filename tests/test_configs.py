@@ -22,8 +22,11 @@ def test_groups_have_the_documented_options():
     root = Path(CONF_DIR)
     assert sorted(p.stem for p in (root / "backbone").glob("*.yaml")) == sorted(BACKBONES)
     assert sorted(p.stem for p in (root / "cross").glob("*.yaml")) == sorted(CROSS)
-    assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_paper"]
-    assert SWEEPS == ["backbones", "cross", "fsd", "train_frames"]
+    assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_paper", "synth_reference"]
+    assert SWEEPS == [
+        "backbones", "cross", "fsd", "reference_cross", "reference_history", "reference_recovery",
+        "train_frames",
+    ]  # fmt: skip
     # The config tree is package data: it lives inside the installed package.
     assert root.parent.name == "lady" and (root.parent / "__init__.py").is_file()
 
@@ -75,6 +78,28 @@ def test_sweeps_define_their_params(sweep, key, values, tmp_path):
     cfg = compose_train([f"sweep={sweep}"], tmp_path)
     assert OmegaConf.to_container(cfg.hydra.sweeper.params) == {key: values}
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN"
+
+
+@pytest.mark.parametrize("sweep, params", [
+    ("reference_history", {"data.history_frames": "1,4", "seed": "0,1"}),
+    ("reference_cross", {"cross": "lica,softmax"}),
+    ("reference_recovery", {"data.prepare_cache.recovery": "0.0,0.3"}),
+])  # fmt: skip
+def test_reference_sweeps_use_the_reference_recipe(sweep, params, tmp_path):
+    cfg = compose_train([f"sweep={sweep}"], tmp_path)
+    assert OmegaConf.to_container(cfg.hydra.sweeper.params) == params
+    assert cfg.tags == ["synth_reference"] and cfg.task_name == f"sweep_{sweep}"
+
+
+def test_reference_recipe_and_the_recovery_cache_name(tmp_path):
+    from lady.data.synth.generate import WORLD_VERSION
+
+    cfg = compose_train(["experiment=synth_reference"], tmp_path)
+    assert cfg.data.prepare_cache.logs == 100 and list(cfg.data.split) == [0.7, 0.1, 0.2]
+    assert cfg.trainer.max_epochs == 2 and cfg.model.net.size == "tiny"
+    assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_100x30_seed0_w{WORLD_VERSION}"
+    cfg = compose_train(["experiment=synth_reference", "data.prepare_cache.recovery=0.3"], tmp_path)
+    assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_100x30_seed0_w{WORLD_VERSION}_rec0.3"
 
 
 def test_unknown_option_lists_the_choices(tmp_path):
