@@ -2,12 +2,19 @@
 
     python -m lady.train --multirun sweep=train_frames
     python -m lady.report outputs/sweep_train_frames/multiruns/<stamp> [--metric test/pdms]
+    python -m lady.report outputs/sweep_reference_history/multiruns/<stamp> --evaluate --simulate
 
 Each job folder of the sweep (``0/``, ``1/``, ...) holds ``.hydra/overrides.yaml`` and the run's
 ``metrics.json``. The swept keys are the overrides that differ between jobs; the table has one row
 per job (swept values, then the metrics), and the plot shows ``--metric`` against the swept value
-(``--x``, default: the first swept key). Writes ``report.md`` and ``report.png`` into DIR (atomically)
-and prints the table.
+(``--x``, default: the first swept key). Every row also lists the run's seed, commit and wall time.
+Writes ``report.md`` and ``report.png`` into DIR (atomically) and prints the table.
+
+``--evaluate`` scores each job's checkpoint (``checkpoints/best*.ckpt``, else ``last.ckpt``) with
+``python -m lady.evaluate`` into ``<job>/evaluate/`` (open loop by history length, Best-of-N, per
+family, bootstrap-over-logs intervals), ``--simulate`` drives it with ``python -m lady.simulate`` into
+``<job>/simulate/``; a job whose result file exists is not run again. Their numbers join the table
+as ``eval/<N>/<key>`` and ``sim/<planner>/<key>``, with a per-family table and the intervals.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import argparse
 import io
 import json
 import math
+import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -59,7 +67,14 @@ def load_runs(sweep_dir: str | Path) -> list[dict[str, Any]]:
             continue
         payload = json.loads(mfile.read_text())
         runs.append(
-            {"job": job.name, "overrides": _overrides(job), "metrics": payload.get("metrics", payload)}
+            {
+                "job": job.name,
+                "path": job,
+                "overrides": _overrides(job),
+                "metrics": payload.get("metrics", payload),
+                "run": {k: payload.get(k) for k in ("seed", "commit")}
+                | {"wall_s": payload.get("metrics", {}).get("time/total_s")},
+            }
         )
     if not runs:
         raise FileNotFoundError(
@@ -91,13 +106,122 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+RUN_COLUMNS = ("seed", "commit", "wall_s")
+
+
 def markdown_table(runs: Sequence[dict[str, Any]], metrics: Sequence[str], keys: Sequence[str]) -> str:
-    cols = list(keys) + list(metrics)
+    """One row per job: swept values, ``metrics``, then the run's seed, commit and wall time."""
+    cols = list(keys) + list(metrics) + list(RUN_COLUMNS)
     lines = ["| job | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for r in runs:
+        run = r.get("run", {})
         cells = [r["overrides"].get(k) for k in keys] + [r["metrics"].get(m) for m in metrics]
+        cells += [run.get("seed"), (run.get("commit") or "-")[:10], run.get("wall_s")]
         lines.append(f"| {r['job']} | " + " | ".join(_fmt(c) for c in cells) + " |")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- evaluation and closed loop
+
+
+def job_checkpoint(job: Path) -> Path | None:
+    """The checkpoint a job's test used: ``checkpoints/best*.ckpt``, else ``checkpoints/last.ckpt``."""
+    folder = job / "checkpoints"
+    best = sorted(folder.glob("best*.ckpt"))
+    if best:
+        return best[-1]
+    last = folder / "last.ckpt"
+    return last if last.is_file() else None
+
+
+def _run_entry_point(module: str, ckpt: Path, out: Path, extra: Sequence[str]) -> None:
+    cmd = [sys.executable, "-m", module, f"ckpt_path={ckpt}", f"hydra.run.dir={out}", *extra]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(
+            f"{' '.join(cmd)} failed (exit {done.returncode}):\n{done.stderr[-2000:] or done.stdout[-2000:]}"
+        )
+
+
+def attach_evaluation(
+    runs: Sequence[dict[str, Any]],
+    evaluate: bool,
+    simulate: bool,
+    eval_args: Sequence[str] = (),
+    sim_args: Sequence[str] = (),
+) -> None:
+    """Run (or reuse) each job's open-loop evaluation and closed loop; merge their numbers into
+    ``run["metrics"]`` as ``eval/<N>/<key>`` and ``sim/<planner>/<key>``."""
+    for r in runs:
+        job = Path(r["path"])
+        ckpt = job_checkpoint(job)
+        if ckpt is None:
+            raise FileNotFoundError(f"job {job} has no checkpoints/best*.ckpt or last.ckpt to evaluate")
+        if evaluate:
+            out = job / "evaluate"
+            if not (out / "metrics.json").is_file():
+                _run_entry_point("lady.evaluate", ckpt, out, eval_args)
+            payload = json.loads((out / "metrics.json").read_text())
+            for label, values in payload["results"].items():
+                r["metrics"].update({f"eval/{label}/{k}": v for k, v in values.items()})
+        if simulate:
+            out = job / "simulate"
+            if not (out / "closed_loop.json").is_file():
+                _run_entry_point("lady.simulate", ckpt, out, sim_args)
+            payload = json.loads((out / "closed_loop.json").read_text())
+            for planner, values in payload["results"].items():
+                r["metrics"].update(
+                    {f"sim/{planner}/{k}": v for k, v in values.items() if isinstance(v, (int, float))}
+                )
+
+
+def _interval(m: dict[str, Any], name: str) -> str:
+    """``0.8123 [0.79, 0.83]``: a metric with its bootstrap interval, ``-`` when missing."""
+    label, _, key = name.partition("/")[2].partition("/")
+    v = m.get(name)
+    if v is None:
+        return "-"
+    lo, hi = m.get(f"eval/{label}/ci_lo/{key}"), m.get(f"eval/{label}/ci_hi/{key}")
+    return f"{v:.4f} [{lo:.3f}, {hi:.3f}]" if lo is not None and hi is not None else f"{v:.4f}"
+
+
+def evaluation_tables(runs: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
+    """Markdown: open-loop PDMS and Best-of-N by history length, PDMS per family at each job's
+    ``inf``, each with its 95 % bootstrap-over-logs interval; closed-loop driving scores."""
+    names = sorted({k for r in runs for k in r["metrics"]})
+    labels = sorted(
+        {k.split("/")[1] for k in names if k.startswith("eval/")},
+        key=lambda x: math.inf if x == "inf" else float(x),
+    )
+    out = []
+    if labels:
+        head = ["job", *keys, *(f"PDMS N={x}" for x in labels), "Best-of-N (inf)"]
+        out += ["## Open loop (test logs): PDMS by inference history [95 % CI over logs]", ""]
+        out += ["| " + " | ".join(head) + " |", "|---|" + "---|" * (len(head) - 1)]
+        for r in runs:
+            m = r["metrics"]
+            cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
+            cells += [_interval(m, f"eval/{x}/pdms") for x in labels] + [_interval(m, "eval/inf/bon_pdms")]
+            out.append("| " + " | ".join(cells) + " |")
+        fams = sorted({k.split("/")[3] for k in names if k.startswith("eval/inf/pdms/")})
+        if fams:
+            head = ["job", *keys, *fams]
+            out += ["", "## Open loop per scenario family (N = inf) [95 % CI over logs]", ""]
+            out += ["| " + " | ".join(head) + " |", "|---|" + "---|" * (len(head) - 1)]
+            for r in runs:
+                cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
+                cells += [_interval(r["metrics"], f"eval/inf/pdms/{f}") for f in fams]
+                out.append("| " + " | ".join(cells) + " |")
+    planners = sorted({k.split("/", 1)[1].rsplit("/", 1)[0] for k in names if k.startswith("sim/")})
+    if planners:
+        head = ["job", *keys, *(f"DS {p}" for p in planners)]
+        out += ["", "## Closed loop: driving score", ""]
+        out += ["| " + " | ".join(head) + " |", "|---|" + "---|" * (len(head) - 1)]
+        for r in runs:
+            cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
+            cells += [_fmt(r["metrics"].get(f"sim/{p}/driving_score")) for p in planners]
+            out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
 
 
 def _as_number(v: str | None) -> float | None:
@@ -140,10 +264,16 @@ def report(
     metric: str = "test/pdms",
     x_key: str | None = None,
     metrics: Sequence[str] | None = None,
+    evaluate: bool = False,
+    simulate: bool = False,
+    eval_args: Sequence[str] = (),
+    sim_args: Sequence[str] = (),
 ) -> tuple[str, Path]:
     """Write ``report.md`` and ``report.png`` into ``sweep_dir``; returns the table and the PNG path."""
     root = Path(sweep_dir)
     runs = load_runs(root)
+    if evaluate or simulate:
+        attach_evaluation(runs, evaluate, simulate, eval_args, sim_args)
     keys = swept_keys(runs)
     if x_key is None:
         if not keys:
@@ -158,6 +288,9 @@ def report(
     if metric not in shown:
         shown.insert(0, metric)
     table = markdown_table(runs, shown, keys or [x_key])
+    extra = evaluation_tables(runs, keys or [x_key]) if evaluate or simulate else ""
+    if extra:
+        table = f"{table}\n\n{extra}"
     text = f"# Sweep report: {root.name}\n\n{table}\n\n![{metric} vs {x_key}](report.png)\n"
     atomic_write_bytes(root / "report.md", text.encode())
     png = root / "report.png"
@@ -173,10 +306,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--x", dest="x_key", default=None, help="override key on the x axis (default: first swept)"
     )
     ap.add_argument("--metrics", nargs="*", default=None, help="metric columns of the table")
+    ap.add_argument("--evaluate", action="store_true", help="score each checkpoint open loop (lady.evaluate)")
+    ap.add_argument(
+        "--simulate", action="store_true", help="drive each checkpoint closed loop (lady.simulate)"
+    )
+    ap.add_argument(
+        "--eval-arg", action="append", default=[], help="an override for lady.evaluate (repeatable)"
+    )
+    ap.add_argument(
+        "--sim-arg", action="append", default=[], help="an override for lady.simulate (repeatable)"
+    )
     args = ap.parse_args(argv)
     try:
-        table, png = report(args.dir, args.metric, args.x_key, args.metrics)
-    except (FileNotFoundError, KeyError, ValueError) as e:
+        table, png = report(
+            args.dir, args.metric, args.x_key, args.metrics, args.evaluate, args.simulate,
+            args.eval_arg, args.sim_arg,
+        )  # fmt: skip
+    except (FileNotFoundError, KeyError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(table)

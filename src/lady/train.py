@@ -42,8 +42,7 @@ from lady.utils import (
 log = RankedLogger(__name__)
 register_resolvers()
 
-from lady.utils.config import CONF_DIR
-
+from lady.utils.config import CONF_DIR, source_commit
 
 # ----------------------------------------------------------------------------- data preparation
 
@@ -186,6 +185,8 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict[str, float], outp
         "backbone": cfg.backbone.name,
         "cross": cfg.cross.name,
         "history_frames": int(cfg.data.history_frames),
+        "seed": int(cfg.seed),
+        "commit": source_commit(),
         "overrides": list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else [],
         "output_dir": str(output_dir),
     }

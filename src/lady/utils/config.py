@@ -73,6 +73,29 @@ def synth_world_version() -> int:
     return WORLD_VERSION
 
 
+def source_commit() -> str | None:
+    """The git commit of the checkout the ``lady`` package runs from (``<sha>-dirty`` with local changes),
+    or None when it is not a git checkout (an installed wheel) or git is missing."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        if sha.returncode != 0:
+            return None
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", str(here.parent)],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
 def recovery_suffix(share: float | str) -> str:
     """Part of the synthetic cache's name: ``""`` without recovery samples, else ``_rec<share>``."""
     value = float(share)
