@@ -9,7 +9,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_POSES, NUM_STATUS, get_profile
+from lady.data.schema import (
+    METRIC_NUM_STATES,
+    NUM_AGENTS,
+    NUM_BEV_CLASSES,
+    NUM_POSES,
+    NUM_STATUS,
+    get_profile,
+)
 from lady.model import build_lady
 
 LINEAR_BACKBONES = ("rwkv7", "gla", "mamba2", "deltanet")
@@ -133,3 +140,15 @@ def batch():
 @pytest.fixture
 def scorer():
     return FakeScorer()
+
+
+def moving_objects(gt_states: torch.Tensor, gt_valid: torch.Tensor, speed: float = 5.0, slots: int = 64):
+    """A metric record whose first A objects sit at the GT boxes and drive along +x at ``speed``."""
+    n, a = gt_valid.shape
+    t = torch.arange(METRIC_NUM_STATES, dtype=torch.float32) * 0.1  # (41,)
+    objects = torch.zeros(n, slots, METRIC_NUM_STATES, 5)
+    objects[:, :a] = gt_states[:, :, None, :].float()
+    objects[:, :a, :, 0] += speed * t
+    valid = torch.zeros(n, slots, METRIC_NUM_STATES, dtype=torch.bool)
+    valid[:, :a] = gt_valid[:, :, None]
+    return {"objects": objects, "objects_valid": valid}

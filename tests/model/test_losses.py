@@ -8,7 +8,7 @@ import torch
 from lady.model import build_lady
 from lady.model.losses import hungarian_match, nearest_anchor, sigmoid_focal_loss
 
-from .conftest import build_micro, make_batch
+from .conftest import build_micro, make_batch, moving_objects
 
 # term -> (module prefixes it must reach, prefixes it must not reach)
 REACH = {
@@ -25,6 +25,8 @@ REACH = {
         ["decoder.layers.1.regression", "bev_head"],
     ),
     "map": (["decoder.layers.1.map"], ["decoder.layers.1.confidence", "agent_head"]),
+    # Zero-initialised last layer: at init only it gets a gradient (test_prediction checks the rest).
+    "agent_prediction": (["prediction_head.net.4"], ["decoder", "bev_head", "agent_head"]),
 }
 
 
@@ -38,10 +40,13 @@ def test_every_term_finite_and_reaches_its_parameters(scorer):
     torch.manual_seed(0)
     model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
     batch = make_batch(b=2, t=2)
-    batch["metric"] = {"drivable_area": torch.zeros(2, 4, 4)}
+    batch["metric"] = {
+        "drivable_area": torch.zeros(2, 4, 4),
+        **moving_objects(batch["agent_states"], batch["agent_labels"]),
+    }
     out, _ = model(batch, generator=torch.Generator().manual_seed(0))
     losses = model.loss(out, batch, scorer)
-    assert set(REACH) | {"loss", "trajectory_l2"} == set(losses)
+    assert set(REACH) | {"loss", "trajectory_l2", "agent_ade"} == set(losses)
     for k, v in losses.items():
         assert torch.isfinite(v) and v.ndim == 0, k
     for term, (reach, avoid) in REACH.items():

@@ -4,22 +4,10 @@ from __future__ import annotations
 
 import torch
 
-from lady.data.schema import METRIC_NUM_STATES, NUM_AGENTS
+from lady.data.schema import NUM_AGENTS
 from lady.model.prediction import PREDICTION_STEPS, AgentPredictionHead, prediction_loss, prediction_targets
 
-from .conftest import build_micro, make_batch
-
-
-def moving_objects(gt_states: torch.Tensor, gt_valid: torch.Tensor, speed: float = 5.0, slots: int = 64):
-    """A metric record whose first A objects sit at the GT boxes and drive along +x at ``speed``."""
-    n, a = gt_valid.shape
-    t = torch.arange(METRIC_NUM_STATES, dtype=torch.float32) * 0.1  # (41,)
-    objects = torch.zeros(n, slots, METRIC_NUM_STATES, 5)
-    objects[:, :a] = gt_states[:, :, None, :].float()
-    objects[:, :a, :, 0] += speed * t
-    valid = torch.zeros(n, slots, METRIC_NUM_STATES, dtype=torch.bool)
-    valid[:, :a] = gt_valid[:, :, None]
-    return {"objects": objects, "objects_valid": valid}
+from .conftest import build_micro, make_batch, moving_objects
 
 
 def test_targets_are_the_matched_objects_future_displacement():
