@@ -6,10 +6,10 @@
 # Sized from a measurement (docs/training.md, "Reference recipe"): on the shared 2-core CPU a T = 4 step
 # (batch 16, `tiny`) took 10 s with 8 busy processes (1 s when the machine is free), so an hour buys
 # ~300-3600 steps depending on the load. The time goes to data rather than epochs (logs are free;
-# the demo's test logs repeat each train log three times): 100 logs x 30 frames, a 70 / 10 / 20 split
+# the demo passes over its 56 train logs three times): 100 logs x 30 frames, a 70 / 10 / 20 split
 # (20 unseen test logs; the split is random by log, so with seed 0 a family has 1-5 of them), 2 epochs
-# (262 steps at batch 16), the demo's learning rate and warm-up. The agent prediction head is on (its loss weight
-# in model.net.loss_weights), feature state dropout off as in the demo.
+# (262 steps at batch 16), the demo's learning rate and warm-up. The agent prediction head is on (its
+# loss weight in model.net.loss_weights), feature state dropout off as in the demo.
 defaults:
   - override /data: synthetic
   - override /model: tiny
