@@ -13,11 +13,11 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from lady.evaluate import data_config, data_overridden, evaluate
-from lady.utils.config import project_root
+from lady.utils.config import CONF_DIR
 
 from .conftest import TRAIN_FRAMES
 
-CONF = str(Path(project_root()) / "conf")
+CONF = str(CONF_DIR)
 FRAMES = "[1,4,6,12,inf]"
 LABELS = ["1", "4", "6", "12", "inf"]
 SPLITS = {"train_logs": ["log_001"], "val_logs": ["log_002"], "test_logs": ["log_000"]}
