@@ -41,7 +41,7 @@ from lady.utils import (
     write_json_atomic,
 )
 from lady.utils.cli import one_line_errors
-from lady.utils.config import CONF_DIR
+from lady.utils.config import CONF_DIR, source_commit
 
 log = RankedLogger(__name__)
 register_resolvers()
@@ -201,6 +201,8 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict[str, float], outp
         "backbone": cfg.backbone.name,
         "cross": cfg.cross.name,
         "history_frames": int(cfg.data.history_frames),
+        "seed": int(cfg.seed),
+        "commit": source_commit(),
         "overrides": list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else [],
         "output_dir": str(output_dir),
     }
