@@ -11,18 +11,24 @@ $(PY):
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 
-install: $(PY)  ## install the project with its dev extras into .venv
-	$(PY) -m pip install -e ".[dev]"
+# The editable install is redone only when pyproject.toml changes (the stamp file is newer otherwise).
+STAMP := $(VENV)/.installed-dev
 
-demo: install  ## install, then train the default model on the synthetic world (CPU, minutes)
+$(STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install -e ".[dev]"
+	touch $@
+
+install: $(STAMP)  ## install the project with its dev extras into .venv (again only if pyproject.toml changed)
+
+demo: $(STAMP)  ## install, then train the default model on the synthetic world (CPU, minutes)
 	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m lady.train
 
 # One torch/OpenMP thread per test process: the tests use small tensors, where a second thread costs
 # more in synchronisation than it gains (and oversubscribes a shared machine badly).
-test: install  ## install, then run the default test suite (not slow, not gpu)
+test: $(STAMP)  ## install, then run the default test suite (not slow, not gpu)
 	OMP_NUM_THREADS=1 $(PY) -m pytest
 
-test-all: install  ## every CPU test, slow ones included
+test-all: $(STAMP)  ## every CPU test, slow ones included
 	OMP_NUM_THREADS=1 $(PY) -m pytest -m "not gpu"
 
 lint:  ## ruff lint + format check
@@ -31,7 +37,7 @@ lint:  ## ruff lint + format check
 format:  ## ruff autofix + format
 	$(VENV)/bin/ruff check --fix . && $(VENV)/bin/ruff format .
 
-benchmark: install  ## efficiency benchmark (latency / memory against history length)
+benchmark: $(STAMP)  ## efficiency benchmark (latency / memory against history length)
 	$(PY) -m lady.benchmark
 
 clean:  ## remove outputs and caches

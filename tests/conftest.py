@@ -7,11 +7,28 @@ import importlib.util
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, open_dict
 
 from lady.utils.config import CONF_DIR  # also registers the lady.* resolvers
+
+
+@pytest.fixture(autouse=True)
+def _torch_threads_unchanged(request):
+    """Fail the test that changes torch's thread count (and restore it for the tests after it).
+
+    Later tests would otherwise run, and round, differently than when run alone: a leaked
+    ``torch.set_num_threads(2)`` once made an overfit test pass only inside the full suite.
+    """
+    before = torch.get_num_threads()
+    yield
+    after = torch.get_num_threads()
+    if after != before:
+        torch.set_num_threads(before)
+        pytest.fail(f"{request.node.nodeid} left torch.get_num_threads() at {after} (was {before})")
+
 
 # Which official NAVSIM devkit is importable: "v1.1", "v2" or None. Both devkits hold a package named
 # ``navsim``, so one process sees at most one; .ci/run runs ``pytest -m navsim`` once with each.

@@ -317,7 +317,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    threads_before = torch.get_num_threads()  # restored: main() also runs inside other processes (tests)
     torch.set_num_threads(args.threads)
+    try:
+        return _run(args)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _run(args: argparse.Namespace) -> dict:
     gen = torch.Generator().manual_seed(0)
     rows, latency = [], []
     for name in tqdm(args.mixers, desc="mixers"):
