@@ -3,14 +3,17 @@ from dataclasses import dataclass
 import torch
 
 from lady.lit.state import detach_state, map_state, reset_rows, state_batch_size
+from lady.mixers.state import register_state
 
 
+@register_state
 @dataclass
 class Inner:
     s: torch.Tensor  # (B, H, K, V)
     shift: torch.Tensor  # (B, D)
 
 
+@register_state
 @dataclass
 class Outer:
     layers: list
@@ -41,6 +44,6 @@ def test_reset_rows_takes_fresh_rows_where_masked():
 def test_batch_size_and_map():
     st = _state(b=4)
     assert state_batch_size(st) == 4
-    doubled = map_state(st, lambda t: t * 2)
+    doubled = map_state(lambda t: t * 2, st)
     assert doubled.layers[0].shift.eq(2).all()
     assert state_batch_size(Outer(layers=[], frames=0)) is None

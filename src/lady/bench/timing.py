@@ -27,6 +27,8 @@ from typing import Any
 
 import torch
 
+from lady.mixers.state import map_state, state_nbytes
+
 MB = 1024.0**2
 
 
@@ -118,36 +120,14 @@ def tensor_bytes(obj: Any) -> int:
     return total
 
 
-def _map_tensors(obj: Any, fn: Callable[[torch.Tensor], torch.Tensor]) -> Any:
-    if isinstance(obj, torch.Tensor):
-        return fn(obj)
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.replace(
-            obj, **{f.name: _map_tensors(getattr(obj, f.name), fn) for f in dataclasses.fields(obj) if f.init}
-        )
-    if isinstance(obj, dict):
-        return {k: _map_tensors(v, fn) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_map_tensors(v, fn) for v in obj)
-    return obj
-
-
 def compact(state: Any) -> Any:
     """The same nested state with every tensor copied to its own, exactly-sized storage."""
-    return _map_tensors(state, lambda t: t.clone(memory_format=torch.contiguous_format))
+    return map_state(lambda t: t.clone(memory_format=torch.contiguous_format), state)
 
 
 def state_bytes(state: Any) -> int:
     """Analytic size of a nested state: the sum of elements x element size of its tensors."""
-    total = 0
-
-    def add(t: torch.Tensor) -> torch.Tensor:
-        nonlocal total
-        total += t.numel() * t.element_size()
-        return t
-
-    _map_tensors(state, add)
-    return total
+    return state_nbytes(state)
 
 
 def cpu_transient_peak_bytes(fn: Callable[[], Any]) -> int:

@@ -225,7 +225,7 @@ class LadyModule(L.LightningModule):
 
 
 def _to_device(state: Any, device: torch.device) -> Any:
-    return map_state(state, lambda t: t.to(device))
+    return map_state(lambda t: t.to(device), state)
 
 
 # Per-frame batch entries of a route chunk, (B, L, ...) -> (B*L, ...) rows.

@@ -11,56 +11,87 @@ shift and zero-padded conv caches), which is what makes :func:`reset_state_rows`
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import torch
+import torch.utils._pytree as pytree
 
 S = TypeVar("S")
+T = TypeVar("T")
+
+
+def register_state(cls: type[T]) -> type[T]:
+    """Make the dataclass ``cls`` a node of the state tree (``torch.utils._pytree``): the walkers below
+    then reach the tensors in its ``init`` fields. Every :class:`MixerState` subclass is registered on
+    definition; other state containers (the planner's) use this as a class decorator."""
+
+    def flatten(obj):
+        names = tuple(f.name for f in dataclasses.fields(obj) if f.init)
+        return [getattr(obj, n) for n in names], names
+
+    def unflatten(values, names):
+        return cls(**dict(zip(names, values)))
+
+    pytree.register_pytree_node(cls, flatten, unflatten)
+    return cls
 
 
 @dataclasses.dataclass
 class MixerState:
     """Base class of all mixer states; subclasses are dataclasses of (B, ...) tensors."""
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        register_state(cls)  # flatten reads the fields when called, after @dataclass has run
+
     @property
     def batch_size(self) -> int:
-        for t in _tensors(self):
+        for t in state_tensors(self):
             return t.shape[0]
         raise ValueError(f"{type(self).__name__} holds no tensors.")
 
 
-def _map(obj: Any, fn) -> Any:
-    """Apply ``fn`` to every tensor inside ``obj`` (dataclasses, tuples, lists), rebuilding containers."""
-    if isinstance(obj, torch.Tensor):
-        return fn(obj)
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.replace(
-            obj, **{f.name: _map(getattr(obj, f.name), fn) for f in dataclasses.fields(obj) if f.init}
-        )
-    if isinstance(obj, (tuple, list)):
-        return type(obj)(_map(o, fn) for o in obj)
-    return obj
+def _leaves(state: Any) -> list[Any]:
+    leaves = pytree.tree_leaves(state)
+    for x in leaves:
+        if dataclasses.is_dataclass(x) and not isinstance(x, type):
+            raise TypeError(
+                f"{type(x).__name__} is a dataclass that is not a node of the state tree; decorate it with "
+                "lady.mixers.state.register_state (or subclass MixerState) so that its tensors are reached."
+            )
+    return leaves
 
 
-def _tensors(obj: Any):
-    if isinstance(obj, torch.Tensor):
-        yield obj
-    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            yield from _tensors(getattr(obj, f.name))
-    elif isinstance(obj, (tuple, list)):
-        for o in obj:
-            yield from _tensors(o)
+def map_state(fn: Callable[[torch.Tensor], torch.Tensor], state: S) -> S:
+    """Apply ``fn`` to every tensor of a nested state (registered dataclasses, tuples, lists, dicts,
+    None); other leaves are kept as they are. Returns a new state of the same structure."""
+    _leaves(state)
+    return pytree.tree_map_only(torch.Tensor, fn, state)
+
+
+def zip_state(fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], a: S, b: Any) -> S:
+    """Combine two states of the same structure tensor by tensor: ``fn(a_i, b_i)``; a's other leaves
+    are kept, and so is a None of ``a`` whatever ``b`` holds there."""
+    _leaves(a)
+    return pytree.tree_map(
+        lambda x, y: fn(x, y) if isinstance(x, torch.Tensor) else x, a, b, is_leaf=lambda x: x is None
+    )
+
+
+def state_tensors(state: Any) -> list[torch.Tensor]:
+    """Every tensor of a nested state, in the tree's order."""
+    return [t for t in _leaves(state) if isinstance(t, torch.Tensor)]
 
 
 def state_nbytes(state: Any) -> int:
     """Total bytes of every tensor in ``state`` (0 for None)."""
-    return sum(t.numel() * t.element_size() for t in _tensors(state))
+    return sum(t.numel() * t.element_size() for t in state_tensors(state))
 
 
 def detach_state(state: S) -> S:
     """The same state with every tensor detached (truncated backpropagation through time)."""
-    return _map(state, lambda t: t.detach())
+    return map_state(lambda t: t.detach(), state)
 
 
 def state_to(state: S, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> S:
@@ -71,7 +102,7 @@ def state_to(state: S, device: torch.device | str | None = None, dtype: torch.dt
             return t.to(device=device, dtype=dtype)
         return t.to(device=device)
 
-    return _map(state, move)
+    return map_state(move, state)
 
 
 def reset_state_rows(state: S, mask: torch.Tensor) -> S:
@@ -93,11 +124,11 @@ def reset_state_rows(state: S, mask: torch.Tensor) -> S:
         m = mask.to(t.device).view(-1, *([1] * (t.dim() - 1)))
         return torch.where(m, torch.zeros((), dtype=t.dtype, device=t.device), t)
 
-    return _map(state, clear)
+    return map_state(clear, state)
 
 
 def _batch(state: Any) -> int:
-    for t in _tensors(state):
+    for t in state_tensors(state):
         return t.shape[0]
     raise ValueError("the state holds no tensors.")
 

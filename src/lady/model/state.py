@@ -1,57 +1,17 @@
-"""The planner's streaming state (DESIGN Contract 1) and generic helpers over nested states."""
+"""The planner's streaming state: one mixer state per encoder stage, carried from frame to frame
+(Contract 1: the features of the current frame are the same streamed or recomputed)."""
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import torch
+from lady.mixers.state import map_state, register_state, state_nbytes, state_tensors, zip_state
+
+__all__ = ["LADYState", "map_state", "state_tensors", "zip_state"]
 
 
-def map_state(fn: Callable[[torch.Tensor], torch.Tensor], state: Any) -> Any:
-    """Apply ``fn`` to every tensor of a nested state (dataclasses, lists, tuples, dicts)."""
-    if torch.is_tensor(state):
-        return fn(state)
-    if dataclasses.is_dataclass(state) and not isinstance(state, type):
-        return dataclasses.replace(
-            state,
-            **{f.name: map_state(fn, getattr(state, f.name)) for f in dataclasses.fields(state) if f.init},
-        )
-    if isinstance(state, (list, tuple)):
-        return type(state)(map_state(fn, s) for s in state)
-    if isinstance(state, dict):
-        return {k: map_state(fn, v) for k, v in state.items()}
-    return state
-
-
-def zip_state(fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], a: Any, b: Any) -> Any:
-    """Apply ``fn`` to matching tensors of two states of the same structure."""
-    if torch.is_tensor(a):
-        return fn(a, b)
-    if dataclasses.is_dataclass(a) and not isinstance(a, type):
-        return dataclasses.replace(
-            a,
-            **{
-                f.name: zip_state(fn, getattr(a, f.name), getattr(b, f.name))
-                for f in dataclasses.fields(a)
-                if f.init
-            },
-        )
-    if isinstance(a, (list, tuple)):
-        return type(a)(zip_state(fn, x, y) for x, y in zip(a, b, strict=True))
-    if isinstance(a, dict):
-        return {k: zip_state(fn, a[k], b[k]) for k in a}
-    return a
-
-
-def state_tensors(state: Any) -> list[torch.Tensor]:
-    found: list[torch.Tensor] = []
-    map_state(lambda t: found.append(t) or t, state)
-    return found
-
-
+@register_state
 @dataclass
 class LADYState:
     """One mixer state per encoder stage plus the number of frames absorbed.
@@ -69,4 +29,4 @@ class LADYState:
 
     @property
     def nbytes(self) -> int:
-        return sum(t.numel() * t.element_size() for t in state_tensors(self.fusion))
+        return state_nbytes(self.fusion)

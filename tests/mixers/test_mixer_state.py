@@ -1,0 +1,48 @@
+"""The one walker of the state tree (``torch.utils._pytree`` underneath)."""
+
+import dataclasses
+from typing import NamedTuple
+
+import pytest
+import torch
+
+from lady.mixers import GLAState
+from lady.mixers.state import map_state, register_state, state_tensors, zip_state
+
+
+class Pair(NamedTuple):
+    a: torch.Tensor
+    b: torch.Tensor
+
+
+def _tree():
+    s = GLAState(torch.ones(2, 1, 2, 2), torch.zeros(2, 0, 4), torch.zeros(2, 0, 4), torch.zeros(2, 0, 4))
+    return {"layers": [s, None], "pair": Pair(torch.full((2, 3), 2.0), torch.arange(2)), "frames": 5}
+
+
+def test_map_reaches_every_tensor_and_keeps_other_leaves():
+    out = map_state(lambda t: t + 1, _tree())
+    assert isinstance(out["layers"][0], GLAState) and out["layers"][0].recurrent.eq(2).all()
+    assert out["layers"][1] is None and out["frames"] == 5
+    assert isinstance(out["pair"], Pair) and out["pair"].b.tolist() == [1, 2]
+    assert len(state_tensors(_tree())) == 6
+
+
+def test_zip_pairs_tensors_and_keeps_a_none_of_the_first_state():
+    a, b = _tree(), _tree()
+    b["layers"][1] = GLAState(*(torch.ones(2, 1) for _ in range(4)))  # a has None there
+    out = zip_state(lambda x, y: x - y, a, b)
+    assert out["layers"][0].recurrent.eq(0).all() and out["layers"][1] is None
+
+
+def test_an_unregistered_dataclass_is_an_error_not_a_silent_leaf():
+    @dataclasses.dataclass
+    class Loose:
+        x: torch.Tensor
+
+    with pytest.raises(TypeError, match="register_state"):
+        map_state(lambda t: t.detach(), [Loose(torch.ones(1))])
+    Registered = register_state(
+        dataclasses.dataclass(type("Registered", (), {"__annotations__": {"x": torch.Tensor}}))
+    )
+    assert map_state(lambda t: t * 3, Registered(torch.ones(1))).x.item() == 3
