@@ -1,16 +1,15 @@
-"""Learning-rate schedules and parameter groups (DiffusionDrive's recipe, `reference/navsim.md` §6.4).
+"""Learning-rate schedules (DiffusionDrive's recipe).
 
 DiffusionDrive trains with AdamW, a linear warm-up over 3 epochs and a cosine decay to 1e-6 over 100
-epochs, and gives every parameter whose name contains ``image_encoder`` half the learning rate.
+epochs; the half learning rate of its image encoder is set by ``LadyModule.configure_optimizers``
+(``model.image_encoder_lr_mult``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 
 import torch
-from torch import nn
 from torch.optim.lr_scheduler import LambdaLR
 
 
@@ -57,27 +56,3 @@ class WarmupCosineLR(LambdaLR):
         floor = min(1.0, min_lr / peak) if peak > 0 else 0.0
         self.warmup, self.total, self.min_lr = warmup, total, min_lr
         super().__init__(optimizer, _WarmupCosineFactor(warmup, total, floor), last_epoch=last_epoch)
-
-
-def parameter_groups(
-    model: nn.Module, lr: float, image_encoder_lr_mult: float = 1.0, image_encoder_key: str = "image_encoder"
-) -> list[dict]:
-    """Split trainable parameters into the image-encoder group (lr x mult) and the rest.
-
-    Returns optimizer parameter groups; an empty group is left out.
-    """
-    encoder, rest = [], []
-    for name, param in model.named_parameters():
-        if not param.requires_grad:
-            continue
-        (encoder if image_encoder_key and image_encoder_key in name else rest).append(param)
-    groups = []
-    if rest:
-        groups.append({"params": rest, "lr": lr, "name": "main"})
-    if encoder:
-        groups.append({"params": encoder, "lr": lr * image_encoder_lr_mult, "name": image_encoder_key})
-    return groups
-
-
-def count_parameters(params: Iterable[torch.nn.Parameter]) -> int:
-    return sum(p.numel() for p in params)

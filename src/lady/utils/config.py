@@ -111,11 +111,6 @@ _CHECKS: tuple[_Check, ...] = (
         "a float in [0, 10]",
     ),
     ("model.scheduler_interval", lambda v: v in ("step", "epoch"), "'step' or 'epoch'"),
-    (
-        "model.grad_clip_norm",
-        lambda v: v is None or (isinstance(v, int | float) and v > 0),
-        "null or a float > 0",
-    ),
     ("trainer.max_epochs", lambda v: v is None or (isinstance(v, int) and (v >= 1 or v == -1)), "-1 or >= 1"),
     (
         "trainer.precision",
@@ -182,10 +177,6 @@ def _json_default(obj: Any) -> Any:
     if hasattr(obj, "tolist"):
         return obj.tolist()
     return str(obj)
-
-
-def config_to_yaml(cfg: DictConfig, resolve: bool = True) -> str:
-    return OmegaConf.to_yaml(cfg, resolve=resolve)
 
 
 def metric_value(metrics: Mapping[str, Any], name: str | None) -> float | None:
