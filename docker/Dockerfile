@@ -22,9 +22,13 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 RUN python3.11 -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
-# PyTorch built for the image's CUDA first, so the project's `torch>=...` is already satisfied.
+# PyTorch built for the image's CUDA first, so the project's `torch>=...` is already satisfied. Pinned:
+# 2.6.0 / 0.21.0 is the newest pair the cu124 index provides (change the three together).
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cu124
-RUN pip install --upgrade pip && pip install --index-url ${TORCH_INDEX} torch torchvision
+ARG TORCH_VERSION=2.6.0
+ARG TORCHVISION_VERSION=0.21.0
+RUN pip install --upgrade pip \
+    && pip install --index-url ${TORCH_INDEX} torch==${TORCH_VERSION} torchvision==${TORCHVISION_VERSION}
 
 WORKDIR /workspace/lady
 # Dependencies before sources: a code change does not re-install the world.
@@ -34,6 +38,8 @@ RUN pip install -e ".[gpu]"
 COPY . .
 RUN pip install -e ".[gpu]" --no-deps
 
-# Configs ship inside the package (src/lady/conf/), outputs go to outputs/ (mount it to keep runs).
-ENV LADY_ROOT=/workspace/lady
+# Configs ship inside the package (src/lady/conf/); data and outputs go under the checkout
+# (/workspace/lady/outputs: mount it to keep runs).
+# Smoke test: the FLA kernels import and LADY_KERNELS=fla selects them (auto would fall back silently).
+RUN LADY_KERNELS=fla python docker/smoke_test.py
 CMD ["python", "-m", "lady.train", "--help"]
