@@ -197,8 +197,8 @@ def test_short_conv_equals_a_causal_depthwise_conv1d(bias):
 @pytest.mark.parametrize("length", [1, 2, 3, 9])
 @pytest.mark.parametrize("with_cache", [False, True])
 def test_short_conv_forward_and_gradients_equal_conv1d(length, with_cache):
-    # The conv runs as shifted multiply-adds with a hand-written backward (no [cache; x] copy); its
-    # output, new cache and every gradient (x, cache, weight, bias) must equal those of nn.Conv1d.
+    # Short inputs (decode) and long ones, with and without a cache: the output, the new cache and every
+    # gradient (x, cache, weight, bias) equal those of nn.Conv1d over [cache or zeros; x].
     from lady.mixers.layers import ShortConv
 
     torch.manual_seed(0)
@@ -223,21 +223,19 @@ def test_short_conv_forward_and_gradients_equal_conv1d(length, with_cache):
     assert torch.autograd.gradcheck(lambda *t: conv(t[0], t[1] if with_cache else None)[0], leaves[2:])
 
 
-@pytest.mark.parametrize("norm_before_gate", [True, False])
-def test_gated_rms_norm_in_place_path_equals_the_graph_path(norm_before_gate):
-    from lady.mixers.layers import GatedRMSNorm, SwiGLU
-
-    torch.manual_seed(0)
-    norm, mlp = GatedRMSNorm(8, group=4, norm_before_gate=norm_before_gate), SwiGLU(8)
-    torch.nn.init.normal_(norm.weight)
-    x, z = torch.randn(3, 5, 8), torch.randn(3, 5, 8)
-    with_graph, mlp_graph = norm(x, z), mlp(x)
-    assert with_graph.requires_grad and mlp_graph.requires_grad
-    x0, z0 = x.clone(), z.clone()
-    with torch.no_grad():
-        assert torch.allclose(norm(x, z), with_graph, atol=1e-6)
-        assert torch.allclose(mlp(x), mlp_graph, atol=1e-6)
-    assert torch.equal(x, x0) and torch.equal(z, z0)  # the inputs are not overwritten
+def test_no_grad_and_inference_mode_equal_the_graph_path(mixer_name):
+    # One code path: without a graph (validation, planning) a block gives what it gives with one, and
+    # leaves its input as it was.
+    block = small_block(mixer_name)
+    x = torch.randn(2, 70, 32, generator=torch.Generator().manual_seed(3))
+    y_graph, s_graph = block(x.clone().requires_grad_(True))
+    x0 = x.clone()
+    for mode in (torch.no_grad, torch.inference_mode):
+        with mode():
+            y, s = block(x)
+        assert torch.equal(x, x0)
+        assert rel_err(y, y_graph.detach()) < 1e-6
+        assert_states_close(s, detach_state(s_graph), tol=1e-6)
 
 
 @pytest.mark.parametrize("norm_before_gate", [True, False])
@@ -277,83 +275,3 @@ def test_training_after_inference_mode(mixer_name):
     y, _ = block(x.clone().requires_grad_(True))
     y.sum().backward()
     assert all(p.grad is not None for p in block.parameters() if p.requires_grad)
-
-
-def test_time_segments_of_a_long_input_equal_one_piece(mixer_name, monkeypatch):
-    # Blocks that segment long inputs in time (for cache locality) must give the one-piece result, forward
-    # and backward; the others must not segment (RWKV-7's v_first spans the whole call).
-    import lady.mixers.base as base
-
-    block = small_block(mixer_name)
-    x = torch.randn(2, 300, 32, generator=torch.Generator().manual_seed(5), requires_grad=True)
-    monkeypatch.setattr(base, "SEGMENT_BYTES", 2**40)
-    assert block.segment_length(2, 300) == 300
-    y_one, s_one = block(x)
-    (g_one,) = torch.autograd.grad(y_one.square().sum(), x)
-    monkeypatch.setattr(base, "SEGMENT_BYTES", 2 * 64 * 4 * 2 * (block.activation_width() or 1))
-    seg = block.segment_length(2, 300)
-    if block.activation_width() is None:
-        assert seg == 300
-        return
-    assert seg % 64 == 0 and seg < 300  # whole chunks, several segments
-    y, s = block(x)
-    (g,) = torch.autograd.grad(y.square().sum(), x)
-    assert rel_err(y, y_one) < 1e-5
-    assert rel_err(g, g_one) < 1e-5
-    assert_states_close(s, s_one)
-
-
-@pytest.mark.parametrize("weight_shape", [None, (6,), (2, 6), ()])
-def test_rms_norm_equals_torch_and_passes_gradcheck(weight_shape):
-    from lady.mixers.layers import rms_norm
-
-    g = torch.Generator().manual_seed(7)
-    x = torch.randn(3, 4, 2, 6, generator=g, dtype=torch.float64, requires_grad=True)
-    w = None
-    if weight_shape is not None:
-        w = torch.randn(weight_shape, generator=g, dtype=torch.float64, requires_grad=True)
-    ref = torch.nn.functional.rms_norm(x, (6,), eps=1e-5)
-    ref = ref if w is None else ref * w
-    assert rel_err(rms_norm(x, w, 1e-5), ref) < 1e-12
-    inputs = (x,) if w is None else (x, w)
-    assert torch.autograd.gradcheck(lambda *t: rms_norm(t[0], t[1] if len(t) > 1 else None, 1e-5), inputs)
-
-
-def test_rms_norm_module_is_a_drop_in_for_nn_rmsnorm():
-    from lady.mixers.layers import RMSNorm
-
-    torch_norm = torch.nn.RMSNorm(16, eps=1e-6)
-    with torch.no_grad():
-        torch_norm.weight.uniform_(0.5, 1.5)
-    ours = RMSNorm(16, eps=1e-6)
-    ours.load_state_dict(torch_norm.state_dict())  # same parameters and keys
-    x = torch.randn(4, 5, 16)
-    assert rel_err(ours(x), torch_norm(x)) < 1e-6
-
-
-def test_squared_relu_gradient_and_in_place_path():
-    from lady.mixers.layers import squared_relu
-
-    x = torch.randn(5, 7, dtype=torch.float64, requires_grad=True)
-    assert torch.allclose(squared_relu(x), torch.relu(x) ** 2)
-    assert torch.autograd.gradcheck(squared_relu, (x,))
-    with torch.no_grad():
-        assert torch.allclose(squared_relu(x.detach().clone()), torch.relu(x) ** 2)
-
-
-@pytest.mark.parametrize("with_prev", [False, True])
-def test_rwkv7_fused_token_shift_lerps_gradcheck(with_prev):
-    from lady.mixers.layers import token_shift
-    from lady.mixers.rwkv7 import _ShiftLerp
-
-    g = torch.Generator().manual_seed(8)
-    x = torch.randn(2, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
-    prev = torch.randn(2, 3, generator=g, dtype=torch.float64, requires_grad=True) if with_prev else None
-    mu = torch.rand(6, 3, generator=g, dtype=torch.float64, requires_grad=True)
-    xx, _ = token_shift(x, prev)
-    for out, m in zip(_ShiftLerp.apply(x, prev, mu), mu):
-        assert torch.allclose(out, x + xx * m)
-    if with_prev:
-        assert torch.autograd.gradcheck(lambda x, p, m: _ShiftLerp.apply(x, p, m), (x, prev, mu))
-    else:
-        assert torch.autograd.gradcheck(lambda x, m: _ShiftLerp.apply(x, None, m), (x, mu))

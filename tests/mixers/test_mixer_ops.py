@@ -139,25 +139,6 @@ def test_gradcheck_chunked_float64(family, harsh):
     assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-5, rtol=1e-4, fast_mode=True)
 
 
-@pytest.mark.parametrize("family", sorted(CHUNK))
-def test_segmented_run_matches_step_definition(family, monkeypatch):
-    # A small segment budget splits T = 75 into several segments that carry the state between them.
-    from lady.mixers.ops import _chunking
-
-    monkeypatch.setattr(_chunking, "_SEGMENT_BYTES", 1)
-    inp = make_inputs(family)
-    for t in inp.values():
-        t.requires_grad_(True)
-    o1, s1 = CHUNK[family](**inp, output_final_state=True)
-    ref = {n: t.detach().clone().requires_grad_(True) for n, t in inp.items()}
-    o2, s2 = RECURRENT[family](**ref, output_final_state=True)
-    assert rel_err(o1, o2) < 1e-5 and rel_err(s1, s2) < 1e-5
-    (o1.square().sum() + s1.sum()).backward()
-    (o2.square().sum() + s2.sum()).backward()
-    for n in inp:
-        assert rel_err(inp[n].grad, ref[n].grad) < 1e-4, n
-
-
 def test_factorized_paths_are_taken_at_mild_decays(monkeypatch):
     # Guard the fast path: mild decays must not fall back to the sub-chunked / segment-sum forms.
     from lady.mixers.ops import rwkv7, simple_gla
@@ -254,4 +235,5 @@ def test_simple_gla_shared_q_and_k_gradcheck(harsh):
         )  # fmt: skip
         return o, S
 
-    assert torch.autograd.gradcheck(f, (q1, k1, v, g, h0))
+    # fast_mode: checks the Jacobian along random directions (one forward pair, not one per input).
+    assert torch.autograd.gradcheck(f, (q1, k1, v, g, h0), fast_mode=True)

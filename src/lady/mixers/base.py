@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any, ClassVar
 
 import torch
 import torch.nn as nn
 
 from .state import MixerState, check_state
-
-# Long inputs run in time segments of about this many bytes of the block's widest activation, carrying the
-# state from one segment to the next (Contract 1 makes this exact), so that a segment's intermediates stay
-# in cache instead of streaming through memory between passes.
-SEGMENT_BYTES = 8 * 2**20
-_SEGMENT_MULTIPLE = 64  # segments hold whole chunks of every op
 
 
 class MixerBlock(nn.Module):
@@ -54,33 +47,7 @@ class MixerBlock(nn.Module):
             raise ValueError(f"{self.name} block: x has no tokens (L = 0).")
         if state is not None:
             check_state(f"{self.name} block", state, self.state_cls, self.state_shapes(x.shape[0]))
-        ctx = {} if ctx is None else ctx
-        seg = self.segment_length(*x.shape[:2])
-        if seg >= x.shape[1]:
-            return self._forward(x, state, ctx)
-        ys = []
-        for xs in x.split(seg, dim=1):  # split: the backward is one cat, not a zero tensor per segment
-            y, state = self._forward(xs, state, ctx)
-            ys.append(y)
-        return torch.cat(ys, dim=1), state
-
-    def activation_width(self) -> int | None:
-        """Floats per token of the block's widest activation, or None to run every input in one piece.
-
-        Only blocks that keep nothing per token in ``ctx`` may segment (RWKV-7's v_first spans the call).
-        """
-        return None
-
-    def segment_length(self, batch_size: int, length: int) -> int:
-        """Tokens per time segment for an input of this size (``length`` itself: one piece)."""
-        width = self.activation_width()
-        if width is None:
-            return length
-        seg = max(1, SEGMENT_BYTES // (4 * batch_size * width))
-        if length <= seg * 3 // 2:
-            return length
-        n = math.ceil(length / seg)  # near-equal segments of whole chunks
-        return math.ceil(math.ceil(length / n) / _SEGMENT_MULTIPLE) * _SEGMENT_MULTIPLE
+        return self._forward(x, state, {} if ctx is None else ctx)
 
     def _forward(
         self, x: torch.Tensor, state: MixerState | None, ctx: dict[str, Any]

@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 
 from .base import MixerBlock
-from .layers import RMSNorm, ShortConv, SwiGLU, init_normal_, rms_norm, run_core, split_heads
+from .layers import ShortConv, SwiGLU, init_normal_, rms_norm, run_core, split_heads
 from .ops import chunk_delta_rule, delta_rule_step
 from .state import MixerState
 
@@ -55,13 +55,13 @@ class DeltaNetBlock(MixerBlock):
         super().__init__(d_model, n_heads, layer_id, n_layers)
         D = d_model
         self.head_dim, self.conv_size, self.allow_neg_eigval = D // n_heads, conv_size, allow_neg_eigval
-        self.attn_norm = RMSNorm(D, eps=norm_eps)
+        self.attn_norm = nn.RMSNorm(D, eps=norm_eps)
         self.q_proj, self.k_proj, self.v_proj = (nn.Linear(D, D, bias=False) for _ in range(3))
         self.convs = nn.ModuleList(ShortConv(D, conv_size) for _ in range(3))
         self.b_proj = nn.Linear(D, n_heads, bias=False)
-        self.o_norm = RMSNorm(self.head_dim, eps=norm_eps)
+        self.o_norm = nn.RMSNorm(self.head_dim, eps=norm_eps)
         self.o_proj = nn.Linear(D, D, bias=False)
-        self.mlp_norm = RMSNorm(D, eps=norm_eps)
+        self.mlp_norm = nn.RMSNorm(D, eps=norm_eps)
         self.mlp = SwiGLU(D)
         init_normal_(self)
 

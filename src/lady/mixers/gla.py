@@ -13,7 +13,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import GatedRMSNorm, RMSNorm, ShortConv, SwiGLU, init_normal_, run_core, split_heads
+from .layers import GatedRMSNorm, ShortConv, SwiGLU, init_normal_, run_core, split_heads
 from .ops import chunk_gla, gla_step
 from .state import MixerState
 
@@ -60,7 +60,7 @@ class GLABlock(MixerBlock):
         self.head_k, self.head_v = self.key_dim // n_heads, self.value_dim // n_heads
         self.gate_logit_normalizer = gate_logit_normalizer
         self.conv_size = conv_size if use_short_conv else 1
-        self.attn_norm = RMSNorm(d_model, eps=norm_eps)
+        self.attn_norm = nn.RMSNorm(d_model, eps=norm_eps)
         self.q_proj = nn.Linear(d_model, self.key_dim, bias=False)
         self.k_proj = nn.Linear(d_model, self.key_dim, bias=False)
         self.v_proj = nn.Linear(d_model, self.value_dim, bias=False)
@@ -75,7 +75,7 @@ class GLABlock(MixerBlock):
         self.g_proj = nn.Linear(d_model, self.value_dim, bias=False)
         self.g_norm = GatedRMSNorm(self.head_v, eps=norm_eps, norm_before_gate=True)
         self.o_proj = nn.Linear(self.value_dim, d_model, bias=False)
-        self.mlp_norm = RMSNorm(d_model, eps=norm_eps)
+        self.mlp_norm = nn.RMSNorm(d_model, eps=norm_eps)
         self.mlp = SwiGLU(d_model)
         init_normal_(self)
 

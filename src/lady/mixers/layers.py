@@ -1,4 +1,4 @@
-"""Small building blocks shared by the mixers: token shift, causal short conv, norms, SwiGLU."""
+"""Small building blocks shared by the mixers: token shift, causal short conv, gated RMS norm, SwiGLU."""
 
 from __future__ import annotations
 
@@ -10,20 +10,9 @@ import torch.nn.functional as F
 
 
 def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """x (B, L, D), prev (B, D) or None (zeros) -> (x_{t-1} − x_t (B, L, D), new cache x_{L-1} (B, D)).
-
-    The shift's difference in one pass over x (no shifted copy of x first).
-    """
-    B, L, D = x.shape
+    """x (B, L, D), prev (B, D) or None (zeros) -> (x_{t-1} − x_t (B, L, D), new cache x_{L-1} (B, D))."""
     first = -x[:, :1] if prev is None else prev.unsqueeze(1).to(x.dtype) - x[:, :1]
-    if L == 1:
-        xx = first
-    elif torch.is_grad_enabled() and (x.requires_grad or (prev is not None and prev.requires_grad)):
-        xx = torch.cat([first, x[:, :-1] - x[:, 1:]], dim=1)
-    else:
-        xx = torch.empty_like(x)
-        xx[:, :1] = first
-        torch.sub(x[:, :-1], x[:, 1:], out=xx[:, 1:])
+    xx = torch.cat([first, x[:, :-1] - x[:, 1:]], dim=1)
     # clone: a view of x would keep the whole (B, L, D) activation alive inside the carried state
     return xx, x[:, -1].clone()
 
@@ -47,6 +36,8 @@ class ShortConv(nn.Module):
     """Depthwise causal conv over time (kernel W) with a cache of the last W − 1 pre-conv inputs.
 
     forward(x (B, L, D), cache (B, W-1, D) or None) -> (y (B, L, D), new cache (B, W-1, D)).
+    The same sum as ``self.conv`` (nn.Conv1d) over [cache or zeros; x], its plain twin in the tests;
+    this form measured 1.15x faster for a whole Mamba-2 training step of the tiny model (docs/mixers.md).
     """
 
     def __init__(self, dim: int, kernel: int = 4, bias: bool = False, activation: bool = True):
@@ -60,13 +51,6 @@ class ShortConv(nn.Module):
         # (W, D), taps-major: every tap a contiguous row. A column of the (D, W) weight is a stride-W view,
         # which keeps each broadcast multiply-add off the vectorised path (about 3x slower).
         w = self.conv.weight[:, 0].t().contiguous()
-        if cache is not None and L < W:  # decode: W taps over the short [cache; x]
-            xin = torch.cat([cache.to(x.dtype), x], dim=1)  # (B, W-1+L, D)
-            b = self.conv.bias
-            y = xin[:, :L] * w[0] if b is None else torch.addcmul(b, xin[:, :L], w[0])
-            for i in range(1, W):
-                y = y.addcmul_(xin[:, i : i + L], w[i])
-            return (F.silu(y) if self.activation else y), xin[:, L:].clone()
         if cache is not None:
             cache = cache.to(x.dtype)
         y = _causal_conv(x, cache, w, self.conv.bias)
@@ -77,7 +61,7 @@ class ShortConv(nn.Module):
         else:
             prev = cache if cache is not None else x.new_zeros(B, W - 1, D)
             new_cache = torch.cat([prev[:, L:], x], dim=1)
-        return (F.silu(y, inplace=no_autograd(y)) if self.activation else y), new_cache
+        return (F.silu(y) if self.activation else y), new_cache
 
 
 def _conv_taps(x, cache, w, y):
@@ -153,63 +137,13 @@ def dot_bt(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 def _causal_conv(x, cache, w, bias):
     """Pre-activation causal depthwise conv of x (B, L, D) after cache (B, W−1, D) or zeros; w (W, D)."""
-    tensors = [t for t in (x, cache, w, bias) if t is not None]
-    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
-        return _CausalConvFn.apply(x, cache, w, bias)
-    return _conv_forward(x, cache, w, bias)
-
-
-def _rstd(x: torch.Tensor, eps: float) -> torch.Tensor:
-    """rsqrt(mean x² + eps) over the last dim, keepdim, without an x² buffer."""
-    return torch.linalg.vector_norm(x, dim=-1, keepdim=True).square_().div_(x.shape[-1]).add_(eps).rsqrt_()
-
-
-class _RMSNormFn(torch.autograd.Function):
-    """x·rsqrt(mean x² + eps)·w over the last dim, with a hand-written backward. On CPU ``F.rms_norm``
-    is a composite of elementwise ops, about 2x slower than this forward and forward+backward."""
-
-    @staticmethod
-    def forward(ctx, x, weight, eps):
-        rstd = _rstd(x, eps)
-        y = x * rstd
-        if weight is not None:
-            y.mul_(weight)
-        ctx.save_for_backward(x, weight, rstd)
-        return y
-
-    @staticmethod
-    def backward(ctx, g):
-        x, weight, rstd = ctx.saved_tensors
-        D = x.shape[-1]
-        gy = g if weight is None else g * weight
-        # gx = rstd·gy − x·rstd³·mean(gy·x)
-        coef = torch.linalg.vecdot(gy, x, dim=-1).unsqueeze(-1).mul_(rstd.pow(3)).div_(-D)
-        gx = torch.mul(gy, rstd).addcmul_(x, coef)
-        gw = None
-        if weight is not None and ctx.needs_input_grad[1]:
-            gw = (g * x).mul_(rstd).sum(tuple(range(g.dim() - weight.dim())))
-        return gx, gw, None
+    return _CausalConvFn.apply(x, cache, w, bias)
 
 
 def rms_norm(x: torch.Tensor, weight: torch.Tensor | None, eps: float) -> torch.Tensor:
-    """RMS norm over the last dim, times ``weight`` (broadcast over the trailing dims) if given.
-
-    float32/float64 CPU tensors take the hand-written form; others ``F.rms_norm`` (fused on GPU).
-    """
-    if x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
-        y = F.rms_norm(x, (x.shape[-1],), eps=eps)
-        return y if weight is None else y * weight
-    return _RMSNormFn.apply(x, weight, eps)
-
-
-class RMSNorm(nn.RMSNorm):
-    """``nn.RMSNorm`` over the last dim (same parameters and state dict) through :func:`rms_norm`."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if len(self.normalized_shape) != 1:
-            return super().forward(x)
-        eps = self.eps if self.eps is not None else torch.finfo(x.dtype).eps
-        return rms_norm(x, self.weight, eps)
+    """RMS norm over the last dim, times ``weight`` (broadcast over the trailing dims) if given."""
+    y = F.rms_norm(x, (x.shape[-1],), eps=eps)
+    return y if weight is None else y * weight
 
 
 class GatedRMSNorm(nn.Module):
@@ -226,12 +160,6 @@ class GatedRMSNorm(nn.Module):
         self.weight = nn.Parameter(torch.ones(dim))
 
     def forward(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        if no_autograd(x, z, self.weight):  # in place: no fresh full-size buffers
-            u = x if self.norm_before_gate else F.silu(z).mul_(x)
-            ug = u.unflatten(-1, (-1, self.group))
-            rstd = _rstd(ug, self.eps)
-            y = (ug * rstd if self.norm_before_gate else ug.mul_(rstd)).flatten(-2).mul_(self.weight)
-            return y.mul_(F.silu(z)) if self.norm_before_gate else y
         if not self.norm_before_gate:
             x = x * F.silu(z)
         shape = x.shape
@@ -252,37 +180,12 @@ class SwiGLU(nn.Module):
         self.down = nn.Linear(hidden, d_model, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        g, u = self.gate(x), self.up(x)
-        if no_autograd(g, u):  # in place: no fresh (B, L, hidden) buffers
-            return self.down(F.silu(g, inplace=True).mul_(u))
-        return self.down(F.silu(g) * u)
-
-
-class _SquaredReLU(torch.autograd.Function):
-    """relu(x)² with a one-pass backward 2·relu(x)·g: autograd's pow backward takes about 3x longer."""
-
-    @staticmethod
-    def forward(ctx, x):
-        h = torch.relu(x)
-        ctx.save_for_backward(h)
-        return h * h
-
-    @staticmethod
-    def backward(ctx, g):
-        (h,) = ctx.saved_tensors
-        return torch.addcmul(h.new_zeros(()), g, h, value=2.0, out=torch.empty_like(h))
+        return self.down(F.silu(self.gate(x)) * self.up(x))
 
 
 def squared_relu(x: torch.Tensor) -> torch.Tensor:
-    """relu(x)² (RWKV-7's channel mix); in place on x when no graph is recorded."""
-    if no_autograd(x):
-        return torch.relu_(x).square_()
-    return _SquaredReLU.apply(x)
-
-
-def no_autograd(*tensors: torch.Tensor) -> bool:
-    """True when no autograd graph is recorded through these tensors, so in-place ops are safe."""
-    return not torch.is_grad_enabled() or not any(t.requires_grad for t in tensors)
+    """relu(x)² (RWKV-7's channel mix)."""
+    return torch.relu(x).square()
 
 
 def init_normal_(module: nn.Module, std: float = 0.02) -> None:

@@ -17,7 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import GatedRMSNorm, RMSNorm, ShortConv, SwiGLU, no_autograd, run_core
+from .layers import GatedRMSNorm, ShortConv, SwiGLU, run_core
 from .ops import chunk_simple_gla, simple_gla_step
 from .state import MixerState
 
@@ -69,7 +69,7 @@ class Mamba2Block(MixerBlock):
             conv_size,
         )
         self.conv_dim = d_inner + 2 * n_groups * d_state
-        self.norm = RMSNorm(d_model, eps=norm_eps)
+        self.norm = nn.RMSNorm(d_model, eps=norm_eps)
         self.in_proj = nn.Linear(d_model, 2 * d_inner + 2 * n_groups * d_state + n_heads, bias=False)
         self.conv = ShortConv(self.conv_dim, conv_size, bias=True)
         # dt = softplus(dt_bias) at init lies log-uniformly in [dt_min, dt_max].
@@ -82,7 +82,7 @@ class Mamba2Block(MixerBlock):
             p._no_weight_decay = True  # mamba_ssm's marker for the optimiser
         self.out_norm = GatedRMSNorm(d_inner, group=d_inner // n_groups, eps=norm_eps, norm_before_gate=False)
         self.out_proj = nn.Linear(d_inner, d_model, bias=False)
-        self.mlp_norm = RMSNorm(d_model, eps=norm_eps) if mlp else None
+        self.mlp_norm = nn.RMSNorm(d_model, eps=norm_eps) if mlp else None
         self.mlp = SwiGLU(d_model) if mlp else None
         # mamba_ssm's prenorm-residual rescale of every output projection.
         n_res = 2 if mlp else 1
@@ -96,9 +96,6 @@ class Mamba2Block(MixerBlock):
             "ssm": (B, self.n_heads, self.d_state, self.head_dim),
             "conv": (B, self.conv_size - 1, self.conv_dim),
         }
-
-    def activation_width(self):
-        return self.in_proj.out_features
 
     def _forward(self, x, state, ctx):
         B, L, _ = x.shape
@@ -118,8 +115,7 @@ class Mamba2Block(MixerBlock):
         y, S = run_core(
             simple_gla_step, chunk_simple_gla, S, Cm, Bm, v, g, v_dim=P, scale=1.0
         )  # (B, L, H, P)
-        D = self.D.view(H, 1)
-        y = y.addcmul_(xs, D) if no_autograd(y, D) else torch.addcmul(y, xs, D)  # + D·x
+        y = torch.addcmul(y, xs, self.D.view(H, 1))  # + D·x
         x = x + self.out_proj(self.out_norm(y.reshape(B, L, Di), z))
         if self.mlp is not None:
             x = x + self.mlp(self.mlp_norm(x))

@@ -14,7 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import dot_bt, no_autograd, run_core, split_heads, squared_relu, token_shift
+from .layers import run_core, split_heads, squared_relu, token_shift
 from .ops import chunk_rwkv7, rwkv7_step
 from .state import MixerState
 
@@ -57,39 +57,6 @@ class _LoRA(nn.Module):
         if h.dim() == 3 and h.shape[1] > 1:  # bias added inside the matmul (one pass fewer)
             return torch.addmm(self.bias, h.flatten(0, 1), self.B).unflatten(0, h.shape[:2])
         return h @ self.B + self.bias
-
-
-class _ShiftLerp(torch.autograd.Function):
-    """The six token-shift lerps x + (x_{t-1} − x_t)·μ_i of the time mix, with one fused backward.
-
-    x (B, L, C), prev (B, C) or None (zeros), mu (6, C) -> six (B, L, C). Autograd's version runs a
-    multiply, a reduction and two accumulations per lerp and another graph for the shift.
-    """
-
-    @staticmethod
-    def forward(ctx, x, prev, mu):
-        xx, _ = token_shift(x, prev)  # (forward runs without a graph)
-        ctx.save_for_backward(xx, mu)
-        ctx.has_prev = prev is not None
-        return tuple(torch.addcmul(x, xx, m) for m in mu)
-
-    @staticmethod
-    def backward(ctx, *grads):
-        xx, mu = ctx.saved_tensors
-        used = [(i, g) for i, g in enumerate(grads) if g is not None]
-        gx = used[0][1].clone()
-        gxx = torch.mul(used[0][1], mu[used[0][0]])
-        gmu = torch.zeros_like(mu)
-        for n, (i, g) in enumerate(used):
-            if n:
-                gx.add_(g)
-                gxx.addcmul_(g, mu[i])
-            gmu[i] = dot_bt(g, xx)  # Σ_{b,t} g·xx
-        # xx_t = x_{t−1} − x_t (x_{−1} = prev): x_t gets −gxx_t from its own row, +gxx_{t+1} from the next.
-        gx.sub_(gxx)
-        gx[:, :-1].add_(gxx[:, 1:])
-        gprev = gxx[:, 0].clone() if ctx.has_prev and ctx.needs_input_grad[1] else None
-        return gx, gprev, gmu
 
 
 class RWKV7Block(MixerBlock):
@@ -162,20 +129,12 @@ class RWKV7Block(MixerBlock):
     def _time_mix(self, x, shift, wkv, ctx):
         B, L, C = x.shape
         H = self.n_heads
-        mus = (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
-        if no_autograd(x, *mus) and (shift is None or no_autograd(shift)):
-            xx, new_shift = token_shift(x, shift)  # x_{t-1} − x_t, (B, L, C)
-            xr, xw, xk, xv, xa, xg = (torch.addcmul(x, xx, m) for m in mus)  # x + xx·μ
-        else:
-            xr, xw, xk, xv, xa, xg = _ShiftLerp.apply(x, shift, torch.cat(mus).view(len(mus), C))
-            new_shift = x[:, -1].clone()
-        shift = new_shift
+        xx, shift = token_shift(x, shift)  # x_{t-1} − x_t, (B, L, C)
+        xr, xw, xk, xv, xa, xg = (
+            torch.addcmul(x, xx, m) for m in (self.x_r, self.x_w, self.x_k, self.x_v, self.x_a, self.x_g)
+        )  # x + xx·μ
         r = self.receptance(xr)
-        inplace = no_autograd(x, self.x_r)  # in place: no fresh (B, L, C) buffers
-        w = self.w_lora(xw)
-        log_w = (  # (B, L, C), in (−0.61, 0)
-            w.sigmoid_().mul_(-_LOG_DECAY_SCALE) if inplace else -_LOG_DECAY_SCALE * torch.sigmoid(w)
-        )
+        log_w = -_LOG_DECAY_SCALE * torch.sigmoid(self.w_lora(xw))  # (B, L, C), in (−0.61, 0)
         k = self.key(xk)
         v = self.value(xv)
         if self.v_lora is None or "v_first" not in ctx:
@@ -183,27 +142,21 @@ class RWKV7Block(MixerBlock):
             ctx["v_first"] = v
         else:
             v = torch.lerp(v, ctx["v_first"], torch.sigmoid(self.v_lora(xv)))
-        a = self.a_lora(xa)
-        a = a.sigmoid_() if inplace else torch.sigmoid(a)  # in-context learning rate, (B, L, C)
+        a = torch.sigmoid(self.a_lora(xa))  # in-context learning rate, (B, L, C)
         g = self.g_lora(xg)  # output gate
-        # −κ̂ (the op's read vector a), normalised from k·(−k_k): the negation rides on the (1, 1, C) factor.
-        nkk = split_heads(k * -self.k_k, H)  # −κ̂, (B, L, H, N), normalised:
-        if inplace:
-            nkk = nkk.div_(torch.linalg.vector_norm(nkk, dim=-1, keepdim=True).clamp_min_(1e-12))
-        else:
-            nkk = F.normalize(nkk, dim=-1, eps=1e-12)
-        k_scale = torch.addcmul(1 - self.k_a, a, self.k_a)
-        k = k.mul_(k_scale) if inplace else k * k_scale  # replacement key k̃ = k·(1 + (a − 1)·k_a)
+        # The op's read vector a = −κ̂: k·(−k_k), L2-normalised per head (the negation rides on k_k).
+        neg_kappa = F.normalize(split_heads(k * -self.k_k, H), dim=-1, eps=1e-12)  # (B, L, H, N)
+        k = k * torch.addcmul(1 - self.k_a, a, self.k_a)  # replacement key k̃ = k·(1 + (a − 1)·k_a)
         r_, k_, v_, a_ = (split_heads(t, H) for t in (r, k, v, a))  # (B, L, H, N)
         w_ = split_heads(log_w, H)
-        kka = torch.addcmul(nkk.new_zeros(()), nkk, a_, value=-1.0)  # κ̂⊙a in one pass
+        kappa_a = -neg_kappa * a_  # the op's write vector b = κ̂⊙a
         o, wkv = run_core(
-            rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, nkk, kka, v_dim=self.head_dim, scale=1.0
+            rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, neg_kappa, kappa_a, v_dim=self.head_dim, scale=1.0
         )
         o = self.ln_x(o.reshape(B * L, C)).view(B, L, self.n_heads, -1)
         bonus = torch.linalg.vecdot(r_ * self.r_k, k_).unsqueeze(-1)  # Σ r·k·r_k per head, (B, L, H, 1)
-        o = (o.addcmul_(bonus, v_) if inplace else torch.addcmul(o, bonus, v_)).view(B, L, C)  # + bonus·v
-        return self.output(o.mul_(g) if inplace else o * g), shift, wkv
+        o = torch.addcmul(o, bonus, v_).view(B, L, C)  # + bonus·v
+        return self.output(o * g), shift, wkv
 
     def _channel_mix(self, x, shift):
         xx, shift = token_shift(x, shift)

@@ -13,7 +13,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import RMSNorm, SwiGLU, init_normal_
+from .layers import SwiGLU, init_normal_
 from .state import MixerState
 
 
@@ -48,10 +48,10 @@ class TransformerBlock(MixerBlock):
         self.head_dim, self.rope_theta = d_model // n_heads, rope_theta
         if self.head_dim % 2:
             raise ValueError(f"transformer: head dim {self.head_dim} must be even for RoPE; change n_heads.")
-        self.attn_norm = RMSNorm(d_model, eps=norm_eps)
+        self.attn_norm = nn.RMSNorm(d_model, eps=norm_eps)
         self.qkv = nn.Linear(d_model, 3 * d_model, bias=False)
         self.o_proj = nn.Linear(d_model, d_model, bias=False)
-        self.mlp_norm = RMSNorm(d_model, eps=norm_eps)
+        self.mlp_norm = nn.RMSNorm(d_model, eps=norm_eps)
         self.mlp = SwiGLU(d_model)
         init_normal_(self)
 

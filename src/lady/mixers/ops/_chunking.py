@@ -1,4 +1,4 @@
-"""Shared pieces of the chunked forms: the chunk layout, the inter-chunk state scan and stable
+"""Shared pieces of the chunked forms: the chunk layout, the batched inter-chunk state scan and stable
 intra-chunk gated scores.
 
 Chunk layout: a [B, T, H, ·] input is zero-padded to whole chunks and stored contiguously as
@@ -9,7 +9,6 @@ for the state scan and every (…, C, ·) matrix is contiguous for the batched m
 from __future__ import annotations
 
 import functools
-import math
 
 import torch
 import torch.nn.functional as F
@@ -20,35 +19,6 @@ from ._common import acc
 # float32 limit (e^88), so neither factor nor any masked product overflows.
 _FACTOR_SPREAD = 30.0
 _SUB_CHUNK = 16
-# Input bytes per segment: the chunked forms run the sequence in segments of about this much input
-# (carrying the state), so that a segment's dozen intermediates of the same size stay in cache instead of
-# streaming through memory. Measured at two threads (B=2, L=3200, H=4, batched scan): best at 3-12 MiB
-# for the scalar-decay and RWKV-7 forms, with 1.5 MiB up to 1.7x and one pass up to 1.1x slower.
-_SEGMENT_BYTES = 6 * 2**20
-
-
-def by_segments(core, chunk: int, S: torch.Tensor, *tensors: torch.Tensor, scale: float):
-    """Run ``core(*tensors[:, segment], scale, S) -> (o, S)`` over consecutive time segments.
-
-    tensors: the op's [B, T, H, ·] inputs; each segment is a whole number of chunks holding about
-    ``_SEGMENT_BYTES`` of input. Returns (o [B, T, H, V], final state).
-    """
-    T = tensors[0].shape[1]
-    per_token = sum(_stored(t[:, :1]) for t in tensors) * 4
-    seg = max(1, _SEGMENT_BYTES // (per_token * chunk)) * chunk
-    if seg >= T:
-        return core(*tensors, scale, S)
-    outs = []
-    # split (not slicing) so the backward is one cat rather than a full-size zero tensor per segment
-    for parts in zip(*(t.split(seg, dim=1) for t in tensors)):
-        o, S = core(*parts, scale, S)
-        outs.append(o)
-    return torch.cat(outs, dim=1), S
-
-
-def _stored(t: torch.Tensor) -> int:
-    # Elements a tensor actually holds: a broadcast view (stride 0) counts its dimension once.
-    return math.prod(n for n, st in zip(t.shape, t.stride()) if st != 0)
 
 
 def to_chunks(x: torch.Tensor, chunk: int) -> torch.Tensor:
@@ -79,64 +49,22 @@ def _time_major(o: torch.Tensor, T: int) -> torch.Tensor:
     return o.permute(1, 0, 3, 2, 4).reshape(B, N * C, H, V)[:, :T]
 
 
-def _dd(G1: torch.Tensor, Ss: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-    # Gradient of Σ G1·(d ⊙ S) with respect to the broadcast decay d (N, BH, K|1, 1).
-    dd = torch.linalg.vecdot(G1, Ss, dim=-1).unsqueeze(-1)  # (N, BH, K, 1)
-    return dd.sum(-2, keepdim=True) if d.shape[-2] == 1 else dd
-
-
-class _ScanFn(torch.autograd.Function):
+def _scan(S0, M, c, d, Q, O):
     """S_{n+1} = d_n ⊙ S_n + M_n S_n + c_n, o_n = O_n + Q_n S_n, over chunks n (M_n or d_n may be None).
 
-    Only the state recursion is sequential: the loop keeps every entering state, so the readout Q S and,
-    in the backward, every gradient but the reverse state recursion are one batched matmul each over all
-    chunks. The hand-written backward replaces autograd's half-dozen small ops per chunk and step.
+    Only the state recursion is sequential: the loop keeps every entering state, so the readout Q S is
+    one batched matmul over all chunks (and so is its backward).
     Shapes: S0 (BH, K, V); M (N, BH, K, K); c (N, BH, K, V); d (N, BH, K|1, 1); Q (N, BH, C, K);
     O (N, BH, C, V). Returns (o (N, BH, C, V), S_N (BH, K, V)).
     """
-
-    @staticmethod
-    def forward(ctx, S0, M, c, d, Q, O):
-        N = c.shape[0]
-        Ss = S0.new_empty((N + 1, *S0.shape))  # Ss[n]: the state entering chunk n
-        Ss[0] = S0
-        S, cs = Ss.unbind(0), c.unbind(0)  # one call for all the per-chunk views
-        ds = d.unbind(0) if d is not None else [None] * N
-        if M is None:
-            for n in range(N):
-                torch.addcmul(cs[n], S[n], ds[n], out=S[n + 1])
-        else:
-            for n, Mn in enumerate(M.unbind(0)):
-                base = cs[n] if ds[n] is None else torch.addcmul(cs[n], S[n], ds[n])
-                torch.baddbmm(base, Mn, S[n], out=S[n + 1])
-        o = torch.baddbmm(O.flatten(0, 1), Q.flatten(0, 1), Ss[:N].flatten(0, 1)).view(O.shape)
-        ctx.save_for_backward(M, d, Q, Ss)
-        return o, Ss[N].clone()
-
-    @staticmethod
-    def backward(ctx, do, dS):
-        M, d, Q, Ss = ctx.saved_tensors
-        N = Ss.shape[0] - 1
-        do = do.contiguous()
-        S_in = Ss[:N]
-        Gs = torch.empty_like(Ss)  # Gs[n]: gradient w.r.t. the state entering chunk n
-        Gs[N] = dS
-        QdO = Q.mT @ do  # what each chunk's readout sends back to its entering state, (N, BH, K, V)
-        G, qs = Gs.unbind(0), QdO.unbind(0)
-        ds = d.unbind(0) if d is not None else [None] * N
-        Ms = M.mT.unbind(0) if M is not None else None
-        for n in reversed(range(N)):
-            if Ms is None:
-                torch.addcmul(qs[n], G[n + 1], ds[n], out=G[n])
-            else:
-                base = qs[n] if ds[n] is None else torch.addcmul(qs[n], G[n + 1], ds[n])
-                torch.baddbmm(base, Ms[n], G[n + 1], out=G[n])
-        G1 = Gs[1:]  # gradient w.r.t. each chunk's resulting state = w.r.t. c_n
-        need = ctx.needs_input_grad
-        dM = G1 @ S_in.mT if M is not None and need[1] else None
-        dd = _dd(G1, S_in, d) if d is not None and need[3] else None
-        dQ = do @ S_in.mT if need[4] else None
-        return Gs[0], dM, G1 if need[2] else None, dd, dQ, do
+    states, S = [], S0
+    for n in range(c.shape[0]):
+        states.append(S)
+        nxt = c[n] if d is None else torch.addcmul(c[n], S, d[n])
+        S = nxt if M is None else torch.baddbmm(nxt, M[n], S)
+    Ss = torch.stack(states)  # the state entering each chunk, (N, BH, K, V)
+    o = torch.baddbmm(O.flatten(0, 1), Q.flatten(0, 1), Ss.flatten(0, 1)).view(O.shape)
+    return o, S
 
 
 def scan_affine(
@@ -157,7 +85,7 @@ def scan_affine(
     """
     B, H, K, V = S.shape
     d = None if decay is None else _flat(decay)
-    o, S = _ScanFn.apply(S.reshape(B * H, K, V), _flat(M), _flat(c), d, _flat(Q), _flat(O))
+    o, S = _scan(S.reshape(B * H, K, V), _flat(M), _flat(c), d, _flat(Q), _flat(O))
     return _time_major(o.unflatten(1, (B, H)), T), S.view(B, H, K, V)
 
 
@@ -178,7 +106,7 @@ def scan_decay(
     Returns (o [B, T, H, V], final state (B, H, K, V)).
     """
     B, H, K, V = S.shape
-    o, S = _ScanFn.apply(S.reshape(B * H, K, V), None, _flat(kT @ v), _flat(decay), _flat(Q), _flat(A @ v))
+    o, S = _scan(S.reshape(B * H, K, V), None, _flat(kT @ v), _flat(decay), _flat(Q), _flat(A @ v))
     return _time_major(o.unflatten(1, (B, H)), T), S.view(B, H, K, V)
 
 

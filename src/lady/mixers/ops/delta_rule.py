@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import by_segments, causal_, scan_affine, solve_unit_lower, to_chunks
+from ._chunking import causal_, scan_affine, solve_unit_lower, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -76,9 +76,7 @@ def chunk_delta_rule(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(q.dtype), ht
-    o, S = by_segments(
-        _chunk_delta_rule_torch, CHUNK, zero_state(q, v, initial_state), q, k, v, beta, scale=scale
-    )
+    o, S = _chunk_delta_rule_torch(q, k, v, beta, scale, zero_state(q, v, initial_state))
     return o.to(q.dtype), (S if output_final_state else None)
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import by_segments, causal_, factorizable, gated_scores, scan_decay, to_chunks
+from ._chunking import causal_, factorizable, gated_scores, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -65,7 +65,7 @@ def chunk_gla(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(q, k, v, g, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(q.dtype), ht
-    o, S = by_segments(_chunk_gla_torch, CHUNK, zero_state(q, v, initial_state), q, k, v, g, scale=scale)
+    o, S = _chunk_gla_torch(q, k, v, g, scale, zero_state(q, v, initial_state))
     return o.to(q.dtype), (S if output_final_state else None)
 
 

@@ -13,7 +13,6 @@ import functools
 import torch
 
 from ._chunking import (
-    by_segments,
     chunk_rows,
     factorizable,
     gated_scores,
@@ -97,9 +96,7 @@ def chunk_rwkv7(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(r.dtype), ht
-    o, S = by_segments(
-        _chunk_rwkv7_torch, CHUNK, zero_state(r, v, initial_state), r, w, k, v, a, b, scale=scale
-    )
+    o, S = _chunk_rwkv7_torch(r, w, k, v, a, b, scale, zero_state(r, v, initial_state))
     return o.to(r.dtype), (S if output_final_state else None)
 
 

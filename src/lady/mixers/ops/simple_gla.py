@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from ._chunking import by_segments, causal_, causal_mask, factorizable, scan_decay, to_chunks
+from ._chunking import causal_, causal_mask, factorizable, scan_decay, to_chunks
 from ._common import acc, check_qkv, step_loop, zero_state
 from ._dispatch import fla_op
 
@@ -73,9 +73,7 @@ def chunk_simple_gla(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(q, k, v, g=g, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(q.dtype), ht
-    o, S = by_segments(
-        _chunk_simple_gla_torch, CHUNK, zero_state(q, v, initial_state), q, k, v, g, scale=scale
-    )
+    o, S = _chunk_simple_gla_torch(q, k, v, g, scale, zero_state(q, v, initial_state))
     return o.to(q.dtype), (S if output_final_state else None)
 
 
@@ -147,39 +145,19 @@ def _chunk_shared_qk(q, k, v, g, scale, S, chunk):
     KV = (kc.mT @ v_end).view(B, N, K, H * V)  # each chunk's state update, all heads at once
     decay = torch.exp(G_end).view(B, N, 1, H, 1).expand(B, N, 1, H, V).reshape(B, N, 1, H * V)
     S0 = S.transpose(1, 2).reshape(B, K, H * V)  # (B, K, H·V): the heads' states side by side
-    Ss, S = _DecayScan.apply(S0, decay, KV)  # every chunk's entering state (B, N, K, H·V)
+    Ss, S = _decay_scan(S0, decay, KV)  # every chunk's entering state (B, N, K, H·V)
     readout = (qc @ Ss.view(B * N, K, H * V)).view(B * N, C, H, V)
     o = torch.addcmul(intra, readout, e_in.mT.unsqueeze(-1))  # (BN, C, H, V), time-major
     return o.view(B, N * C, H, V)[:, :T], S.view(B, K, H, V).transpose(1, 2).contiguous()
 
 
-class _DecayScan(torch.autograd.Function):
+def _decay_scan(S0: torch.Tensor, d: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """S_{n+1} = d_n ⊙ S_n + c_n along dim 1 of (B, N, K, W) tensors (d (B, N, 1, W)).
 
     Returns every entering state (B, N, K, W), laid out for one batched readout, and the final state.
     """
-
-    @staticmethod
-    def forward(ctx, S0, d, c):
-        N = c.shape[1]
-        Ss = c.new_empty(c.shape)
-        Ss[:, 0] = S0
-        S, cs, ds = Ss.unbind(1), c.unbind(1), d.unbind(1)
-        for n in range(N - 1):
-            torch.addcmul(cs[n], S[n], ds[n], out=S[n + 1])
-        S_end = torch.addcmul(cs[N - 1], S[N - 1], ds[N - 1])
-        ctx.save_for_backward(d, Ss)
-        return Ss, S_end
-
-    @staticmethod
-    def backward(ctx, dSs, dS):
-        d, Ss = ctx.saved_tensors
-        N = Ss.shape[1]
-        dc = torch.empty_like(Ss)  # dc[:, n]: the gradient w.r.t. S_{n+1}
-        dc[:, N - 1] = dS
-        G, gs, ds = dc.unbind(1), dSs.unbind(1), d.unbind(1)
-        for n in range(N - 1, 0, -1):  # G_n = dSs_n + d_n ⊙ G_{n+1}
-            torch.addcmul(gs[n], G[n], ds[n], out=G[n - 1])
-        dS0 = torch.addcmul(dSs[:, 0], dc[:, 0], d[:, 0])
-        dd = torch.linalg.vecdot(dc, Ss, dim=2).unsqueeze(2) if ctx.needs_input_grad[1] else None
-        return dS0, dd, dc
+    states, S = [], S0
+    for n in range(c.shape[1]):
+        states.append(S)
+        S = torch.addcmul(c[:, n], S, d[:, n])
+    return torch.stack(states, dim=1), S
