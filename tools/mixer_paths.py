@@ -141,7 +141,9 @@ def main() -> None:
             with torch.no_grad():
                 model(batch, generator=torch.Generator().manual_seed(0))
 
-        paths = args.paths or USED[backbone]
+        # Paths removed since the measurement in docs/mixers.md are skipped (run this script against the
+        # mixers of commit e6a32b7 to see them all).
+        paths = [p for p in (args.paths or USED[backbone]) if all(hasattr(m, a) for m, a, _ in PATHS[p])]
         variants = [("all fast", [])] + [(f"plain {p}", [p]) for p in paths] + [("all plain", paths)]
         for mode, fn in (("train step", train_step), ("inference", infer)):
             fn()  # warm-up
