@@ -6,7 +6,8 @@ Builds the ``tiny`` LADY (demo shapes: batch 16, 4 history frames) per backbone 
 in this one process at one thread, (a) a training step (forward, loss, backward) and (b) an inference
 forward (eval, ``torch.no_grad``), once with every fast path and once with each fast path swapped for
 its plain-PyTorch twin (``--paths`` picks them; default: those the backbone runs). Times are the
-process's CPU time (one thread), which a shared machine disturbs far less than wall time. Prints the median time of each variant and its ratio
+process's CPU time (one thread), which a shared machine disturbs far less than wall time.
+Prints the median time of each variant and its ratio
 to the all-fast one; a ratio of 1.10 means the fast path saves 10 % of the step.
 """
 
@@ -52,7 +53,7 @@ def _plain_decay_scan(S0, d, c):
 
 
 def _plain_conv(x, cache, w, bias):
-    W, (B, L, D) = w.shape[0], x.shape
+    W, (B, _, D) = w.shape[0], x.shape
     prev = cache if cache is not None else x.new_zeros(B, W - 1, D)
     xin = torch.cat([prev, x], dim=1).transpose(1, 2)  # (B, D, W-1+L)
     return F.conv1d(xin, w.t().unsqueeze(1), bias, groups=D).transpose(1, 2)
@@ -130,13 +131,13 @@ def main() -> None:
         torch.manual_seed(0)
         model = build_lady("tiny", backbone=backbone, cross="lica", history_frames=args.frames)
 
-        def train_step():
+        def train_step(model=model):
             model.train()
             out, _ = model(batch)
             model.loss(out, batch)["loss"].backward()
             model.zero_grad(set_to_none=True)
 
-        def infer():
+        def infer(model=model):
             model.eval()
             with torch.no_grad():
                 model(batch, generator=torch.Generator().manual_seed(0))
