@@ -13,7 +13,7 @@ import functools
 import torch
 import torch.nn.functional as F
 
-from ._common import acc
+from ._common import upcast
 
 # Largest |Γ_i − Γ_ref| for which the factorized (matmul) form is used: e^{2·30} stays far below the
 # float32 limit (e^88), so neither factor nor any masked product overflows.
@@ -34,7 +34,7 @@ def chunk_rows(xs: list[torch.Tensor], chunk: int) -> torch.Tensor:
     if pad:
         xs = [F.pad(x, [0, 0] * (x.dim() - 2) + [0, pad]) for x in xs]
     N = (T + pad) // chunk
-    rows = [acc(x).reshape(B, N, chunk, H, *x.shape[3:]).movedim(1, 0).transpose(2, 3) for x in xs]
+    rows = [upcast(x).reshape(B, N, chunk, H, *x.shape[3:]).movedim(1, 0).transpose(2, 3) for x in xs]
     return torch.stack(rows, dim=3).flatten(3, 4)  # (N, B, H, len(xs)·C, ...)
 
 

@@ -32,13 +32,13 @@ def check_qkv(
 def zero_state(q: torch.Tensor, v: torch.Tensor, initial_state: torch.Tensor | None) -> torch.Tensor:
     """The float32 [B, H, K, V] state to start from."""
     if initial_state is not None:
-        return acc(initial_state)
+        return upcast(initial_state)
     B, _, H, K = q.shape
     return q.new_zeros(B, H, K, v.shape[-1], dtype=torch.promote_types(q.dtype, torch.float32))
 
 
-def acc(t: torch.Tensor) -> torch.Tensor:
-    """Accumulation precision: float32 for half types, float64 kept (for gradcheck)."""
+def upcast(t: torch.Tensor) -> torch.Tensor:
+    """t in accumulation precision: half types as float32, float32 and float64 kept (for gradcheck)."""
     return t if t.dtype in (torch.float32, torch.float64) else t.float()
 
 

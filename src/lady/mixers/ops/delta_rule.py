@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import causal_, scan_affine, solve_unit_lower, to_chunks
-from ._common import acc, check_qkv, step_loop, zero_state
+from ._common import check_qkv, step_loop, upcast, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -24,11 +24,11 @@ def delta_rule_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, beta: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k (B, H, K), v (B, H, V), beta (B, H), state (B, H, K, V) fp32 -> (o, state)."""
-    k = acc(k)
+    k = upcast(k)
     pred = (k.unsqueeze(-2) @ state).squeeze(-2)  # Sᵀk, (B, H, V)
-    u = acc(beta).unsqueeze(-1) * (acc(v) - pred)  # (B, H, V)
+    u = upcast(beta).unsqueeze(-1) * (upcast(v) - pred)  # (B, H, V)
     state = state + k.unsqueeze(-1) * u.unsqueeze(-2)
-    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    o = (upcast(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 
@@ -89,12 +89,12 @@ def _chunk_delta_rule_torch(q, k, v, beta, scale, S, chunk=CHUNK):
     kT = k.transpose(-1, -2)  # (N, B, H, K, C)
     # (I + strict_tril(diag(β) K Kᵀ)) [W | U] = [βK | βV]: unit lower-triangular, solved in fp32.
     eye = torch.eye(C, dtype=q.dtype, device=q.device)
-    WU = solve_unit_lower(causal_(kb @ kT, strict=True) + eye, torch.cat([kb, v * beta], dim=-1))
-    W, U = WU[..., :K], WU[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
+    w_u = solve_unit_lower(causal_(kb @ kT, strict=True) + eye, torch.cat([kb, v * beta], dim=-1))
+    W, U = w_u[..., :K], w_u[..., K:]  # (N, B, H, C, K), (N, B, H, C, V)
     # Pseudo-values V_n = U_n − W_n S_n give S_{n+1} = S_n + K_nᵀ V_n = (I − K_nᵀ W_n) S_n + K_nᵀ U_n.
-    kWU = kT @ WU  # (N, B, H, K, K + V)
-    M = torch.eye(K, dtype=q.dtype, device=q.device) - kWU[..., :K]
+    k_wu = kT @ w_u  # (N, B, H, K, K + V)
+    M = torch.eye(K, dtype=q.dtype, device=q.device) - k_wu[..., :K]
     A = causal_(q @ kT) * scale  # (N, B, H, C, C)
     # o_n = q S_n + A V_n = (q − A W) S_n + A U
-    o, S = scan_affine(S, M, kWU[..., K:], q * scale - A @ W, A @ U, T)  # o [B, T, H, V]
+    o, S = scan_affine(S, M, k_wu[..., K:], q * scale - A @ W, A @ U, T)  # o [B, T, H, V]
     return o, S

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from ._chunking import causal_, factorizable, gated_scores, scan_decay, to_chunks
-from ._common import acc, check_qkv, step_loop, zero_state
+from ._common import check_qkv, step_loop, upcast, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -19,8 +19,8 @@ def gla_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k, g (B, H, K), v (B, H, V), state (B, H, K, V) fp32 -> (o (B, H, V) fp32, state)."""
-    state = state * acc(g).exp().unsqueeze(-1) + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
-    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    state = state * upcast(g).exp().unsqueeze(-1) + upcast(k).unsqueeze(-1) * upcast(v).unsqueeze(-2)
+    o = (upcast(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 

@@ -20,7 +20,7 @@ from ._chunking import (
     solve_unit_lower,
     to_chunks,
 )
-from ._common import acc, check_qkv, step_loop, zero_state
+from ._common import check_qkv, step_loop, upcast, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 32  # the factorized intra-chunk form stays exact to ~1e-6 here for any RWKV-7 decay
@@ -40,13 +40,13 @@ def rwkv7_step(
 
     The rank-1 term reads the pre-decay state, as the official kernel does.
     """
-    sa = (acc(a).unsqueeze(-2) @ state).squeeze(-2)  # aᵀS, (B, H, V)
+    sa = (upcast(a).unsqueeze(-2) @ state).squeeze(-2)  # aᵀS, (B, H, V)
     state = (
-        state * acc(w).exp().unsqueeze(-1)
-        + acc(b).unsqueeze(-1) * sa.unsqueeze(-2)
-        + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
+        state * upcast(w).exp().unsqueeze(-1)
+        + upcast(b).unsqueeze(-1) * sa.unsqueeze(-2)
+        + upcast(k).unsqueeze(-1) * upcast(v).unsqueeze(-2)
     )
-    o = (acc(r).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    o = (upcast(r).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 
@@ -138,8 +138,8 @@ def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
     # T = (I − A_ab)⁻¹ (one triangular solve against the identity, C columns): u = W S0 + P V with
     # W = T (a⊙e^{Γ⁻}) and P = T A_ak, so the readouts' values P V are never formed.
     eye = torch.eye(C, dtype=w.dtype, device=w.device)
-    Tm = solve_unit_lower(eye - A_ab, eye.expand_as(A_ab))
-    W, P = Tm @ qa_in[..., C:, :], Tm @ A_ak  # (N, B, H, C, K), (N, B, H, C, C)
+    ut = solve_unit_lower(eye - A_ab, eye.expand_as(A_ab))  # the UT transform (I − A_ab)⁻¹
+    W, P = ut @ qa_in[..., C:, :], ut @ A_ak  # (N, B, H, C, K), (N, B, H, C, C)
     # S_{n+1} = diag(e^{Γ_end}) S_n + K̃ᵀ V + B̃ᵀ (W S_n + P V), with K̃, B̃ decayed to the chunk end:
     #         = (diag(e^{Γ_end}) + B̃ᵀ W) S_n + (K̃ᵀ + B̃ᵀ P) V
     kb_end = per_half(kb, torch.exp(G_end - G))  # (N, B, H, 2C, K), factors <= 1

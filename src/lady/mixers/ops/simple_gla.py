@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from ._chunking import causal_, causal_mask, factorizable, scan_decay, to_chunks
-from ._common import acc, check_qkv, step_loop, zero_state
+from ._common import check_qkv, step_loop, upcast, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -25,8 +25,8 @@ def simple_gla_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k (B, H, K), v (B, H, V), g (B, H), state (B, H, K, V) fp32 -> (o (B, H, V), state)."""
-    state = state * acc(g).exp()[..., None, None] + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
-    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    state = state * upcast(g).exp()[..., None, None] + upcast(k).unsqueeze(-1) * upcast(v).unsqueeze(-2)
+    o = (upcast(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 
@@ -125,9 +125,9 @@ def _chunk_shared_qk(q, k, v, g, scale, S, chunk):
         q, k = (F.pad(t, (0, 0, 0, pad)) for t in (q, k))
         v, g = F.pad(v, (0, 0, 0, 0, 0, pad)), F.pad(g, (0, 0, 0, pad))
     C, N = chunk, (T + pad) // chunk
-    qc, kc = acc(q).reshape(B * N, C, K), acc(k).reshape(B * N, C, K)
-    vc = acc(v).reshape(B * N, C, H, V)
-    gc = acc(g).reshape(B * N, C, H).mT.contiguous()  # (BN, H, C): per-head rows keep A contiguous
+    qc, kc = upcast(q).reshape(B * N, C, K), upcast(k).reshape(B * N, C, K)
+    vc = upcast(v).reshape(B * N, C, H, V)
+    gc = upcast(g).reshape(B * N, C, H).mT.contiguous()  # (BN, H, C): per-head rows keep A contiguous
     G = gc.cumsum(-1)  # chunk-local, (BN, H, C)
     G_end = G[..., -1:]  # (BN, H, 1)
     ref = G[..., C // 2 : C // 2 + 1]  # mid-chunk row
