@@ -95,7 +95,7 @@ def metrics_for(cfg: DictConfig, has_metric: bool) -> tuple[Any, Any]:
 
     log.warning(
         "the cache has no lady_metric.gz records: PDMS cannot be computed, reporting ADE / FDE / L2 only "
-        "(the PDM scorer needs a lady_metric.gz record per token, DESIGN Contract 3)"
+        "(the PDM scorer needs a lady_metric.gz record per token, Contract 3 in docs/design.md)"
     )
 
     def update(metric: Any, outputs: dict, batch: dict) -> None:

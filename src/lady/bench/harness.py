@@ -1,6 +1,6 @@
 """Benchmark cases: one planner, one inference mode, one history length -> one CSV row.
 
-A planner here is anything with the model contract (DESIGN Contract 1/4):
+A planner here is anything with the model contract (Contracts 1 and 4, docs/design.md):
 ``outputs, state = model(batch, state=None)`` where ``batch`` holds ``camera`` (B,T,3,H,W), ``lidar``
 (B,T,1,H,W), ``status`` (B,T,8) and ``valid`` (B,T). Three modes time what a deployed planner does
 for *one new frame* when it has seen ``N`` frames:

@@ -1,4 +1,4 @@
-"""The on-disk and in-batch data contract (DESIGN.md, Contract 3): one place for names and shapes.
+"""The on-disk and in-batch data contract (Contract 3, docs/design.md): one place for names and shapes.
 
 A cache is NAVSIM's training-cache layout plus two files at its root:
 
@@ -136,7 +136,7 @@ class Profile:
 
 
 PROFILES: dict[str, Profile] = {
-    # Exact NAVSIM / Transfuser shapes (reference/navsim.md §2-3).
+    # Exact NAVSIM / Transfuser shapes.
     "navsim": Profile(
         name="navsim",
         camera_hw=(256, 1024),

@@ -1,5 +1,5 @@
 """PDM-style scorer (NAVSIM v1.1 PDMS and sub-scores, batched in torch), torchmetrics wrappers and the
-floor planners (DESIGN.md, Contract 5). See docs/metrics.md."""
+floor planners (Contract 5, docs/design.md). See docs/metrics.md."""
 
 from lady.metrics.baselines import ConstantVelocityPlanner, EgoStatusMLP
 from lady.metrics.driving import BestOfNMetric, DisplacementMetric, DrivingMetrics, PDMScoreMetric

@@ -5,7 +5,7 @@
     plan = mlp(status)
 
 Both read only the status vector [cmd_left, cmd_straight, cmd_right, cmd_unknown, vx, vy, ax, ay]
-(schema.NUM_STATUS). NAVSIM's ego-status MLP scores 65.6 PDMS on navtest (reference/navsim.md §5).
+(schema.NUM_STATUS). NAVSIM's ego-status MLP scores 65.6 PDMS on navtest.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-# NAVSIM v1.1 bounds (reference/navsim.md §5); every check is strict, at every state.
+# NAVSIM v1.1 bounds; every check is strict, at every state.
 MAX_ABS_MAG_JERK = 8.37
 MAX_ABS_LAT_ACCEL = 4.89
 MAX_LON_ACCEL = 2.40

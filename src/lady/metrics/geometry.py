@@ -1,6 +1,6 @@
 """Geometry for the PDM scorer: vehicle footprint, oriented-box intersection, raster and centerline lookups.
 
-Conventions (reference/navsim.md §1-3): ego rear-axle frame, x forward, y left, heading counter-clockwise.
+Conventions (NAVSIM's): ego rear-axle frame, x forward, y left, heading counter-clockwise.
 Boxes are (centre x, centre y, heading, length, width). Every function broadcasts over leading dimensions.
 """
 

@@ -1,10 +1,10 @@
-"""PDM score (NAVSIM v1.1) of batched candidate trajectories, in torch (DESIGN.md, Contract 5).
+"""PDM score (NAVSIM v1.1) of batched candidate trajectories, in torch (Contract 5, docs/design.md).
 
     scorer = PDMScorer(tracker="none")
     scores = scorer(candidates, batch["metric"])   # candidates (B, M, 8, 3) -> {key: (B, M)}
     scores["pdms"]                                  # NC * DAC * (5 TTC + 5 EP + 2 C) / 12
 
-Definitions follow reference/navsim.md §5 on 41 ego states at 10 Hz. Deviations from NAVSIM, forced by
+Definitions follow NAVSIM v1.1's PDM score on 41 ego states at 10 Hz. Deviations from NAVSIM, forced by
 what a metric record carries (a drivable raster and one route centerline instead of nuPlan's map API):
 - no lane polygons: "ego in multiple lanes" is approximated by the ego centre leaving the route lane's
   interior, |lateral offset| > lane_width / 2 - ego width / 2. It is conservative: driving wholly in an

@@ -1,7 +1,7 @@
 """From 2 Hz candidate poses to 41 ego states at 10 Hz: linear interpolation, optionally tracked by a
 kinematic bicycle model.
 
-NAVSIM (reference/navsim.md §5, pipeline steps 2-4) prepends the current ego state, interpolates the
+NAVSIM (its PDM pipeline, steps 2-4) prepends the current ego state, interpolates the
 poses linearly, and simulates them with an LQR tracker on a kinematic bicycle model. ``interpolate_states``
 is the ``tracker="none"`` path (score the interpolated poses themselves); ``bicycle_rollout`` replaces the
 LQR controller with pure pursuit + proportional speed control on the same bicycle model (deviations are

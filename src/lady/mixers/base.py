@@ -1,4 +1,5 @@
-"""The block interface every mixer implements (Contract 1 + 2)."""
+"""The block interface every mixer implements (Contracts 1 and 2 in docs/design.md: the carried state,
+the block call)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Streaming state containers (Contract 1) and the utilities the model code uses on them.
+"""Streaming state containers (Contract 1, docs/design.md) and the utilities the model code uses on them.
 
 A state is a dataclass whose fields are tensors with the batch as their first dimension (or nested
 states / tuples of states, as in a stack). Every linear mixer's state has a size independent of the

@@ -1,4 +1,4 @@
-"""Truncated-diffusion trajectory decoder (DiffusionDrive, `reference/navsim.md` §6.2).
+"""Truncated-diffusion trajectory decoder (DiffusionDrive).
 
 Anchors (K, 8, 2) are normalised to [-1, 1], noised to a small timestep (t < 50 of 1000 in
 training, t = 8 at inference) and denoised by a cascade of decoder layers; inference takes two DDIM

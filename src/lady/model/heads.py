@@ -1,5 +1,5 @@
 """Perception side of the planner: the context tokens, the ego/agent query decoder and the
-agent and BEV-semantic heads (Transfuser's, `reference/navsim.md` §6.1)."""
+agent and BEV-semantic heads (Transfuser's)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""LADY: multi-frame camera + LiDAR planner built from linear attention (DESIGN Contract 4).
+"""LADY: multi-frame camera + LiDAR planner built from linear attention (Contract 4 in docs/design.md:
+forward, plan, init_state).
 
     model = build_lady("tiny", backbone="rwkv7", cross="lica")
     outputs, state = model(batch)                  # parallel over the batch's T frames

@@ -1,4 +1,4 @@
-"""Training losses: DiffusionDrive's (`reference/navsim.md` §6.3) plus score and map distillation
+"""Training losses: DiffusionDrive's plus score and map distillation
 from the rule-based PDM scorer (iPad-style)."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 # The paper's model: ResNet-34 camera and LiDAR branches at NAVSIM resolution, 4-stage temporal
 # fusion, LICA, truncated-diffusion decoder. Optimiser and schedule as DiffusionDrive
-# (reference/navsim.md §6.4): AdamW 6e-4, wd 1e-4, 3 warm-up epochs, cosine to 1e-6, per epoch.
+# (DiffusionDrive's recipe): AdamW 6e-4, wd 1e-4, 3 warm-up epochs, cosine to 1e-6, per epoch.
 defaults:
   - tiny
   - _self_
