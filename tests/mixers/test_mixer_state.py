@@ -3,7 +3,6 @@
 import dataclasses
 from typing import NamedTuple
 
-import pytest
 import torch
 
 from lady.mixers import GLAState
@@ -35,14 +34,14 @@ def test_zip_pairs_tensors_and_keeps_a_none_of_the_first_state():
     assert out["layers"][0].recurrent.eq(0).all() and out["layers"][1] is None
 
 
-def test_an_unregistered_dataclass_is_an_error_not_a_silent_leaf():
+def test_any_dataclass_is_walked_into():
     @dataclasses.dataclass
     class Loose:
         x: torch.Tensor
+        n: int
 
-    with pytest.raises(TypeError, match="register_state"):
-        map_state(lambda t: t.detach(), [Loose(torch.ones(1))])
-    Registered = register_state(
-        dataclasses.dataclass(type("Registered", (), {"__annotations__": {"x": torch.Tensor}}))
-    )
-    assert map_state(lambda t: t * 3, Registered(torch.ones(1))).x.item() == 3
+    out = map_state(lambda t: t * 3, [Loose(torch.ones(1), 2)])
+    assert isinstance(out[0], Loose) and out[0].x.item() == 3 and out[0].n == 2
+    assert zip_state(lambda a, b: a + b, out[0], Loose(torch.ones(1), 5)).x.item() == 4
+    Registered = register_state(dataclasses.make_dataclass("Registered", [("x", torch.Tensor)]))
+    assert state_tensors(Registered(torch.ones(2)))[0].shape == (2,)

@@ -24,7 +24,8 @@ T = TypeVar("T")
 def register_state(cls: type[T]) -> type[T]:
     """Make the dataclass ``cls`` a node of the state tree (``torch.utils._pytree``): the walkers below
     then reach the tensors in its ``init`` fields. Every :class:`MixerState` subclass is registered on
-    definition; other state containers (the planner's) use this as a class decorator."""
+    definition; other dataclasses are registered the first time a walker meets one (the planner's state
+uses this as a class decorator)."""
 
     def flatten(obj):
         names = tuple(f.name for f in dataclasses.fields(obj) if f.init)
@@ -53,14 +54,15 @@ class MixerState:
 
 
 def _leaves(state: Any) -> list[Any]:
-    leaves = pytree.tree_leaves(state)
-    for x in leaves:
-        if dataclasses.is_dataclass(x) and not isinstance(x, type):
-            raise TypeError(
-                f"{type(x).__name__} is a dataclass that is not a node of the state tree; decorate it with "
-                "lady.mixers.state.register_state (or subclass MixerState) so that its tensors are reached."
-            )
-    return leaves
+    # A dataclass whose class is not a tree node yet (a state class of a test or a user) is registered
+    # on first sight, so every dataclass is walked into, as containers of tensors are.
+    while True:
+        leaves = pytree.tree_leaves(state)
+        new = {type(x) for x in leaves if dataclasses.is_dataclass(x) and not isinstance(x, type)}
+        if not new:
+            return leaves
+        for cls in new:
+            register_state(cls)
 
 
 def map_state(fn: Callable[[torch.Tensor], torch.Tensor], state: S) -> S:
