@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import torch
 
-from ._chunking import by_segments, causal_, factorizable, gated_scores, scan_decay, to_chunks
-from ._common import acc, check_qkv, step_loop, zero_state
+from ._chunking import causal_, factorizable, gated_scores, scan_decay, to_chunks
+from ._common import check_qkv, step_loop, upcast, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 64
@@ -19,8 +19,8 @@ def gla_step(
     state: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, g: torch.Tensor, scale: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One token. q, k, g (B, H, K), v (B, H, V), state (B, H, K, V) fp32 -> (o (B, H, V) fp32, state)."""
-    state = state * acc(g).exp().unsqueeze(-1) + acc(k).unsqueeze(-1) * acc(v).unsqueeze(-2)
-    o = (acc(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
+    state = state * upcast(g).exp().unsqueeze(-1) + upcast(k).unsqueeze(-1) * upcast(v).unsqueeze(-2)
+    o = (upcast(q).unsqueeze(-2) * scale) @ state  # (B, H, 1, V)
     return o.squeeze(-2), state
 
 
@@ -65,7 +65,7 @@ def chunk_gla(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(q, k, v, g, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(q.dtype), ht
-    o, S = by_segments(_chunk_gla_torch, CHUNK, zero_state(q, v, initial_state), q, k, v, g, scale=scale)
+    o, S = _chunk_gla_torch(q, k, v, g, scale, zero_state(q, v, initial_state))
     return o.to(q.dtype), (S if output_final_state else None)
 
 
