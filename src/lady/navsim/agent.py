@@ -155,7 +155,7 @@ class LadyAgent(AbstractAgent):
         if self.net is None:
             from lady.lit.checkpoint import load_planner
 
-            self.net = load_planner(self.checkpoint_path, map_location=self.device_name)
+            self.net = load_planner(self.checkpoint_path, self.device_name)
         self.net.to(self.device_name).eval()
 
     @property
