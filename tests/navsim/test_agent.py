@@ -129,7 +129,9 @@ def test_agent_yaml_instantiates_the_agent(navsim_any, tmp_path):
     cfg.checkpoint_path = str(tmp_path / "missing.ckpt")
     agent = instantiate(cfg)
     assert isinstance(agent, LadyAgent) and agent.lr == 1e-4
-    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+    from lady.lit.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="missing.ckpt"):
         agent.initialize()
 
 
