@@ -23,9 +23,9 @@ T = TypeVar("T")
 
 def register_state(cls: type[T]) -> type[T]:
     """Make the dataclass ``cls`` a node of the state tree (``torch.utils._pytree``): the walkers below
-    then reach the tensors in its ``init`` fields. Every :class:`MixerState` subclass is registered on
-    definition; other dataclasses are registered the first time a walker meets one (the planner's state
-uses this as a class decorator)."""
+        then reach the tensors in its ``init`` fields. Every :class:`MixerState` subclass is registered on
+        definition; other dataclasses are registered the first time a walker meets one (the planner's state
+    uses this as a class decorator)."""
 
     def flatten(obj):
         names = tuple(f.name for f in dataclasses.fields(obj) if f.init)
