@@ -32,7 +32,7 @@ from lady.eval.sequences import contiguous_pieces, iter_sequences
 from lady.lit.checkpoint import check_checkpoint, load_planner
 from lady.utils.allowlist import check_targets
 from lady.utils.cli import one_line_errors
-from lady.utils.config import CONF_DIR, register_resolvers
+from lady.utils.config import CONF_DIR, check_device, register_resolvers
 from lady.utils.pylogger import RankedLogger
 
 log = RankedLogger(__name__)
@@ -81,12 +81,7 @@ def check_arguments(cfg: DictConfig) -> None:
     elif cfg.planner.get("baseline") is None:
         raise ValueError(f"planner={name} has no 'baseline' to instantiate; see conf/planner/")
     parse_history_lengths(OmegaConf.to_container(cfg.eval.frames, resolve=True))
-    try:
-        torch.device(cfg.device)
-    except (RuntimeError, TypeError):
-        raise ValueError(
-            f"device={cfg.device!r} is not a torch device; expected cpu, cuda or cuda:N"
-        ) from None
+    check_device(cfg.device)
     for key in ("batch_size", "stream_chunk"):
         value = cfg.eval.get(key)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:

@@ -33,7 +33,7 @@ from lady.sim.runner import RunConfig
 from lady.sim.synth_world import RouteSpec, SynthSimWorld, route_specs
 from lady.utils import RankedLogger, register_resolvers
 from lady.utils.cli import one_line_errors
-from lady.utils.config import CONF_DIR
+from lady.utils.config import CONF_DIR, check_device
 
 log = RankedLogger(__name__)
 register_resolvers()
@@ -80,12 +80,7 @@ def planner_names(cfg: DictConfig) -> list[str]:
 def check_arguments(cfg: DictConfig) -> list[str]:
     """Everything that can be checked before a world or a model is built; returns the planner names."""
     names = planner_names(cfg)
-    try:
-        torch.device(cfg.device)
-    except (RuntimeError, TypeError):
-        raise ValueError(
-            f"device={cfg.device!r} is not a torch device; expected cpu, cuda or cuda:N"
-        ) from None
+    check_device(cfg.device)
     routes = cfg.sim.get("routes")
     if not isinstance(routes, int) or isinstance(routes, bool) or routes < 1:
         raise ValueError(f"sim.routes={routes!r}: expected an integer >= 1")

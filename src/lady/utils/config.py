@@ -260,3 +260,13 @@ def metric_value(metrics: Mapping[str, Any], name: str | None) -> float | None:
             "set optimized_metric to one of them"
         )
     return float(metrics[name])
+
+
+def check_device(device: Any) -> None:
+    """Raise a ValueError naming ``device=`` unless it is a torch device string."""
+    import torch
+
+    try:
+        torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device={device!r} is not a torch device; expected cpu, cuda or cuda:N") from None
