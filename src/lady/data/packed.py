@@ -40,7 +40,7 @@ from lady.data.datasets import FEATURE_KEYS, TokenReader
 from lady.data.errors import CorruptFileError, IndexInvalidError
 from lady.data.index import CacheIndex, read_index
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, Profile
-from lady.data.windows import HistoryWindowDataset
+from lady.data.windows import HistoryWindowDataset, finish_window
 
 __all__ = [
     "CODECS",
@@ -468,13 +468,7 @@ class PackedWindowDataset(HistoryWindowDataset):
         for old, new in FEATURE_KEYS.items():
             store, decoder = plog.arrays[FEATURE_BUILDER][old]
             sample[new] = EncodedFrames(store, rows, decoder, T)
-        valid = torch.zeros(T, dtype=torch.bool)
-        valid[T - n :] = True
-        sample["valid"] = valid  # (T,)
-        sample["token"] = token
-        sample["log"] = lg
-        sample["scenario"] = entry.scenario_of(i)
-        return sample
+        return finish_window(sample, T, n, lg, token, entry.scenario_of(i))
 
     @staticmethod
     def collate_fn(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -30,6 +30,14 @@ def history_lengths(follows_previous: Sequence[bool]) -> list[int]:
     return out
 
 
+def finish_window(sample: dict[str, Any], T: int, n_valid: int, log: str, token: str, scenario: Any) -> dict:
+    """Add a window's ``valid`` mask (T,) (its last ``n_valid`` frames are real) and its identity keys."""
+    valid = torch.zeros(T, dtype=torch.bool)
+    valid[T - n_valid :] = True
+    sample.update(valid=valid, token=token, log=log, scenario=scenario)
+    return sample
+
+
 class HistoryWindowDataset(Dataset):
     """Map-style dataset of history windows over ``logs`` of ``index``.
 
@@ -116,10 +124,4 @@ class HistoryWindowDataset(Dataset):
         frames = [zero] * (T - n_valid) + frames[::-1]  # zero-filled at the front, oldest first
         for key in zero:
             sample[key] = torch.stack([f[key] for f in frames])  # (T, ...)
-        valid = torch.zeros(T, dtype=torch.bool)
-        valid[T - n_valid :] = True
-        sample["valid"] = valid  # (T,)
-        sample["token"] = token
-        sample["log"] = lg
-        sample["scenario"] = entry.scenario_of(i)
-        return sample
+        return finish_window(sample, T, n_valid, lg, token, entry.scenario_of(i))
