@@ -80,7 +80,7 @@ TINY_ANCHORS = 8
 @pytest.fixture(scope="session")
 def tiny_cache(tmp_path_factory) -> Path:
     """A tiny-profile synthetic window cache with metric records (written once per session)."""
-    from lady.data.synth import generate
+    from lady.synth import generate
 
     out = tmp_path_factory.mktemp("synthetic_tiny")
     generate(out, logs=TINY_LOGS, frames_per_log=TINY_FRAMES, profile="tiny", seed=0, progress=False)
@@ -90,7 +90,7 @@ def tiny_cache(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_routes(tmp_path_factory) -> Path:
     """A tiny-profile synthetic route cache: 5 routes of 12 frames."""
-    from lady.data.synth import generate
+    from lady.synth import generate
 
     out = tmp_path_factory.mktemp("synthetic_routes")
     generate(out, logs=0, routes=5, frames_per_route=12, profile="tiny", seed=0, progress=False)

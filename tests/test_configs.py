@@ -37,7 +37,7 @@ def test_default_is_the_demo(tmp_path):
     assert cfg.model.net.backbone == "rwkv7" and cfg.model.net.cross == "lica"
     assert Path(cfg.data.cache_dir).parent == Path(cfg.paths.data_dir)
     # The world's version is part of the cache name: a changed world never reuses an old cache.
-    from lady.data.synth.generate import WORLD_VERSION
+    from lady.synth.generate import WORLD_VERSION
 
     assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_70x30_seed0_w{WORLD_VERSION}_gzip"
     assert cfg.callbacks.model_checkpoint.monitor == "val/pdms"
@@ -118,7 +118,7 @@ def test_reference_sweeps_use_the_reference_recipe(sweep, params, tmp_path):
 
 
 def test_reference_recipe_and_the_recovery_cache_name(tmp_path):
-    from lady.data.synth.generate import WORLD_VERSION
+    from lady.synth.generate import WORLD_VERSION
 
     cfg = compose_train(["experiment=synth_reference"], tmp_path)
     assert cfg.data.prepare_cache.logs == 100 and list(cfg.data.split) == [0.7, 0.1, 0.2]

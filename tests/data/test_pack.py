@@ -24,7 +24,7 @@ from lady.data.pack import Uint8Refusal, pack_cache
 from lady.data.pack import main as pack_main
 from lady.data.packed import PACKED_FILE, is_packed, open_packed, read_log_manifest
 from lady.data.schema import FEATURE_BUILDER, TARGET_BUILDER, get_profile
-from lady.data.synth import generate
+from lady.synth import generate
 from tests.data.test_cache import _navsim_like, _write_by_hand
 
 
@@ -307,7 +307,7 @@ def test_a_truncated_array_is_a_corrupt_file(packed_tiny: Path, tmp_path: Path):
 
 
 def test_synth_command_line_takes_the_format(tmp_path: Path):
-    from lady.data.synth.__main__ import parse
+    from lady.synth.__main__ import parse
 
     assert parse([f"out={tmp_path}", "format=packed"])["format"] == "packed"
     assert parse([f"out={tmp_path}"])["format"] == "gzip"

@@ -31,9 +31,9 @@ def _frames(kind: str) -> np.ndarray:
     h, w = get_profile("navsim").camera_hw
     if kind == "random":
         return np.random.default_rng(0).integers(0, 256, (FRAMES, 3, h, w), dtype=np.uint8)
-    from lady.data.synth.generate import LogJob, build_world, simulate
-    from lady.data.synth.render import Renderer
-    from lady.data.synth.targets import STEPS_PER_FRAME
+    from lady.synth.generate import LogJob, build_world, simulate
+    from lady.synth.render import Renderer
+    from lady.synth.targets import STEPS_PER_FRAME
 
     job = LogJob("cmp", 7, ("car_following",), FRAMES)
     world = build_world(job)

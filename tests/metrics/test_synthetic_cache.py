@@ -13,7 +13,7 @@ from lady.metrics import ConstantVelocityPlanner, PDMScorer
 
 @pytest.mark.slow
 def test_expert_beats_constant_velocity_on_synthetic_logs(tmp_path):
-    from lady.data.synth.generate import generate
+    from lady.synth.generate import generate
 
     generate(tmp_path, logs=7, frames_per_log=12, progress=False)
     index = json.loads((tmp_path / "index.json").read_text())

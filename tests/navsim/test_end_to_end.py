@@ -26,13 +26,13 @@ def test_navsim_flow_from_export_to_pdm_score(navsim_v1, tmp_path):
     from navsim.planning.simulation.planner.pdm_planner.simulation.pdm_simulator import PDMSimulator
     from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
 
-    from lady.data.synth import generate
     from lady.evaluate import evaluate
     from lady.navsim import LadyAgent
     from lady.navsim.agent_input import agent_input_from_features
     from lady.navsim.metric_cache import main as export_main
     from lady.navsim.records import load_metric_cache
     from lady.navsim.records import main as records_main
+    from lady.synth import generate
     from lady.train import train
 
     # a synthetic cache whose scorer records come only from NAVSIM metric caches

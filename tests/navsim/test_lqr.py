@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from lady.data.synth.generate import plan_jobs
+from lady.synth.generate import plan_jobs
 
 pytestmark = pytest.mark.navsim
 
@@ -15,11 +15,11 @@ def test_lqr_matches_pdm_simulator(navsim_any):
     """Every candidate family (expert, lateral offsets, speed scalings, hard brakes, anchors) simulated by
     lady.metrics.tracker.lqr_rollout stays within 0.05 m and 0.01 rad (and 0.05 m/s) of the devkit's
     PDMSimulator over the 4 s."""
-    from lady.data.synth.geometry import poses_to_local
     from lady.metrics.agreement import candidates, default_anchors
     from lady.metrics.tracker import lqr_rollout
     from lady.navsim.scene import build_scene, record_log
     from lady.navsim.score import OfficialScorer
+    from lady.synth.geometry import poses_to_local
 
     scorer = OfficialScorer()
     for job in plan_jobs(0, 3, 8):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lady.data.schema import TARGET_BUILDER
-from lady.data.synth.generate import plan_jobs
+from lady.synth.generate import plan_jobs
 
 pytestmark = pytest.mark.navsim
 

@@ -260,3 +260,15 @@ def test_cli_prints_one_line_and_the_traceback_on_request(tmp_path):
     proc = _cli("lady.evaluate", args, tmp_path, HYDRA_FULL_ERROR="1")
     assert proc.returncode == 1 and "Traceback" in proc.stderr and "CheckpointError" in proc.stderr
     assert not marker.exists()
+
+
+def test_stored_config_with_the_old_synth_package_name_still_builds(tmp_path):
+    """Checkpoints written before the synthetic world left ``lady.data`` name
+    ``lady.data.synth.generate``; the allow-list admits and renames it."""
+    from lady.utils.allowlist import instantiate_allowed
+
+    cfg = {"_target_": "lady.data.synth.generate", "_partial_": True, "logs": 1}
+    fn = instantiate_allowed(cfg, source="old.ckpt")
+    from lady.synth.generate import generate
+
+    assert fn.func is generate and fn.keywords == {"logs": 1}

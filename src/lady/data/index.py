@@ -175,7 +175,7 @@ def read_index(
         raise IndexMissingError(
             "cache has no index.json (the frame order of each log); build it with "
             f"`python -m lady.data.index --cache {cache_dir} --logs <navsim_logs/split>` "
-            "or write the cache with lady.data.synth",
+            "or write the cache with lady.synth",
             path=path,
         )
     try:

@@ -189,8 +189,8 @@ def run(cfg: dict, progress: bool = True) -> dict:
 
     require_devkit("v1.1" if cfg["version"] == "v1" else "v2")
     from lady.data.schema import SCENARIO_FAMILIES
-    from lady.data.synth.generate import plan_jobs
     from lady.metrics.pdm import PDMScorer
+    from lady.synth.generate import plan_jobs
 
     out = Path(cfg["out"])
     out.mkdir(parents=True, exist_ok=True)
@@ -269,10 +269,10 @@ def run(cfg: dict, progress: bool = True) -> dict:
 
 def _collect(cfg: dict, jobs: list, per_log: int, anchors: np.ndarray, progress: bool = True) -> tuple:
     """Build the tokens' scenes and records, and score their candidates with the official scorer."""
-    from lady.data.synth.render import Renderer
-    from lady.data.synth.targets import Recording, metric_record
     from lady.navsim.scene import STEPS_PER_FRAME, build_scene, record_log
     from lady.navsim.score import OfficialScorer
+    from lady.synth.render import Renderer
+    from lady.synth.targets import Recording, metric_record
 
     n_tokens = cfg["tokens"]
     renderer = Renderer.get(cfg["profile"])

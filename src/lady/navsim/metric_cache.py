@@ -8,7 +8,7 @@ scenario type is the token's scenario family) and ``<out>/metadata/<out name>_me
 (column ``file_name``, as nuPlan's ``save_cache_metadata`` writes it). NAVSIM's ``pdm_score`` and
 ``run_pdm_score.py`` read the files as they read a real metric cache; ``python -m lady.navsim.records``
 reads them back into ``lady_metric.gz`` records. Each log's drive is replayed from its manifest
-(``<log>/log.json``: seed, families, frames), so only a cache written by ``lady.data.synth`` can be
+(``<log>/log.json``: seed, families, frames), so only a cache written by ``lady.synth`` can be
 exported; existing files are kept (a rerun resumes).
 """
 
@@ -33,7 +33,7 @@ MANIFEST = "log.json"
 
 def log_job(cache_dir: str | os.PathLike, log: str):
     """The ``LogJob`` that wrote ``log`` of a synthetic cache, from its manifest."""
-    from lady.data.synth.generate import LogJob
+    from lady.synth.generate import LogJob
 
     path = Path(cache_dir) / log / MANIFEST
     try:
@@ -43,7 +43,7 @@ def log_job(cache_dir: str | os.PathLike, log: str):
         )
     except FileNotFoundError:
         raise FileNotFoundError(
-            f"{path} is missing: only logs written by `python -m lady.data.synth` can be exported (the drive "
+            f"{path} is missing: only logs written by `python -m lady.synth` can be exported (the drive "
             "is replayed from the manifest's seed and families)"
         ) from None
     except (json.JSONDecodeError, KeyError, TypeError) as e:
@@ -124,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m lady.navsim.metric_cache", description=__doc__.split("\n\n")[0]
     )
-    ap.add_argument("--cache", required=True, type=Path, help="a synthetic cache (python -m lady.data.synth)")
+    ap.add_argument("--cache", required=True, type=Path, help="a synthetic cache (python -m lady.synth)")
     ap.add_argument("--out", required=True, type=Path, help="the metric cache root to write")
     ap.add_argument("--workers", type=int, default=0, help="processes (0: this one)")
     ap.add_argument("--logs", nargs="*", help="only these logs")

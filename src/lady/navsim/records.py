@@ -52,7 +52,7 @@ from lady.data.schema import (
     ObjectType,
     Profile,
 )
-from lady.data.synth.geometry import poses_to_local, to_world
+from lady.synth.geometry import poses_to_local, to_world
 
 METRIC_CACHE_FILE = "metric_cache.pkl"
 OBJECT_RADIUS_M = 100.0  # as the synthetic records: tracks farther than this at first sight are left out

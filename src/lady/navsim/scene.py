@@ -12,7 +12,7 @@ metric record. The observation is built by the devkit's own ``MetricCacheProcess
 view of the recorded drive that answers like a nuPlan scenario: the objects are sampled at 2 Hz over the
 horizon (5 s with v1.1, 4 s with v2) and interpolated to 10 Hz, exactly as for a real log.
 
-    log = record_log(job)                       # job: lady.data.synth.generate.LogJob
+    log = record_log(job)                       # job: lady.synth.generate.LogJob
     scene = build_scene(log, frame=3)
     cache = scene.metric_cache()                # navsim.planning.metric_caching.MetricCache
     job, frame = find_token(cache_dir, token)   # a token of a written synthetic cache (log_job: a log)
@@ -70,11 +70,11 @@ from nuplan.planning.simulation.trajectory.interpolated_trajectory import Interp
 from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling  # noqa: E402
 
 from lady.data.schema import NUM_POSES, ObjectType  # noqa: E402
-from lady.data.synth.actors import DT, light_state  # noqa: E402
-from lady.data.synth.generate import TIMESTAMP_BASE_US, LogJob, build_world, token_name  # noqa: E402
-from lady.data.synth.geometry import Polyline, poses_to_local  # noqa: E402
-from lady.data.synth.roads import CROSSWALK_M, LANE_WIDTH_M, Route  # noqa: E402
-from lady.data.synth.world import WHEELBASE_M, Snapshot, World  # noqa: E402
+from lady.synth.actors import DT, light_state  # noqa: E402
+from lady.synth.generate import TIMESTAMP_BASE_US, LogJob, build_world, token_name  # noqa: E402
+from lady.synth.geometry import Polyline, poses_to_local  # noqa: E402
+from lady.synth.roads import CROSSWALK_M, LANE_WIDTH_M, Route  # noqa: E402
+from lady.synth.world import WHEELBASE_M, Snapshot, World  # noqa: E402
 
 MAP_RADIUS_M = 100.0  # MetricCacheProcessor's map radius
 ROADBLOCK_M = 50.0  # longest roadblock piece between junctions

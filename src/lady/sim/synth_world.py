@@ -1,4 +1,4 @@
-"""The synthetic world (:mod:`lady.data.synth.world`) behind the runner's :class:`SimWorld` protocol.
+"""The synthetic world (:mod:`lady.synth.world`) behind the runner's :class:`SimWorld` protocol.
 
 A route is fixed by ``(seed, families)``, so every planner meets exactly the same road, traffic and
 scenario events; what differs is only how the ego drives (and how the IDM traffic reacts to it).
@@ -12,10 +12,10 @@ import numpy as np
 import torch
 
 from lady.data.schema import SCENARIO_FAMILIES
-from lady.data.synth.roads import DRIVABLE_CODES, MARK_WHITE, MARK_YELLOW, SIDEWALK
-from lady.data.synth.world import POLE_COLOUR, WHEELBASE_M, EgoControl, World
 from lady.sim.controller import Control, EgoState
 from lady.sim.interface import Box, StepInfo
+from lady.synth.roads import DRIVABLE_CODES, MARK_WHITE, MARK_YELLOW, SIDEWALK
+from lady.synth.world import POLE_COLOUR, WHEELBASE_M, EgoControl, World
 
 TRAFFIC_RADIUS_M = 50.0  # "surrounding traffic" for the efficiency metric
 
@@ -51,7 +51,7 @@ def route_specs(
 
 
 class SynthSimWorld:
-    """A :class:`lady.data.synth.world.World` as a :class:`~lady.sim.interface.SimWorld`.
+    """A :class:`lady.synth.world.World` as a :class:`~lady.sim.interface.SimWorld`.
 
     Args:
         spec: which route.

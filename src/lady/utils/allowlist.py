@@ -30,6 +30,9 @@ ALLOWED_TARGETS: frozenset[str] = frozenset(
         "lady.lit.schedules.WarmupCosineLR",
         "lady.data.DrivingDataModule",
         "lady.data.datamodule.DrivingDataModule",
+        "lady.synth.generate",
+        "lady.synth.generate.generate",
+        # The synthetic world's package before it left ``lady.data`` (checkpoints written until then).
         "lady.data.synth.generate",
         "lady.data.synth.generate.generate",
         "lady.metrics.PDMScorer",
@@ -38,6 +41,12 @@ ALLOWED_TARGETS: frozenset[str] = frozenset(
         "lady.metrics.EgoStatusMLP",
     }
 )
+
+# Old names of allowed targets, rewritten on instantiation so that stored configs still load.
+RENAMED_TARGETS: dict[str, str] = {
+    "lady.data.synth.generate": "lady.synth.generate",
+    "lady.data.synth.generate.generate": "lady.synth.generate.generate",
+}
 
 # Module prefixes whose classes are admitted when they subclass one of the bases (checked on import).
 _TORCH_CLASS_FAMILIES = (
@@ -115,4 +124,16 @@ def instantiate_allowed(
     if isinstance(cfg, DictConfig | ListConfig):
         cfg = OmegaConf.to_container(cfg, resolve=True)
     check_targets(cfg, source=source, extra=extra)
-    return hydra.utils.instantiate(cfg, **kwargs)
+    return hydra.utils.instantiate(_renamed(cfg), **kwargs)
+
+
+def _renamed(node: Any) -> Any:
+    """``node`` with every ``_target_`` found in :data:`RENAMED_TARGETS` replaced by its new name."""
+    if isinstance(node, Mapping):
+        out = {k: _renamed(v) for k, v in node.items()}
+        if isinstance(out.get("_target_"), str):
+            out["_target_"] = RENAMED_TARGETS.get(out["_target_"], out["_target_"])
+        return out
+    if isinstance(node, list | tuple):
+        return [_renamed(v) for v in node]
+    return node

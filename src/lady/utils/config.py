@@ -108,8 +108,8 @@ def basename(path: str) -> str:
 
 
 def synth_world_version() -> int:
-    """``lady.data.synth.generate.WORLD_VERSION``: part of the default synthetic cache's name."""
-    from lady.data.synth.generate import WORLD_VERSION
+    """``lady.synth.generate.WORLD_VERSION``: part of the default synthetic cache's name."""
+    from lady.synth.generate import WORLD_VERSION
 
     return WORLD_VERSION
 

@@ -16,7 +16,7 @@ pin_memory: false
 seed: ${seed}
 split: [0.6, 0.2, 0.2]
 prepare_cache:
-  _target_: lady.data.synth.generate
+  _target_: lady.synth.generate
   _partial_: true
   logs: 0
   routes: 10

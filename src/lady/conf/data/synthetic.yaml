@@ -1,6 +1,6 @@
 # The built-in synthetic driving world (NAVSIM cache layout, `tiny` profile). The cache is generated
-# on first use by `prepare_cache` (lady.data.synth); its directory name carries the generator
-# settings and the world's version (lady.data.synth.generate.WORLD_VERSION), so changing either writes a
+# on first use by `prepare_cache` (lady.synth); its directory name carries the generator
+# settings and the world's version (lady.synth.generate.WORLD_VERSION), so changing either writes a
 # new cache instead of reusing a stale one.
 _target_: lady.data.DrivingDataModule
 cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}${lady.recovery_suffix:${data.prepare_cache.recovery}}_${data.format}
@@ -18,7 +18,7 @@ seed: ${seed}
 # (train, val, test) fractions of the logs; whole logs per split, so val/test logs are unseen.
 split: [0.8, 0.1, 0.1]
 prepare_cache:
-  _target_: lady.data.synth.generate
+  _target_: lady.synth.generate
   _partial_: true
   logs: 70
   frames_per_log: 30
@@ -27,6 +27,6 @@ prepare_cache:
   workers: 2
   format: ${data.format}
   # Share of the logs recorded with recovery samples (the ego put off the expert's path every 3 s, the
-  # expert's drive back as the target; lady.data.synth.generate.simulate). 0: none (the cache name is
+  # expert's drive back as the target; lady.synth.generate.simulate). 0: none (the cache name is
   # unchanged); e.g. 0.3 writes a cache named ..._rec0.3 whose other logs are the same as without.
   recovery: 0.0

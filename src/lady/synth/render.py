@@ -1,4 +1,4 @@
-"""Sensors and targets of one frame, rendered from a world :class:`~lady.data.synth.world.Snapshot`.
+"""Sensors and targets of one frame, rendered from a world :class:`~lady.synth.world.Snapshot`.
 
 - Camera: NAVSIM's stitched ``[l0 | f0 | r0]`` strip (reference/navsim.md §2). Each pixel has a fixed
   ray in the ego frame; below the horizon it meets the ground, whose colour is looked up in the ground
@@ -17,8 +17,8 @@ from functools import lru_cache
 import numpy as np
 
 from lady.data.schema import NUM_AGENTS, ObjectType, Profile, get_profile
-from lady.data.synth.geometry import points_in_boxes, ray_box_distances, to_world
-from lady.data.synth.roads import GRASS, MARK_WHITE, MARK_YELLOW, ROAD, SIDEWALK, STRIPE
+from lady.synth.geometry import points_in_boxes, ray_box_distances, to_world
+from lady.synth.roads import GRASS, MARK_WHITE, MARK_YELLOW, ROAD, SIDEWALK, STRIPE
 
 # nuPlan camera geometry (1920x1080 images, NAVSIM crops rows 28:-28 and the side views' columns 416:-416)
 CAM_FOCAL_PX = 1545.0
@@ -315,7 +315,7 @@ class Renderer:
         """transfuser_feature of the current state (torch tensors), as a planner in the loop sees it."""
         import torch
 
-        from lady.data.synth.targets import status_vector
+        from lady.synth.targets import status_vector
 
         return {
             "camera_feature": torch.from_numpy(self.camera(snap, world.ground)),
@@ -335,6 +335,6 @@ def to_8bit_image(rgb: np.ndarray) -> np.ndarray:
 
 
 def _to_local(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    from lady.data.synth.geometry import to_local
+    from lady.synth.geometry import to_local
 
     return to_local(xy, pose)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from lady.data.synth.generate import _TEMPLATES, _pickle_stable, _plain_tensors, stable_dumps
-from lady.data.synth.geometry import Polyline, clip_scalar, ray_box_distances, to_world
-from lady.data.synth.render import (
+from lady.synth.generate import _TEMPLATES, _pickle_stable, _plain_tensors, stable_dumps
+from lady.synth.geometry import Polyline, clip_scalar, ray_box_distances, to_world
+from lady.synth.render import (
     CAM_POS,
     LIDAR_POS,
     SKY_RGB,
@@ -18,7 +18,7 @@ from lady.data.synth.render import (
     _interval_hits,
     to_8bit_image,
 )
-from lady.data.synth.world import World
+from lady.synth.world import World
 
 
 def _bits(x) -> bytes:

@@ -1,8 +1,8 @@
 """Write a synthetic NAVSIM-format cache.
 
-    python -m lady.data.synth out=data/synth logs=80 profile=tiny seed=0 workers=2
-    python -m lady.data.synth out=data/routes logs=0 routes=4 frames_per_route=480   # long routes
-    python -m lady.data.synth out=data/synth_packed logs=80 format=packed            # packed shards
+    python -m lady.synth out=data/synth logs=80 profile=tiny seed=0 workers=2
+    python -m lady.synth out=data/routes logs=0 routes=4 frames_per_route=480   # long routes
+    python -m lady.synth out=data/synth_packed logs=80 format=packed            # packed shards
 
 Arguments are ``key=value``: out (required), logs, profile (tiny | navsim), seed, workers,
 frames_per_log, routes, frames_per_route, metric (1 | 0: write lady_metric.gz),
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 
-from lady.data.synth.generate import generate
+from lady.synth.generate import generate
 
 DEFAULTS = {
     "logs": 80,

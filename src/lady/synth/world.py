@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lady.data.schema import SCENARIO_FAMILIES, ObjectType
-from lady.data.synth.actors import (
+from lady.synth.actors import (
     CAR_COLOURS,
     DT,
     LIGHT_HEAD_Z,
@@ -33,10 +33,10 @@ from lady.data.synth.actors import (
     Traffic,
     light_state,
 )
-from lady.data.synth.expert import EGO_FRONT_M, EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
-from lady.data.synth.geometry import boxes_overlap, clip_scalar, wrap_angle
-from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
-from lady.data.synth.scenarios import GOAL_AT, RoutePlan, make_route
+from lady.synth.expert import EGO_FRONT_M, EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
+from lady.synth.geometry import boxes_overlap, clip_scalar, wrap_angle
+from lady.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
+from lady.synth.scenarios import GOAL_AT, RoutePlan, make_route
 
 WHEELBASE_M = 3.089  # Pacifica, as NAVSIM's motion model
 LIGHT_COLOURS = np.array([[0, 230, 60], [255, 200, 0], [255, 20, 20]], dtype=np.uint8)
@@ -506,7 +506,7 @@ class World:
         hit = np.zeros(len(boxes), bool)
         hit[near] = boxes_overlap(ego, boxes[near])
         ev.collisions = [Collision(int(i), ObjectType(int(t))) for i, t in zip(ids[hit], types[hit])]
-        from lady.data.synth.geometry import box_corners
+        from lady.synth.geometry import box_corners
 
         corners = box_corners(ego[None])[0]
         ev.off_road = bool(not self.ground.sample(corners, "drivable").all())
@@ -527,7 +527,7 @@ class World:
     # ------------------------------------------------------------------ planner-facing views
     def observe(self, profile: str = "tiny") -> dict:
         """The current frame's ``transfuser_feature`` dict (camera_feature, lidar_feature, status_feature)."""
-        from lady.data.synth.render import Renderer
+        from lady.synth.render import Renderer
 
         return Renderer.get(profile).features(self.snapshot(), self)
 
@@ -537,7 +537,7 @@ class World:
         Computed on a fork of the world (other actors react to the expert there), so the world
         itself does not move.
         """
-        from lady.data.synth.geometry import poses_to_local
+        from lady.synth.geometry import poses_to_local
 
         fork = copy.deepcopy(self)
         poses = []

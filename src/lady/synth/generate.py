@@ -29,10 +29,10 @@ from lady.data.schema import (
     SCENARIO_FAMILIES,
     get_profile,
 )
-from lady.data.synth.render import Renderer
-from lady.data.synth.scenarios import make_route, route_families, short_log_plan
-from lady.data.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, token_builders
-from lady.data.synth.world import World, goal_for_frames, size_route
+from lady.synth.render import Renderer
+from lady.synth.scenarios import make_route, route_families, short_log_plan
+from lady.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, token_builders
+from lady.synth.world import World, goal_for_frames, size_route
 
 LOG_MANIFEST = "log.json"
 # Version of what the world writes for a given seed. Bump it whenever a change to the world, the expert,
@@ -450,7 +450,7 @@ def generate(
         out,
         profile,
         FRAME_INTERVAL_S,
-        generator="lady.data.synth",
+        generator="lady.synth",
         world_version=WORLD_VERSION,
         seed=seed,
         frames_per_log=frames_per_log,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lady.data.schema import SCENARIO_FAMILIES
-from lady.data.synth.generate import (
+from lady.synth.generate import (
     RECOVERY_LATERAL_M,
     LogJob,
     build_world,

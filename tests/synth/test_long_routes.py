@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from lady.data.synth.generate import LOG_MANIFEST, build_world, generate, plan_jobs
-from lady.data.synth.scenarios import GOAL_AT
+from lady.synth.generate import LOG_MANIFEST, build_world, generate, plan_jobs
+from lady.synth.scenarios import GOAL_AT
 
 
 def _drive(job) -> dict:

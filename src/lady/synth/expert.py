@@ -14,12 +14,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from lady.data.schema import ObjectType
-from lady.data.synth.actors import DT, IDM_A, idm, light_state, light_wait
-from lady.data.synth.geometry import clip_scalar
-from lady.data.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M
+from lady.synth.actors import DT, IDM_A, idm, light_state, light_wait
+from lady.synth.geometry import clip_scalar
+from lady.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M
 
 if TYPE_CHECKING:
-    from lady.data.synth.world import World
+    from lady.synth.world import World
 
 EGO_LENGTH_M, EGO_WIDTH_M = 5.176, 2.297  # Pacifica, as NAVSIM
 EGO_FRONT_M = 4.049  # rear axle to front bumper

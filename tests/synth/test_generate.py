@@ -8,8 +8,8 @@ import pytest
 
 from lady.data import cache
 from lady.data.schema import METRIC_BUILDER, REQUIRED_BUILDERS, SCENARIO_FAMILIES, get_profile
-from lady.data.synth.__main__ import parse
-from lady.data.synth.generate import LOG_MANIFEST, WORLD_VERSION, generate
+from lady.synth.__main__ import parse
+from lady.synth.generate import LOG_MANIFEST, WORLD_VERSION, generate
 
 BUILDERS = REQUIRED_BUILDERS + (METRIC_BUILDER,)
 
@@ -29,7 +29,7 @@ def test_cache_follows_the_schema(small_cache):
     index = json.loads((small_cache / "index.json").read_text())
     meta = json.loads((small_cache / "meta.json").read_text())
     assert meta["profile"] == "tiny" and meta["camera_hw"] == [64, 256]
-    assert meta["generator"] == "lady.data.synth" and meta["world_version"] == WORLD_VERSION
+    assert meta["generator"] == "lady.synth" and meta["world_version"] == WORLD_VERSION
     prof = get_profile("tiny")
     assert len(index["logs"]) == 7
     for log, entry in index["logs"].items():

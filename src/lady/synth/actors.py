@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lady.data.schema import ObjectType
-from lady.data.synth.geometry import to_local
-from lady.data.synth.roads import Route
+from lady.synth.geometry import to_local
+from lady.synth.roads import Route
 
 DT = 0.1  # simulation step, s (10 Hz)
 IDM_T, IDM_S0, IDM_A, IDM_B = 1.4, 2.0, 1.5, 2.5

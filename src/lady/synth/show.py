@@ -1,6 +1,6 @@
 """Render one synthetic scene to a PNG: camera, LiDAR, BEV semantics with agents and the expert future.
 
-    python -m lady.data.synth.show out=docs/images/synth_scene.png family=emergency_brake seed=3 frame=8
+    python -m lady.synth.show out=docs/images/synth_scene.png family=emergency_brake seed=3 frame=8
 
 Arguments are ``key=value``: out, family (a schema.SCENARIO_FAMILIES name), seed, frame (2 Hz frame
 index), profile (tiny | navsim).
@@ -13,9 +13,9 @@ import sys
 import numpy as np
 
 from lady.data.schema import BEV_CLASSES, SCENARIO_FAMILIES
-from lady.data.synth.generate import LogJob, build_world, simulate
-from lady.data.synth.render import Renderer
-from lady.data.synth.targets import STEPS_PER_FRAME, token_builders
+from lady.synth.generate import LogJob, build_world, simulate
+from lady.synth.render import Renderer
+from lady.synth.targets import STEPS_PER_FRAME, token_builders
 
 BEV_RGB = (
     np.array(

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from lady.data.schema import ObjectType, get_profile
-from lady.data.synth.geometry import Polyline, driving_command, points_in_boxes, ray_box_distances
-from lady.data.synth.render import LIDAR_POS, Renderer
-from lady.data.synth.world import Snapshot
+from lady.synth.geometry import Polyline, driving_command, points_in_boxes, ray_box_distances
+from lady.synth.render import LIDAR_POS, Renderer
+from lady.synth.world import Snapshot
 
 
 def _snapshot(boxes, types, heights, ids=None) -> Snapshot:

@@ -21,9 +21,9 @@ from lady.data.schema import (
     TARGET_BUILDER,
     ObjectType,
 )
-from lady.data.synth.geometry import driving_command, poses_to_local, to_local
-from lady.data.synth.render import Renderer
-from lady.data.synth.roads import Route
+from lady.synth.geometry import driving_command, poses_to_local, to_local
+from lady.synth.render import Renderer
+from lady.synth.roads import Route
 
 STEPS_PER_FRAME = 5  # 10 Hz simulation, 2 Hz frames
 FUTURE_STEPS = METRIC_NUM_STATES - 1  # 4 s at 10 Hz

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from lady.data.schema import SCENARIO_FAMILIES, ObjectType
-from lady.data.synth.generate import LogJob, build_world, simulate
-from lady.data.synth.render import Renderer
-from lady.data.synth.scenarios import short_log_plan
-from lady.data.synth.world import EgoControl, EgoPose, World
+from lady.synth.generate import LogJob, build_world, simulate
+from lady.synth.render import Renderer
+from lady.synth.scenarios import short_log_plan
+from lady.synth.world import EgoControl, EgoPose, World
 
 
 @pytest.mark.parametrize("family", SCENARIO_FAMILIES)
@@ -78,7 +78,7 @@ def test_red_light_violation_is_reported():
     world = World.from_seed(1, families=["traffic_light"])
     j = world.route.junctions[0]
     ref = world.route.reference
-    from lady.data.synth.actors import light_state
+    from lady.synth.actors import light_state
 
     while light_state(world.route, 0, 0, world.t + 0.1) != 2:
         world.step()
@@ -105,7 +105,7 @@ def test_expert_plan_and_observe_leave_the_world_alone():
     # the fork's plan is what the expert then drives
     for _ in range(40):
         world.step()
-    from lady.data.synth.geometry import to_local
+    from lady.synth.geometry import to_local
 
     assert np.allclose(to_local(world.ego_pose[:2], pose), plan[-1, :2], atol=1e-6)
 
@@ -153,7 +153,7 @@ def test_expert_completes_routes_that_used_to_stall(seed, family):
 
 def test_left_turn_at_a_light_has_a_protected_phase():
     """Oncoming cross traffic of a left turn at a light waits the first seconds of the route's green."""
-    from lady.data.synth.actors import LEFT_TURN_LEAD_S, light_state, light_wait
+    from lady.synth.actors import LEFT_TURN_LEAD_S, light_state, light_wait
 
     world = World.from_seed(1004, families=["traffic_light"])
     route = world.route

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lady.data.schema import SCENARIO_FAMILIES, ObjectType
-from lady.data.synth.roads import JUNCTION_FLARE_M, LANE_WIDTH_M, SHOULDER_M, SIDEWALK_M, Piece
+from lady.synth.roads import JUNCTION_FLARE_M, LANE_WIDTH_M, SHOULDER_M, SIDEWALK_M, Piece
 
 START_STRAIGHT_M = 40.0
 END_STRAIGHT_M = 160.0

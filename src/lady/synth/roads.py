@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from PIL import Image, ImageDraw
 
-from lady.data.synth.geometry import Polyline
+from lady.synth.geometry import Polyline
 
 LANE_WIDTH_M = 3.5
 SHOULDER_M = 2.5
