@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lady.data.packed import ZstdRows
+from lady.data.rowstore import ZstdRows
 from lady.data.schema import get_profile
 
 zstandard = pytest.importorskip("zstandard", reason="needs the [packed] extra")

@@ -37,15 +37,20 @@ from lady.data.index import profile_from_meta, read_index, read_meta
 from lady.data.packed import (
     CODECS,
     LOG_MANIFEST,
-    MIN_COMPRESSED_ROW_BYTES,
     PACKED_FILE,
     PACKED_FORMAT,
     PACKED_VERSION,
-    NpyRows,
-    ZstdRows,
     check_log_name,
     read_log_manifest,
     write_packed_root,
+)
+from lady.data.rowstore import (
+    FEATURE_KEYFRAME_EVERY,
+    FEATURE_ZSTD_LEVEL,
+    MIN_COMPRESSED_ROW_BYTES,
+    ZSTD_LEVEL,
+    NpyRows,
+    ZstdRows,
     zstandard_module,
 )
 from lady.data.schema import (
@@ -132,10 +137,13 @@ class PackedLogWriter:
         self.luts: dict[tuple[str, str], list[np.ndarray]] = {}
         self.refusals: list[str] = []
 
-    def _store(self, name: str, dtype: np.dtype, shape: tuple[int, ...]) -> NpyRows | ZstdRows:
+    def _store(self, name: str, dtype: np.dtype, shape: tuple[int, ...], feature: bool) -> NpyRows | ZstdRows:
         big = np.dtype(dtype).itemsize * int(np.prod(shape, dtype=np.int64)) >= MIN_COMPRESSED_ROW_BYTES
         if self.codec == "zstd" and big:
-            return ZstdRows(self.tmp / f"{name}.zst", self.n, dtype, shape, write=True)
+            # features are read as windows of consecutive frames: compressed against a keyframe
+            level, every = (FEATURE_ZSTD_LEVEL, FEATURE_KEYFRAME_EVERY) if feature else (ZSTD_LEVEL, 1)
+            path = self.tmp / f"{name}.zst"
+            return ZstdRows(path, self.n, dtype, shape, write=True, level=level, keyframe_every=every)
         return NpyRows(self.tmp / f"{name}.npy", self.n, dtype, shape, write=True)
 
     def _start_key(self, builder: str, key: str, a: np.ndarray) -> None:
@@ -145,14 +153,16 @@ class PackedLogWriter:
             spec.update(encoding="uint8", scale=UINT8_SCALES[key], lut=None)
             self.luts[builder, key] = _luts(UINT8_SCALES[key])
             stored = np.dtype(np.uint8)
-        self.stores[builder, key] = self._store(f"{builder}.{key}", stored, a.shape)
+        self.stores[builder, key] = self._store(
+            f"{builder}.{key}", stored, a.shape, feature=builder == FEATURE_BUILDER
+        )
         self.specs[builder, key] = spec
 
     def _to_raw(self, builder: str, key: str) -> None:
         """Re-store an 8-bit key as float32: decode the rows written so far with their table."""
         spec, codes = self.specs[builder, key], self.stores[builder, key]
         lut = self.luts[builder, key][spec["lut"] or 0]
-        raw = self._store(f"{builder}.{key}.f32", np.dtype(np.float32), tuple(spec["shape"]))
+        raw = self._store(f"{builder}.{key}.f32", np.dtype(np.float32), tuple(spec["shape"]), feature=True)
         for r in range(len(self.tokens)):
             raw.append(lut.take(codes.row(r)))
         codes.close()
@@ -224,7 +234,7 @@ class PackedLogWriter:
             for kind, name in files.items():
                 if name != final[kind]:
                     os.replace(self.tmp / name, self.tmp / final[kind])
-            rec = {**final, "storage": store.storage, **spec}
+            rec = {**final, **store.record(), **spec}
             if spec["encoding"] == "uint8":
                 rec["lut"] = f"{b}.{k}.lut.npy"
                 np.save(self.tmp / rec["lut"], self.luts[b, k][spec["lut"] or 0], allow_pickle=False)

@@ -4,15 +4,17 @@ A history window at NAVSIM resolution reads T camera tensors; from the gzip cach
 decompressions of 3 MB float32 each. Here the camera and LiDAR are stored as 8-bit codes with a
 256-entry float32 table (``lut[code]`` is bit for bit the value the cache holds; ``lady.data.pack``
 checks that for every tensor and stores a key as float32 when one frame of the log is not exact), and
-every large key's rows are compressed one by one with zstd, so a window is T small decompressions and
-one division straight into the batch.
+every large key's rows are compressed one by one with zstd (camera and LiDAR rows against a keyframe
+every few frames, ``lady.data.rowstore``), so a window is T small decompressions (plus at most one
+keyframe) and one division straight into the batch.
 
 Layout (``python -m lady.data.pack`` writes it; docs/data.md)::
 
     <packed>/index.json  meta.json            carried over from the gzip cache
-    <packed>/packed.json                      {"format": "lady-packed", "version": 1, "logs": [...]}, last
+    <packed>/packed.json                      {"format": "lady-packed", "version": 2, "logs": [...]}, last
     <packed>/<log>/manifest.json              tokens; per builder and key: files, dtype, shape, encoding
-    <packed>/<log>/<builder>.<key>.zst        rows compressed one by one (zstd frames), concatenated
+    <packed>/<log>/<builder>.<key>.zst        rows compressed one by one (zstd frames), concatenated;
+                                              with keyframe_every G, rows i % G != 0 against row i - i % G
     <packed>/<log>/<builder>.<key>.offsets.npy    (N + 1,) int64 byte offsets of the rows in the .zst
     <packed>/<log>/<builder>.<key>.npy        (N, ...) rows of a small key (or any key with codec none)
     <packed>/<log>/<builder>.<key>.lut.npy    (256,) float32 table of a key stored as 8-bit codes
@@ -39,6 +41,7 @@ from lady.data.collate import collate_windows
 from lady.data.datasets import FEATURE_KEYS, TokenReader
 from lady.data.errors import CorruptFileError, IndexInvalidError
 from lady.data.index import CacheIndex, read_index
+from lady.data.rowstore import NpyRows, ZstdRows, open_rows, plain_name
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, Profile
 from lady.data.windows import HistoryWindowDataset, finish_window
 
@@ -50,10 +53,8 @@ __all__ = [
     "PACKED_VERSION",
     "Decoder",
     "EncodedFrames",
-    "NpyRows",
     "PackedTokenReader",
     "PackedWindowDataset",
-    "ZstdRows",
     "collate_packed_windows",
     "check_log_name",
     "is_packed",
@@ -64,32 +65,17 @@ __all__ = [
 
 PACKED_FILE = "packed.json"
 PACKED_FORMAT = "lady-packed"
-PACKED_VERSION = 1
+# 2: camera / LiDAR rows may be compressed against a keyframe (``keyframe_every`` in the record);
+# stores of version 1 (every row on its own) are read as they are.
+PACKED_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 LOG_MANIFEST = "manifest.json"
 CODECS = ("zstd", "none")
-# rows smaller than this stay in a plain .npy (memory-mapped): compressing them saves nothing
-MIN_COMPRESSED_ROW_BYTES = 1024
-# zstd level of packed rows: 6 makes the synthetic camera ~25 % smaller than level 1 and decodes as fast
-# (about 7 ms to compress a NAVSIM camera frame, small beside reading it from gzip)
-ZSTD_LEVEL = 6
-_PLAIN_KINDS = "biuf"  # bool, int, uint, float: what a .zst row may hold
 
 
 def is_packed(path: str | os.PathLike) -> bool:
     """Whether ``path`` holds a complete packed store (its ``packed.json``)."""
     return (Path(path) / PACKED_FILE).is_file()
-
-
-def zstandard_module():
-    """The ``zstandard`` package, or an error naming the extra that installs it."""
-    try:
-        import zstandard
-    except ImportError:
-        raise ImportError(
-            "packed stores compress rows with zstd: install the `zstandard` package "
-            "(pip install 'lady[packed]'), or pack with --codec none (uncompressed, larger); docs/data.md"
-        ) from None
-    return zstandard
 
 
 def check_log_name(log: str) -> str:
@@ -106,7 +92,11 @@ def read_log_manifest(packed: str | os.PathLike, log: str) -> dict[str, Any] | N
         man = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError, UnicodeDecodeError):
         return None
-    ok = isinstance(man, dict) and man.get("format") == PACKED_FORMAT and man.get("version") == PACKED_VERSION
+    ok = (
+        isinstance(man, dict)
+        and man.get("format") == PACKED_FORMAT
+        and man.get("version") in READABLE_VERSIONS
+    )
     return man if ok else None
 
 
@@ -117,150 +107,6 @@ def write_packed_root(packed: str | os.PathLike, logs: Sequence[str], **extra: A
         path, {"format": PACKED_FORMAT, "version": PACKED_VERSION, "logs": sorted(logs), **extra}
     )
     return path
-
-
-# ------------------------------------------------------------------------------------------ row stores
-
-
-class NpyRows:
-    """Rows of one key in ``<name>.npy``, (N, ...), memory-mapped. Writing: ``append`` in row order."""
-
-    storage = "npy"
-
-    def __init__(self, path: Path, n: int, dtype: np.dtype, shape: tuple[int, ...], *, write: bool = False):
-        self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
-        if write:
-            self.a = np.lib.format.open_memmap(path, mode="w+", dtype=self.dtype, shape=(n, *self.shape))
-            self.n = 0
-            return
-        try:
-            self.a = np.load(path, mmap_mode="r", allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise CorruptFileError(f"unreadable .npy ({type(e).__name__}: {e})", path=path) from None
-        if self.a.shape != (n, *self.shape) or self.a.dtype != self.dtype:
-            raise CorruptFileError(
-                f"holds {self.a.dtype} {self.a.shape}, the manifest says {self.dtype} {(n, *self.shape)}",
-                path=path,
-            )
-        self.n = n
-
-    def files(self) -> dict[str, str]:
-        return {"file": self.path.name}
-
-    def append(self, row: np.ndarray) -> None:
-        self.a[self.n] = row
-        self.n += 1
-
-    def row(self, i: int) -> np.ndarray:
-        """Row i, (...): a read-only view of the map."""
-        return self.a[i]
-
-    def rows(self, i0: int, i1: int) -> np.ndarray:
-        """Rows i0 .. i1 - 1, (n, ...): a view."""
-        return self.a[i0:i1]
-
-    def close(self) -> None:
-        self.a.flush()
-        del self.a
-
-
-class ZstdRows:
-    """Rows of one key compressed one by one: ``<name>.zst`` (concatenated zstd frames) and
-    ``<name>.offsets.npy`` ((N + 1,) int64). Writing: ``append`` in row order, then ``close``."""
-
-    storage = "zstd"
-
-    def __init__(
-        self,
-        path: Path,
-        n: int,
-        dtype: np.dtype,
-        shape: tuple[int, ...],
-        *,
-        write: bool = False,
-        level: int = ZSTD_LEVEL,
-    ):
-        zstd = zstandard_module()
-        self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
-        self.offsets_path = path.with_suffix(".offsets.npy")
-        self.nbytes = self.dtype.itemsize * int(np.prod(self.shape, dtype=np.int64))
-        if self.dtype.kind not in _PLAIN_KINDS:
-            raise CorruptFileError(f"dtype {self.dtype} is not a plain number type", path=path)
-        self._error = zstd.ZstdError
-        if write:
-            self._c = zstd.ZstdCompressor(level=level)
-            self._f = open(path, "w+b")  # noqa: SIM115 (closed in close())
-            self.offsets = [0]
-            self._d = zstd.ZstdDecompressor()
-            return
-        try:
-            off = np.load(self.offsets_path, allow_pickle=False)
-            self.blob = (
-                np.memmap(path, dtype=np.uint8, mode="r") if path.stat().st_size else np.zeros(0, np.uint8)
-            )
-        except (OSError, ValueError) as e:
-            raise CorruptFileError(f"unreadable row store ({type(e).__name__}: {e})", path=path) from None
-        ok = off.dtype == np.int64 and off.shape == (n + 1,) and off[0] == 0 and off[-1] == len(self.blob)
-        if not ok or np.any(np.diff(off) <= 0):
-            raise CorruptFileError(
-                f"offsets {off.dtype} {off.shape} do not describe {n} rows of a {len(self.blob)}-byte file",
-                path=self.offsets_path,
-            )
-        self.offsets = off
-        self._d = zstd.ZstdDecompressor()
-
-    def files(self) -> dict[str, str]:
-        return {"file": self.path.name, "offsets": self.offsets_path.name}
-
-    def append(self, row: np.ndarray) -> None:
-        data = self._c.compress(np.ascontiguousarray(row, dtype=self.dtype).tobytes())
-        self._f.write(data)
-        self.offsets.append(self.offsets[-1] + len(data))
-
-    def _frame(self, i: int) -> bytes:
-        if hasattr(self, "_f"):  # still writing: read back what was written
-            self._f.flush()
-            return os.pread(self._f.fileno(), self.offsets[i + 1] - self.offsets[i], self.offsets[i])
-        return self.blob[self.offsets[i] : self.offsets[i + 1]]
-
-    def row(self, i: int) -> np.ndarray:
-        """Row i, (...): a read-only array over the decompressed bytes."""
-        try:
-            raw = self._d.decompress(self._frame(i), max_output_size=self.nbytes)
-        except self._error as e:
-            raise CorruptFileError(f"row {i} is not a valid zstd frame ({e})", path=self.path) from None
-        if len(raw) != self.nbytes:
-            raise CorruptFileError(f"row {i} holds {len(raw)} bytes, expected {self.nbytes}", path=self.path)
-        return np.frombuffer(raw, self.dtype).reshape(self.shape)
-
-    def close(self) -> None:
-        self._f.flush()
-        os.fsync(self._f.fileno())
-        self._f.close()
-        del self._f
-        np.save(self.offsets_path, np.asarray(self.offsets, np.int64), allow_pickle=False)
-
-
-def _plain_name(root: Path, name: Any) -> str:
-    """A file name from a manifest must name a file inside the log's directory."""
-    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):
-        raise CorruptFileError(f"array file {name!r} is not a plain file name", path=root / LOG_MANIFEST)
-    return name
-
-
-def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
-    """The row store a manifest record describes (reading)."""
-    try:
-        dtype = np.dtype("uint8" if rec["encoding"] == "uint8" else rec["dtype"])
-        shape, name, storage = tuple(int(s) for s in rec["shape"]), rec["file"], rec["storage"]
-    except (KeyError, TypeError, ValueError) as e:
-        raise CorruptFileError(f"bad array record {rec!r} ({e})", path=root / LOG_MANIFEST) from None
-    _plain_name(root, name)
-    if storage == "npy":
-        return NpyRows(root / name, n, dtype, shape)
-    if storage == "zstd":
-        return ZstdRows(root / name, n, dtype, shape)
-    raise CorruptFileError(f"unknown storage {storage!r}; expected npy or zstd", path=root / LOG_MANIFEST)
 
 
 # ---------------------------------------------------------------------------------------------- reading
@@ -311,7 +157,7 @@ class _PackedLog:
             for key, rec in keys.items():
                 decoder = None
                 if rec.get("encoding") == "uint8":
-                    lut = NpyRows(self.dir / _plain_name(self.dir, rec.get("lut")), 256, np.float32, ()).a
+                    lut = NpyRows(self.dir / plain_name(self.dir, rec.get("lut")), 256, np.float32, ()).a
                     decoder = Decoder(np.ascontiguousarray(lut), rec.get("scale"))
                 out[key] = (open_rows(self.dir, rec, n), decoder)
             self.arrays[builder] = out
