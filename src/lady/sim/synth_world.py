@@ -14,8 +14,9 @@ import torch
 from lady.data.schema import SCENARIO_FAMILIES
 from lady.sim.controller import Control, EgoState
 from lady.sim.interface import Box, StepInfo
+from lady.synth.boxes import POLE_COLOUR
 from lady.synth.roads import DRIVABLE_CODES, MARK_WHITE, MARK_YELLOW, SIDEWALK
-from lady.synth.world import POLE_COLOUR, WHEELBASE_M, EgoControl, World
+from lady.synth.world import WHEELBASE_M, EgoControl, World
 
 TRAFFIC_RADIUS_M = 50.0  # "surrounding traffic" for the efficiency metric
 

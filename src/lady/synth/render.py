@@ -15,10 +15,11 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+import torch
 
 from lady.data.schema import NUM_AGENTS, ObjectType, Profile, get_profile
-from lady.synth.geometry import points_in_boxes, ray_box_distances, to_world
-from lady.synth.roads import GRASS, MARK_WHITE, MARK_YELLOW, ROAD, SIDEWALK, STRIPE
+from lady.synth.geometry import driving_command, points_in_boxes, ray_box_distances, to_local, to_world
+from lady.synth.roads import GRASS, MARK_WHITE, MARK_YELLOW, ROAD, SIDEWALK, STRIPE, Route
 
 # nuPlan camera geometry (1920x1080 images, NAVSIM crops rows 28:-28 and the side views' columns 416:-416)
 CAM_FOCAL_PX = 1545.0
@@ -280,7 +281,7 @@ class Renderer:
         bev[ground.sample_local(self._bev_sub_x, self._bev_sub_y, pose, "centerline").any((-2, -1))] = 3
         if len(snap.boxes):
             local = snap.boxes.copy()
-            local[:, :2] = _to_local(snap.boxes[:, :2], pose)
+            local[:, :2] = to_local(snap.boxes[:, :2], pose)
             local[:, 2] = snap.boxes[:, 2] - pose[2]
             near = (np.abs(local[:, 0] - 16) < 24) & (np.abs(local[:, 1]) < 40)
             flat = self.bev_xy.reshape(-1, 2)
@@ -299,7 +300,7 @@ class Renderer:
         sel = snap.types == int(ObjectType.VEHICLE)
         if sel.any():
             b = snap.boxes[sel].copy()
-            b[:, :2] = _to_local(b[:, :2], snap.ego_pose)
+            b[:, :2] = to_local(b[:, :2], snap.ego_pose)
             b[:, 2] = (b[:, 2] - snap.ego_pose[2] + np.pi) % (2 * np.pi) - np.pi
             b = b[(np.abs(b[:, 0]) <= 32) & (np.abs(b[:, 1]) <= 32)]
             b = b[np.argsort(np.hypot(b[:, 0], b[:, 1]), kind="stable")][:NUM_AGENTS]
@@ -313,10 +314,6 @@ class Renderer:
 
     def features(self, snap, world) -> dict:
         """transfuser_feature of the current state (torch tensors), as a planner in the loop sees it."""
-        import torch
-
-        from lady.synth.targets import status_vector
-
         return {
             "camera_feature": torch.from_numpy(self.camera(snap, world.ground)),
             "lidar_feature": torch.from_numpy(self.lidar(snap)),
@@ -334,7 +331,9 @@ def to_8bit_image(rgb: np.ndarray) -> np.ndarray:
     return np.divide(codes, np.float32(255.0), dtype=np.float32)
 
 
-def _to_local(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    from lady.synth.geometry import to_local
-
-    return to_local(xy, pose)
+def status_vector(snap, route: Route) -> np.ndarray:
+    """(8,) float32 [command one-hot (left, straight, right, unknown), vx, vy, ax, ay]."""
+    out = np.zeros(8, np.float32)
+    out[driving_command(route.lanes[snap.home_lane].path, snap.ego_pose[:2])] = 1.0
+    out[4:] = snap.ego_dynamics
+    return out

@@ -21,20 +21,11 @@ from lady.data.schema import (
     TARGET_BUILDER,
     ObjectType,
 )
-from lady.synth.geometry import driving_command, poses_to_local, to_local
+from lady.synth.geometry import poses_to_local, to_local
 from lady.synth.render import Renderer
-from lady.synth.roads import Route
 
 STEPS_PER_FRAME = 5  # 10 Hz simulation, 2 Hz frames
 FUTURE_STEPS = METRIC_NUM_STATES - 1  # 4 s at 10 Hz
-
-
-def status_vector(snap, route: Route) -> np.ndarray:
-    """(8,) float32 [command one-hot (left, straight, right, unknown), vx, vy, ax, ay]."""
-    out = np.zeros(8, np.float32)
-    out[driving_command(route.lanes[snap.home_lane].path, snap.ego_pose[:2])] = 1.0
-    out[4:] = snap.ego_dynamics
-    return out
 
 
 def token_builders(
@@ -50,15 +41,11 @@ def token_builders(
     ``recording``: ``Recording(snaps)``, built once for all the tokens of a run (else per token).
     """
     snap = snaps[k]
-    ground, route = world.ground, world.route
+    ground = world.ground
     pose = snap.ego_pose
     future = np.stack([snaps[k + STEPS_PER_FRAME * (i + 1)].ego_pose for i in range(NUM_POSES)])
     states, labels = renderer.agents(snap)
-    feats = {
-        "camera_feature": torch.from_numpy(renderer.camera(snap, ground)),
-        "lidar_feature": torch.from_numpy(renderer.lidar(snap)),
-        "status_feature": torch.from_numpy(status_vector(snap, route)),
-    }
+    feats = renderer.features(snap, world)
     targets = {
         "trajectory": torch.from_numpy(poses_to_local(future, pose)),  # float64, as NAVSIM
         "agent_states": torch.from_numpy(states),

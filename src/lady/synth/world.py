@@ -20,27 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lady.data.schema import SCENARIO_FAMILIES, ObjectType
-from lady.synth.actors import (
-    CAR_COLOURS,
-    DT,
-    LIGHT_HEAD_Z,
-    PED_COLOUR,
-    PED_SIZE_M,
-    STATIC_COLOUR,
-    VEHICLE_HEIGHT_M,
-    Pedestrian,
-    StaticObject,
-    Traffic,
-    light_state,
-)
+from lady.synth.actors import DT, Pedestrian, StaticObject, Traffic, light_state
+from lady.synth.boxes import LIGHT_COLOURS, light_geometry, object_rows, static_rows
 from lady.synth.expert import EGO_FRONT_M, EGO_LENGTH_M, EGO_REAR_TO_CENTER_M, EGO_WIDTH_M, Expert
-from lady.synth.geometry import boxes_overlap, clip_scalar, wrap_angle
-from lady.synth.roads import ARM_LENGTH_M, CROSSWALK_M, LANE_WIDTH_M, GroundMap, Route
+from lady.synth.geometry import box_corners, boxes_overlap, clip_scalar, poses_to_local
+from lady.synth.render import Renderer
+from lady.synth.roads import ARM_LENGTH_M, CROSSWALK_M, GroundMap, Route
 from lady.synth.scenarios import GOAL_AT, RoutePlan, make_route
+from lady.synth.spawning import Spawning
 
 WHEELBASE_M = 3.089  # Pacifica, as NAVSIM's motion model
-LIGHT_COLOURS = np.array([[0, 230, 60], [255, 200, 0], [255, 20, 20]], dtype=np.uint8)
-POLE_COLOUR = np.array([90, 90, 90], dtype=np.uint8)
 
 
 @dataclass
@@ -103,7 +92,7 @@ class Snapshot:
     target_ids: tuple[int, ...] = ()  # objects the current family is about (the hidden pedestrian)
 
 
-class World:
+class World(Spawning):
     """A route with traffic and an ego; see the module docstring."""
 
     def __init__(self, plan: RoutePlan, seed: int = 0):
@@ -120,7 +109,6 @@ class World:
         self.peds: list[Pedestrian] = []
         self.t = 0.0
         self.steps = 0
-        self._next_id = 1
         self.goal_s = self.route.length - 140.0 if plan.goal_s is None else float(plan.goal_s)
         for j in self.route.junctions:
             if j.control == "signal":
@@ -128,19 +116,12 @@ class World:
                 j.light_period = (g, 3.0, g + 4.0)
                 j.light_offset = float(self.rng.uniform(0, 2 * (g + 4.0)))
         self.expert = Expert(self)
-        self._pending_vehicles = list(plan.vehicles)
-        self._pending_statics = list(plan.statics)
-        self._pending_peds = list(plan.pedestrians)
-        self._flow_next: dict[tuple[int, int], float] = {}
-        self._release_s: dict[int, float] = {}  # vehicle -> ego route position after which it leaves
-        self._waves: dict[int, tuple[float, float, float]] = {}
-        self._target_ids: set[int] = set()
+        self._init_spawning()
         self._objects_cache: tuple | None = None
         self._statics_cache: tuple | None = None
         self._lights_cache: tuple | None = None
         self._lights_states: tuple | None = None
         self._lights_colours: np.ndarray | None = None
-        self._ego_wait = 0.0  # how long the ego has been standing still, s
         self._spawn()
 
     # ------------------------------------------------------------------ construction
@@ -163,124 +144,6 @@ class World:
                 setattr(new, k, copy.deepcopy(v, memo))
         new.expert.world = new
         return new
-
-    def _new_id(self) -> int:
-        self._next_id += 1
-        return self._next_id - 1
-
-    def _lane_s(self, lane: int, s_ref: float) -> float:
-        p = self.route.reference.interp(s_ref)
-        path = self.route.lanes[lane].path
-        hint = s_ref if self.route.lanes[lane].kind == "route" else path.length - s_ref
-        return path.project(p[:2], hint, window=40.0)[0]
-
-    def _spawn(self) -> None:
-        ego_s = self.expert.s
-        for spec in [v for v in self._pending_vehicles if ego_s >= v.trigger_s]:
-            self._pending_vehicles.remove(spec)
-            lane = self.route.lanes[spec.lane]
-            s_ref = ego_s + spec.gap if lane.kind == "route" else ego_s - spec.gap
-            oid = self._new_id()
-            brake_t = self.t + spec.brake[0] if spec.brake else np.inf
-            self.traffic.add(
-                oid,
-                spec.lane,
-                self._lane_s(spec.lane, s_ref),
-                spec.v,
-                spec.v0,
-                colour=int(self.rng.integers(len(CAR_COLOURS))),
-                brake_t=brake_t,
-                brake_a=spec.brake[1] if spec.brake else 0.0,
-                brake_hold=spec.brake[2] if spec.brake else 0.0,
-            )
-            if spec.wave:
-                self._waves[oid] = (spec.v0, *spec.wave)
-            if np.isfinite(spec.release_s):
-                self._release_s[oid] = spec.release_s
-        for spec in [s for s in self._pending_statics if ego_s >= s.s - 120]:
-            self._pending_statics.remove(spec)
-            p = self.route.reference.interp(spec.s)
-            xy = p[:2] + spec.d * np.array([-np.sin(p[2]), np.cos(p[2])])
-            colour = CAR_COLOURS[spec.colour] if spec.colour >= 0 else STATIC_COLOUR
-            box = np.array([xy[0], xy[1], p[2], spec.length, spec.width])
-            self.statics.append(
-                StaticObject(self._new_id(), box, spec.type, spec.height, colour, spec.closure)
-            )
-        for spec in [p for p in self._pending_peds if ego_s >= p.trigger_s - 80]:
-            self._pending_peds.remove(spec)
-            pts = []
-            for s, d in spec.points:
-                q = self.route.reference.interp(s)
-                pts.append(q[:2] + d * np.array([-np.sin(q[2]), np.cos(q[2])]))
-            ped = Pedestrian(
-                self._new_id(),
-                np.array(pts),
-                np.array(spec.waits),
-                spec.speed,
-                spec.trigger_s,
-                spec.trigger_tta,
-            )
-            self.peds.append(ped)
-            if spec.family_target:
-                self._target_ids.add(ped.id)
-        for ped in self.peds:
-            if ped.t_start is None:
-                if ped.trigger_tta is None:
-                    go = ego_s >= ped.trigger_s
-                else:
-                    go = (ped.trigger_s - ego_s) / max(self.expert.v, 2.0) <= ped.trigger_tta
-                if go:
-                    ped.t_start = self.t
-        self._spawn_flows(ego_s)
-
-    def _flow_lanes(self, lanes: list[int]) -> list[int]:
-        out = []
-        for li in lanes:
-            if li < 0:
-                out += [
-                    k
-                    for k, lane in enumerate(self.route.lanes)
-                    if lane.kind == "cross" and lane.junction == -li - 1
-                ]
-            else:
-                out.append(li)
-        return out
-
-    def _spawn_flows(self, ego_s: float) -> None:
-        # a waiting ego gets its gap: streams pause after it has stood still for a while (as drivers
-        # eventually let someone in), so no scenario can block the route for ever
-        self._ego_wait = self._ego_wait + DT if self.expert.v < 0.3 else 0.0
-        pause = self._ego_wait > 6.0
-        for fi, flow in enumerate(self.plan.flows):
-            if not (flow.start_s <= ego_s <= flow.end_s):
-                continue
-            for li in self._flow_lanes(flow.lanes):
-                lane = self.route.lanes[li]
-                key = (fi, li)
-                if key in self._flow_next and self.t < self._flow_next[key]:
-                    continue
-                if lane.kind == "cross":
-                    s_new = 0.0
-                else:  # opposite lanes: enter 150 m ahead of the ego, beyond every sensor
-                    s_new = self._lane_s(li, min(ego_s + 150.0, self.route.length))
-                if key not in self._flow_next:
-                    self._flow_next[key] = self.t
-                    if flow.prefill:  # a stream already under way when it starts
-                        pos = s_new + float(self.rng.uniform(10, 30))
-                        while pos < lane.path.length - 5 and (lane.kind == "cross" or pos < s_new + 200):
-                            self._add_flow_vehicle(li, pos, flow)
-                            pos += float(self.rng.uniform(*flow.headway)) * float(np.mean(flow.speed))
-                if self.t >= self._flow_next[key] and pause:
-                    self._flow_next[key] = self.t + 8.0
-                if self.t >= self._flow_next[key]:
-                    on = self.traffic.lane == li
-                    if not np.any(on & (np.abs(self.traffic.s - s_new) < 12.0)):
-                        self._add_flow_vehicle(li, s_new, flow)
-                    self._flow_next[key] = self.t + float(self.rng.uniform(*flow.headway))
-
-    def _add_flow_vehicle(self, lane: int, s: float, flow) -> None:
-        v = float(self.rng.uniform(*flow.speed))
-        self.traffic.add(self._new_id(), lane, s, v, v, colour=int(self.rng.integers(len(CAR_COLOURS))))
 
     # ------------------------------------------------------------------ state
     def family_at(self, s: float) -> str:
@@ -308,62 +171,22 @@ class World:
         """ids (N,), types (N,), boxes (N, 5), world velocities (N, 2), z ranges (N, 2), colours (N, 3)."""
         key = (self.steps, len(self.traffic), len(self.peds), len(self.statics))
         if self._objects_cache is None or self._objects_cache[0] != key:
-            self._objects_cache = (key, self._collect_objects())
+            self._objects_cache = (key, object_rows(self.traffic, self.peds, self._static_rows(), self.t))
         return self._objects_cache[1]
 
-    def _collect_objects(self) -> tuple[np.ndarray, ...]:
-        tb = self.traffic.boxes()
-        tv = self.traffic.v[:, None] * np.stack([np.cos(tb[:, 2]), np.sin(tb[:, 2])], 1)
-        ids = [self.traffic.id]
-        types = [np.full(len(tb), int(ObjectType.VEHICLE))]
-        boxes, vels = [tb], [tv]
-        z = [np.broadcast_to((0.0, VEHICLE_HEIGHT_M), (len(tb), 2))]
-        colours = [CAR_COLOURS[self.traffic.colour]]
-        if self.peds:
-            pb, pv = [], []
-            for p in self.peds:
-                xy, h = p.position(self.t)
-                xy2, _ = p.position(self.t + DT)
-                pb.append([xy[0], xy[1], h, PED_SIZE_M[0], PED_SIZE_M[1]])
-                pv.append((xy2 - xy) / DT)
-            ids.append(np.array([p.id for p in self.peds]))
-            types.append(np.full(len(pb), int(ObjectType.PEDESTRIAN)))
-            boxes.append(np.array(pb))
-            vels.append(np.array(pv))
-            z.append(np.broadcast_to((0.0, PED_SIZE_M[2]), (len(pb), 2)))
-            colours.append(np.broadcast_to(PED_COLOUR, (len(pb), 3)))
-        if self.statics:
-            for part, rows in zip((ids, types, boxes, vels, z, colours), self._static_rows()):
-                part.append(rows)
-        return (
-            np.concatenate(ids).astype(np.int64),
-            np.concatenate(types).astype(np.int64),
-            np.concatenate(boxes).reshape(-1, 5),
-            np.concatenate(vels).reshape(-1, 2),
-            np.concatenate(z).reshape(-1, 2),
-            np.concatenate(colours).reshape(-1, 3).astype(np.uint8),
-        )
-
-    def _static_rows(self) -> tuple[np.ndarray, ...]:
-        """ids, types, boxes, velocities, z ranges and colours of the static objects (which never move
-        and are only ever appended to ``statics``: cached by their count)."""
+    def _static_rows(self) -> tuple[np.ndarray, ...] | None:
+        # statics never move and are only ever appended to: cached by their count
+        if not self.statics:
+            return None
         if self._statics_cache is None or self._statics_cache[0] != len(self.statics):
-            rows = (
-                np.array([o.id for o in self.statics]),
-                np.array([int(o.type) for o in self.statics]),
-                np.stack([o.box for o in self.statics]),
-                np.zeros((len(self.statics), 2)),
-                np.array([[0.0, o.height] for o in self.statics]),
-                np.stack([o.colour for o in self.statics]),
-            )
-            self._statics_cache = (len(self.statics), rows)
+            self._statics_cache = (len(self.statics), static_rows(self.statics))
         return self._statics_cache[1]
 
     def _light_boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Camera-only boxes of the traffic lights: (M, 5) boxes, (M, 2) z ranges, (M, 3) colours. The
         geometry is built once; only the heads' colours follow the light states."""
         if self._lights_cache is None:
-            self._lights_cache = self._light_geometry()
+            self._lights_cache = light_geometry(self.route)
         boxes, z, colours, heads = self._lights_cache
         states = tuple(light_state(self.route, ji, 0, self.t) for ji, _ in heads)
         if states != self._lights_states:
@@ -372,45 +195,6 @@ class World:
                 colours[rows] = LIGHT_COLOURS[st]
             self._lights_states, self._lights_colours = states, colours
         return boxes, z, self._lights_colours
-
-    def _light_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, list[int]]]]:
-        # boxes, z ranges, colours with every head green, and (junction, rows of its heads)
-        boxes, z, colours, heads = [], [], [], []
-        hw = self.route.half_width
-        for ji, j in enumerate(self.route.junctions):
-            if j.control != "signal":
-                continue
-            u = np.array([np.cos(j.heading), np.sin(j.heading)])
-            left = np.array([-u[1], u[0]])
-            d_lanes = -(self.route.n_lanes * LANE_WIDTH_M) / 2
-            far = j.center + (j.half + 1.0) * u
-            near = j.center - (j.half + CROSSWALK_M + 1.5) * u - (hw + 0.6) * left
-            heads.append((ji, [len(boxes), len(boxes) + 1]))
-            for c, head_d in ((far, d_lanes), (near, 0.0)):
-                boxes.append([*(c + head_d * left), j.heading, 0.5, 0.9])
-                z.append(LIGHT_HEAD_Z)
-                colours.append(LIGHT_COLOURS[0])
-            pole = far - (hw + 0.6) * left
-            boxes += [
-                [*pole, j.heading, 0.3, 0.3],
-                [
-                    *(far + (d_lanes - 0.45) * left / 2 - (hw + 0.6) * left / 2),
-                    j.heading,
-                    0.2,
-                    hw + 0.6 + abs(d_lanes) - 0.5,
-                ],
-            ]
-            z += [(0.0, LIGHT_HEAD_Z[1]), (LIGHT_HEAD_Z[1] - 0.2, LIGHT_HEAD_Z[1])]
-            colours += [POLE_COLOUR, POLE_COLOUR]
-            boxes.append([*near, j.heading, 0.3, 0.3])
-            z.append((0.0, LIGHT_HEAD_Z[0]))
-            colours.append(POLE_COLOUR)
-        return (
-            np.array(boxes).reshape(-1, 5),
-            np.array(z).reshape(-1, 2),
-            np.array(colours, np.uint8).reshape(-1, 3),
-            heads,
-        )
 
     def snapshot(self) -> Snapshot:
         ids, types, boxes, _, z, colours = self.objects()
@@ -481,23 +265,6 @@ class World:
             return StepEvents(t=self.t, route_s=self.expert.s, family=self.family_at(self.expert.s))
         return self._events(front_before)
 
-    def _update_speeds(self) -> None:
-        rel = self._release_s
-        for k, oid in enumerate(self.traffic.id):
-            oid = int(oid)
-            if oid in rel and self.expert.s > rel[oid]:
-                self.traffic.v0[k] = 16.0  # the scenario is over: drive away
-            elif oid in self._waves and self._waves[oid][1] > 0:
-                base, amp, period = self._waves[oid]
-                self.traffic.v0[k] = max(base + amp * np.sin(2 * np.pi * self.t / period), 1.0)
-
-    def _despawn(self) -> None:
-        if len(self.traffic) == 0:
-            return
-        d = np.linalg.norm(self.traffic.poses()[:, :2] - self.expert.pose[:2], axis=1)
-        # vehicles far behind the ego (or oncoming ones that passed it) leave the world
-        self.traffic.keep((d < 220.0) | (self.lane_junction[self.traffic.lane] >= 0))
-
     def _events(self, front_before: float) -> StepEvents:
         ids, types, boxes, _, _, _ = self.objects()
         ego = self.ego_box()
@@ -506,8 +273,6 @@ class World:
         hit = np.zeros(len(boxes), bool)
         hit[near] = boxes_overlap(ego, boxes[near])
         ev.collisions = [Collision(int(i), ObjectType(int(t))) for i, t in zip(ids[hit], types[hit])]
-        from lady.synth.geometry import box_corners
-
         corners = box_corners(ego[None])[0]
         ev.off_road = bool(not self.ground.sample(corners, "drivable").all())
         front_now = self.expert.s + EGO_LENGTH_M - 1.127
@@ -527,8 +292,6 @@ class World:
     # ------------------------------------------------------------------ planner-facing views
     def observe(self, profile: str = "tiny") -> dict:
         """The current frame's ``transfuser_feature`` dict (camera_feature, lidar_feature, status_feature)."""
-        from lady.synth.render import Renderer
-
         return Renderer.get(profile).features(self.snapshot(), self)
 
     def expert_plan(self, horizon_s: float = 4.0) -> np.ndarray:
@@ -537,8 +300,6 @@ class World:
         Computed on a fork of the world (other actors react to the expert there), so the world
         itself does not move.
         """
-        from lady.synth.geometry import poses_to_local
-
         fork = copy.deepcopy(self)
         poses = []
         for k in range(int(round(horizon_s / DT))):
@@ -579,10 +340,6 @@ def size_route(plan: RoutePlan, seed: int, frames: int) -> RoutePlan:
     sized = copy.copy(plan)
     sized.goal_s = goal_for_frames(np.array(ego_s), frames, world.route.length)
     return sized
-
-
-def heading_error(a: float, b: float) -> float:
-    return float(wrap_angle(a - b))
 
 
 __all__ = [
