@@ -1,13 +1,10 @@
 """The synthetic world's fast paths give exactly (bit for bit) what their plain versions give."""
 
 import itertools
-import pickle
 
 import numpy as np
 import pytest
-import torch
 
-from lady.synth.generate import _TEMPLATES, _pickle_stable, _plain_tensors, stable_dumps
 from lady.synth.geometry import Polyline, clip_scalar, ray_box_distances, to_world
 from lady.synth.render import (
     CAM_POS,
@@ -125,29 +122,3 @@ def test_sensors_cast_all_boxes_at_once_as_one_by_one(family):
             assert len(pts) > 0 and (owner >= 0).all()
             assert pts.tobytes() == want_pts.tobytes()
             np.testing.assert_array_equal(owner, want_owner)
-
-
-def test_stable_dumps_from_a_template_is_the_pickle():
-    rng = np.random.default_rng(0)
-
-    def builder():
-        return {
-            "a": torch.from_numpy(rng.normal(size=(3, 4)).astype(np.float32)),
-            "b": torch.from_numpy(rng.integers(0, 9, 7)),
-            "c": torch.tensor(rng.normal(), dtype=torch.float32),
-            "d": torch.from_numpy(rng.uniform(size=(300, 300)) > 0.5),  # bytes opcode outside a frame
-        }
-
-    _TEMPLATES.clear()
-    for _ in range(3):  # the first writes the template, the others use it
-        data = builder()
-        out = stable_dumps(data)
-        assert out == _pickle_stable(data)
-        back = pickle.loads(out)
-        assert all(torch.equal(back[k], data[k]) for k in data)
-    assert len(_TEMPLATES) == 1 and _TEMPLATES[next(iter(_TEMPLATES))] is not None
-    # what the template does not cover goes through the pickler
-    for odd in (torch.zeros(0), torch.zeros(4, 4)[:, 1], torch.ones(3, requires_grad=True)):
-        data = {"x": odd}
-        assert stable_dumps(data) == _pickle_stable(data)
-        assert _plain_tensors(data) is None

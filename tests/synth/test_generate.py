@@ -1,12 +1,16 @@
 """The synthetic cache: schema, determinism, resumption, scenario families."""
 
+import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from lady.data import cache
+from lady.data.checks import check_builder
+from lady.data.random_cache import random_token
 from lady.data.schema import METRIC_BUILDER, REQUIRED_BUILDERS, SCENARIO_FAMILIES, get_profile
 from lady.synth.__main__ import parse
 from lady.synth.generate import LOG_MANIFEST, WORLD_VERSION, generate
@@ -16,6 +20,50 @@ BUILDERS = REQUIRED_BUILDERS + (METRIC_BUILDER,)
 
 def _files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _loaded(root: Path) -> dict[str, object]:
+    """Every file of a cache as read back: builder files as their loaded tensors (torch's pickle keys a
+    storage by its memory address, so their bytes differ between processes), other files as bytes."""
+    out: dict[str, object] = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            rel = str(p.relative_to(root))
+            out[rel] = cache.read_builder(p) if p.suffix == ".gz" else p.read_bytes()
+    return out
+
+
+def _same(a: dict[str, object], b: dict[str, object]) -> bool:
+    if a.keys() != b.keys():
+        return False
+    for k in a:
+        x, y = a[k], b[k]
+        if isinstance(x, dict):
+            if x.keys() != y.keys() or not all(
+                x[n].dtype == y[n].dtype and torch.equal(x[n], y[n]) for n in x
+            ):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def _tensor_digest(root: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.gz")):
+        h.update(str(p.relative_to(root)).encode())
+        data = cache.read_builder(p)
+        for k in sorted(data):
+            v = data[k].contiguous()
+            h.update(f"{k}{v.dtype}{tuple(v.shape)}".encode())
+            h.update(v.numpy().tobytes())
+    return h.hexdigest()
+
+
+# sha256 of the loaded tensors of the ``small_cache`` fixture, per WORLD_VERSION (recorded when builder
+# files were still written by a byte-stable pickler, before they went through cache.write_token). A change
+# of what a seed writes must bump WORLD_VERSION and record the new digest here.
+SMALL_CACHE_DIGEST = {3: "6a51fcf97a6f543c9ee9464f2904bc592cbcf1c5d91090272990474ed8863a9c"}
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +86,7 @@ def test_cache_follows_the_schema(small_cache):
         for tok in entry["tokens"]:
             for b in BUILDERS:
                 data = cache.read_builder(cache.builder_path(small_cache, log, tok, b))
-                cache.check_builder(data, b, prof)
+                check_builder(data, b, prof)
             feat = cache.read_builder(cache.builder_path(small_cache, log, tok, "transfuser_feature"))
             assert float(feat["camera_feature"].min()) >= 0.0 and float(feat["camera_feature"].max()) <= 1.0
             assert float(feat["status_feature"][:4].sum()) == 1.0
@@ -56,7 +104,7 @@ def test_navsim_profile_has_navsim_shapes(tmp_path):
     prof = get_profile("navsim")
     data = {b: cache.read_builder(cache.builder_path(tmp_path, log, entry["tokens"][0], b)) for b in BUILDERS}
     for b in BUILDERS:
-        cache.check_builder(data[b], b, prof)
+        check_builder(data[b], b, prof)
     assert tuple(data["transfuser_feature"]["camera_feature"].shape) == (3, 256, 1024)
     assert tuple(data["transfuser_target"]["bev_semantic_map"].shape) == (128, 256)
     assert json.loads((tmp_path / "meta.json").read_text())["lidar_pixels_per_meter"] == 4.0
@@ -68,9 +116,13 @@ def test_every_family_appears(small_cache):
     assert set(tags) == set(SCENARIO_FAMILIES)
 
 
-def test_same_seed_same_bytes(small_cache, tmp_path):
+def test_same_seed_same_tensors(small_cache, tmp_path):
     generate(tmp_path, logs=7, profile="tiny", seed=3, frames_per_log=4, progress=False, workers=2)
-    assert _files(tmp_path) == _files(small_cache)
+    assert _same(_loaded(tmp_path), _loaded(small_cache))
+
+
+def test_loaded_tensors_match_the_recorded_digest(small_cache):
+    assert _tensor_digest(small_cache) == SMALL_CACHE_DIGEST[WORLD_VERSION]
 
 
 def test_other_seed_other_data(tmp_path):
@@ -81,7 +133,7 @@ def test_other_seed_other_data(tmp_path):
 
 def test_resume_skips_done_logs_and_redoes_partial_ones(tmp_path):
     generate(tmp_path, logs=2, profile="tiny", seed=5, frames_per_log=3, progress=False)
-    before = _files(tmp_path)
+    before = _loaded(tmp_path)
     index = json.loads((tmp_path / "index.json").read_text())
     done_log, partial_log = sorted(index["logs"])
     # an interrupted run: one log lost its manifest and a token file, the index is gone
@@ -95,7 +147,7 @@ def test_resume_skips_done_logs_and_redoes_partial_ones(tmp_path):
     mtime = done_file.stat().st_mtime_ns
     generate(tmp_path, logs=2, profile="tiny", seed=5, frames_per_log=3, progress=False)
     assert done_file.stat().st_mtime_ns == mtime  # skipped, not rewritten
-    assert _files(tmp_path) == before
+    assert _same(_loaded(tmp_path), before)
 
 
 def test_cli_arguments():
@@ -110,9 +162,7 @@ def test_cli_arguments():
 
 
 def test_write_token_without_fsync_writes_the_same_files(tmp_path):
-    import torch
-
-    tok = cache.random_token(get_profile("tiny"), torch.Generator().manual_seed(0))
+    tok = random_token(get_profile("tiny"), torch.Generator().manual_seed(0))
     cache.write_token(tmp_path / "a", "log", "t0", tok)
     cache.write_token(tmp_path / "b", "log", "t0", tok, fsync=False)
     a, b = _files(tmp_path / "a"), _files(tmp_path / "b")

@@ -1,25 +1,20 @@
 """Write a synthetic NAVSIM-format cache: short one-family logs and long multi-family routes.
 
-Deterministic by seed (same seed, same bytes), parallel over logs, resumable: a log counts as done
+Deterministic by seed (same seed, same loaded tensors), parallel over logs, resumable: a log counts as done
 only once all its tokens and its manifest ``<log>/log.json`` are written (atomically, manifest last);
 a rerun skips done logs and rewrites partial ones. ``index.json`` and ``meta.json`` come last.
 """
 
 from __future__ import annotations
 
-import gzip
 import hashlib
-import io
 import json
 import multiprocessing as mp
 import os
-import pickle
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from lady.data import cache, pack, packed
 from lady.data.schema import (
@@ -33,6 +28,7 @@ from lady.synth.render import Renderer
 from lady.synth.scenarios import make_route, route_families, short_log_plan
 from lady.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, token_builders
 from lady.synth.world import World, goal_for_frames, size_route
+from lady.utils.io import atomic_write_json
 
 LOG_MANIFEST = "log.json"
 # Version of what the world writes for a given seed. Bump it whenever a change to the world, the expert,
@@ -167,160 +163,6 @@ def log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
     return man
 
 
-_V3_DTYPES = torch.storage._new_dtypes()
-
-
-class _StablePickler(pickle.Pickler):
-    """Pickles tensors as ``pickle.dumps`` does, with one change: torch's legacy storage format keys each
-    storage by its memory address; the key is replaced by ``"0"`` so equal tensors give equal bytes."""
-
-    _prefix: dict[tuple, bytes] = {}  # (dtype, numel) -> the storage file up to its raw data
-
-    def reducer_override(self, obj):
-        if type(obj) is torch.Tensor and obj.layout == torch.strided and obj.device.type == "cpu":
-            # what Tensor.__reduce_ex__ returns for a plain dense CPU tensor, without its checks' overhead
-            if obj.dtype in _V3_DTYPES or obj._backward_hooks or torch._utils.get_tensor_metadata(obj):
-                return NotImplemented
-            if obj.is_quantized or torch._utils._get_obj_state(obj):
-                return NotImplemented
-            storage = torch.storage.TypedStorage(
-                wrap_storage=obj.untyped_storage(), dtype=obj.dtype, _internal=True
-            )
-            args = (storage, obj.storage_offset(), tuple(obj.size()), obj.stride(), obj.requires_grad)
-            return torch._utils._rebuild_tensor_v2, (*args, OrderedDict())
-        if isinstance(obj, torch.storage.TypedStorage):
-            raw_storage = obj._untyped_storage
-            nbytes = raw_storage.nbytes()
-            data = torch.empty(0, dtype=torch.uint8).set_(raw_storage).numpy().tobytes() if nbytes else b""
-            key = (obj.dtype, nbytes)
-            prefix = self._prefix.get(key)
-            if prefix is None:
-                buf = io.BytesIO()
-                torch.save(obj, buf, _use_new_zipfile_serialization=False)
-                cdata = str(obj._cdata).encode()
-                old = b"X" + len(cdata).to_bytes(4, "little") + cdata  # BINUNICODE, protocol 2
-                raw = buf.getvalue()
-                if raw.count(old) != 2 or not raw.endswith(data):  # the persistent id and the key list
-                    raise RuntimeError("unexpected torch storage layout; cannot write deterministic bytes")
-                raw = raw.replace(old, b"X" + (1).to_bytes(4, "little") + b"0")
-                prefix = self._prefix[key] = raw[: len(raw) - nbytes]
-            return torch.storage._load_from_bytes, (prefix + data,)
-        return NotImplemented
-
-
-def _pickle_stable(data: dict) -> bytes:
-    buf = io.BytesIO()
-    _StablePickler(buf, protocol=pickle.DEFAULT_PROTOCOL).dump(data)
-    return buf.getvalue()
-
-
-_BYTES_OPS = {"SHORT_BINBYTES": 1, "BINBYTES": 4, "BINBYTES8": 8}  # opcode -> size of its length field
-_TEMPLATES: dict[tuple, list[bytes] | None] = {}  # layout of a builder dict -> its stream around the data
-
-
-def _plain_tensors(data: dict) -> tuple | None:
-    """The layout of a dict of distinct, non-empty, contiguous plain CPU tensors without grad (each its
-    own whole storage): (key, dtype, shape) per item, else None. Dicts of one layout pickle to
-    the same stream except for the tensors' raw bytes."""
-    layout = []
-    for k, v in data.items():
-        if type(k) is not str or type(v) is not torch.Tensor or v.layout != torch.strided:
-            return None
-        if v.device.type != "cpu" or v.dtype in _V3_DTYPES or v.is_quantized or v.requires_grad:
-            return None
-        if v._backward_hooks or v.is_conj() or v.is_neg():
-            return None
-        if torch._utils.get_tensor_metadata(v) or torch._utils._get_obj_state(v):
-            return None
-        if v.storage_offset() or not v.is_contiguous() or not v.numel():
-            return None
-        if v.untyped_storage().nbytes() != v.numel() * v.element_size():
-            return None
-        layout.append((k, v.dtype, tuple(v.shape)))
-    if len({id(v) for v in data.values()}) != len(data):
-        return None
-    return tuple(layout)
-
-
-def _split_template(raw: bytes, payloads: list[bytes]) -> list[bytes] | None:
-    """The pieces of pickle stream ``raw`` between the tensors' raw bytes ``payloads`` (each the end of
-    one bytes opcode's argument, in order), or None where the stream is not laid out so."""
-    import pickletools
-
-    cuts = []
-    ops = [(op, arg, pos) for op, arg, pos in pickletools.genops(raw) if op.name in _BYTES_OPS]
-    if len(ops) != len(payloads):
-        return None
-    for (op, arg, pos), data in zip(ops, payloads):
-        if not arg.endswith(data):
-            return None
-        start = pos + 1 + _BYTES_OPS[op.name] + len(arg) - len(data)
-        cuts.append((start, start + len(data)))
-    pieces, prev = [], 0
-    for a, b in cuts:
-        pieces.append(raw[prev:a])
-        prev = b
-    pieces.append(raw[prev:])
-    return pieces if _join(pieces, payloads) == raw else None
-
-
-def _join(pieces: list[bytes], payloads: list[bytes]) -> bytes:
-    out = [pieces[0]]
-    for data, piece in zip(payloads, pieces[1:]):
-        out += (data, piece)
-    return b"".join(out)
-
-
-def stable_dumps(data: dict) -> bytes:
-    """``pickle.dumps(data)`` with process-independent bytes (see :class:`_StablePickler`).
-
-    A dict of plain tensors is written from the stream of the first dict of its layout with the raw
-    bytes swapped in (what the pickler would write; it costs more than the builders' compression).
-    """
-    layout = _plain_tensors(data)
-    if layout is None:
-        return _pickle_stable(data)
-    payloads = [v.numpy().tobytes() for v in data.values()]
-    pieces = _TEMPLATES.get(layout)
-    if pieces is None:
-        raw = _pickle_stable(data)
-        if layout not in _TEMPLATES:
-            _TEMPLATES[layout] = _split_template(raw, payloads)
-        return raw
-    return _join(pieces, payloads)
-
-
-def write_token_fast(out: Path, log: str, token: str, builders: dict[str, dict]) -> None:
-    """Write a token's builder files as ``cache.write_token`` does (gzip level 1, mtime 0, temp file then
-    rename), pickled with :func:`stable_dumps` for reproducible bytes and without an fsync per file
-    (``fsync=False``): the log's manifest is written only after ``os.sync`` has flushed all of them, so a
-    crash never leaves a log that looks complete with missing data. (Three fsyncs per token cost more
-    than rendering it.)"""
-    folder = None
-    for builder, data in builders.items():
-        payload = gzip.compress(
-            stable_dumps({k: v.contiguous() for k, v in data.items()}), compresslevel=1, mtime=0
-        )
-        path = cache.builder_path(out, log, token, builder)
-        if folder is None:
-            folder = path.parent
-            folder.mkdir(parents=True, exist_ok=True)
-        _replace_file(str(path), str(folder / f".{path.name}.tmp"), payload)
-
-
-def _replace_file(path: str, tmp: str, data: bytes) -> None:
-    """Write ``data`` to ``tmp`` and rename it onto ``path`` (``cache.atomic_write_bytes`` without an fsync,
-    with a fixed temporary name: a log has one writer, and a rerun truncates what a crash left)."""
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
-
-
 def packed_log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
     """The manifest of a completely written packed log, else None."""
     man = packed.read_log_manifest(out, job.name)
@@ -368,7 +210,9 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
         if writer is not None:
             writer.add(tok, files)
         else:
-            write_token_fast(out, job.name, tok, files)
+            # no fsync per file (three per token cost more than rendering it): os.sync() below flushes
+            # them all before the manifest that declares the log complete
+            cache.write_token(out, job.name, tok, files, fsync=False)
         tokens.append(tok)
         stamps.append(TIMESTAMP_BASE_US + int(round(snaps[k].t * 1e6)))
         tags.append(snaps[k].family)
@@ -384,7 +228,7 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
         return writer.commit(**info)  # atomic: the log's directory appears complete or not at all
     man = {"log": job.name, "tokens": tokens, **info}
     os.sync()  # the tokens are on disk before the manifest that declares the log complete
-    cache.atomic_write_json(out / job.name / LOG_MANIFEST, man)
+    atomic_write_json(out / job.name / LOG_MANIFEST, man)
     return man
 
 
