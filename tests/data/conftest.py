@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from lady.data.cache import write_random_cache
+from lady.data.random_cache import write_random_cache
 
 # 5 logs; log_001 has a timestamp gap before its frame 4.
 FAKE_LENGTHS = (6, 10, 3, 8, 12)

@@ -148,7 +148,7 @@ def test_cache_without_index(fake_cache) -> None:
 
 
 def test_prepare_cache_is_called_when_index_missing(tmp_path: Path) -> None:
-    from lady.data.cache import write_random_cache
+    from lady.data.random_cache import write_random_cache
 
     calls = []
 
@@ -202,7 +202,7 @@ def test_profile_mismatch(fake_cache) -> None:
 
 
 def test_check_cache_lists_every_bad_token(fake_cache, capsys) -> None:
-    from lady.data.index import main as index_main
+    from lady.data.index.cli import main as index_main
 
     cache, logs = fake_cache
     assert index_main(["--cache", str(cache), "--check"]) == 0

@@ -12,8 +12,8 @@ import torch
 
 from lady.data.cache import builder_path, load_token, write_token
 from lady.data.datamodule import DrivingDataModule
-from lady.data.index import main as index_main
 from lady.data.index import read_index
+from lady.data.index.cli import main as index_main
 from lady.data.schema import FEATURE_BUILDER, TARGET_BUILDER, get_profile
 
 

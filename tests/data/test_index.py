@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 
 from lady.data.cache import write_index
-from lady.data.index import build_index, main, read_index
+from lady.data.index import read_index
+from lady.data.index.build import build_index
+from lady.data.index.cli import main
 
 
 def _fake_navsim_tree(root: Path, n_logs: int, frames: int, cached_every: int = 1) -> None:

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from lady.data.cache import write_random_cache
 from lady.data.datasets import TokenReader
 from lady.data.index import read_index
+from lady.data.random_cache import write_random_cache
 from lady.data.schema import get_profile
 
 # log_000 is exactly as long as the longest finite history of the tests (12); log_002 has a gap.

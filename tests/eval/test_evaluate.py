@@ -130,7 +130,7 @@ def test_data_comes_from_the_checkpoint_run_unless_overridden(tmp_path):
 
 
 def test_a_cache_without_metric_records_reports_displacement_only(tmp_path):
-    from lady.data.cache import write_random_cache
+    from lady.data.random_cache import write_random_cache
 
     cache = tmp_path / "cache"
     write_random_cache(cache, "tiny", n_logs=3, frames_per_log=4, metric=False, seed=5)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from lady.data.cache import builder_path, load_token, write_random_cache
+from lady.data.cache import builder_path, load_token
 from lady.data.index import read_index
+from lady.data.random_cache import write_random_cache
 from lady.data.schema import METRIC_BUILDER
 
 pytestmark = pytest.mark.navsim

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from lady.data.cache import builder_path, dump_builder, load_token, read_builder, write_random_cache
+from lady.data.cache import builder_path, dump_builder, load_token, read_builder
 from lady.data.errors import (
     CorruptFileError,
     IndexInvalidError,
@@ -20,7 +20,10 @@ from lady.data.errors import (
     ProfileMismatchError,
     UnsafePathError,
 )
-from lady.data.index import build_index, main, profile_from_meta, read_index, read_meta
+from lady.data.index import profile_from_meta, read_index, read_meta
+from lady.data.index.build import build_index
+from lady.data.index.cli import main
+from lady.data.random_cache import write_random_cache
 from lady.data.schema import get_profile
 
 

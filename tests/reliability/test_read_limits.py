@@ -13,9 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from lady.data.cache import read_builder, write_random_cache
+from lady.data.cache import read_builder
 from lady.data.datamodule import DrivingDataModule
 from lady.data.errors import CacheError, CacheTooLargeError, CorruptFileError
+from lady.data.random_cache import write_random_cache
 from lady.data.unpickle import ReadLimits, default_limits, gunzip_limited
 
 MB = 1 << 20

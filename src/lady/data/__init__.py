@@ -9,20 +9,19 @@ from __future__ import annotations
 from lady.utils.lazy import lazy_exports
 
 _EXPORTS = {
-    "check_builder": "lady.data.cache",
+    "check_builder": "lady.data.checks",
     "load_token": "lady.data.cache",
     "read_builder": "lady.data.cache",
     "write_index": "lady.data.cache",
     "write_meta": "lady.data.cache",
-    "write_random_cache": "lady.data.cache",
+    "write_random_cache": "lady.data.random_cache",
     "write_token": "lady.data.cache",
     "collate_route_chunks": "lady.data.collate",
-    "collate_windows": "lady.data.collate",
     "DrivingDataModule": "lady.data.datamodule",
     "split_logs": "lady.data.datamodule",
     "CacheError": "lady.data.errors",
     "CacheIndex": "lady.data.index",
-    "build_index": "lady.data.index",
+    "build_index": "lady.data.index.build",
     "read_index": "lady.data.index",
     "read_meta": "lady.data.index",
     "RouteChunkDataset": "lady.data.routes",

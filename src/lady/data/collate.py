@@ -1,6 +1,6 @@
 """Batch collation to the keys of Contract 3.
 
-Windows (``collate_windows``)::
+Windows (``torch.utils.data.default_collate``)::
 
     camera (B, T, 3, H, W) f32   lidar (B, T, 1, H, W) f32   status (B, T, 8) f32   valid (B, T) bool
     trajectory (B, 8, 3) f32     agent_states (B, 30, 5) f32 agent_labels (B, 30) bool
@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+from torch.utils.data import default_collate
 
 __all__ = ["collate_windows", "collate_route_chunks", "STRING_KEYS"]
 
@@ -29,19 +30,10 @@ def _stack_dicts(items: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Te
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
-def collate_windows(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Stack window samples (each with a leading T on camera/lidar/status/valid) into a batch."""
-    if not samples:
-        raise ValueError("collate_windows got an empty list of samples")
-    out: dict[str, Any] = {}
-    for key in samples[0]:
-        if key in STRING_KEYS:
-            out[key] = [s[key] for s in samples]
-        elif key == "metric":
-            out[key] = _stack_dicts([s[key] for s in samples])
-        else:
-            out[key] = torch.stack([s[key] for s in samples])
-    return out
+# Window samples hold tensors, strings and the metric dict only, so torch's default_collate stacks them
+# exactly as Contract 3 lays a batch out (strings become lists). The name stays for lady.data.packed,
+# which collates the non-encoded part of its samples with it.
+collate_windows = default_collate
 
 
 def collate_route_chunks(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import torch
 
-from lady.data.cache import builder_path, check_builder, read_builder
+from lady.data.cache import builder_path, read_builder
+from lady.data.checks import check_builder
 from lady.data.errors import CacheError
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, METRIC_DTYPES, TARGET_BUILDER, Profile
 

@@ -200,7 +200,7 @@ ACCEPTED_DTYPES: dict[str, tuple[str, ...]] = {
 
 
 # ----------------------------------------------------------------------------- value ranges
-# Checked where data enter (lady.data.cache.check_builder), on the values as the batch holds them
+# Checked where data enter (lady.data.checks.check_builder), on the values as the batch holds them
 # (after the cast to float32 / long): a float64 1e39 is inf in the batch, a BEV id of 99 breaks the
 # loss, a status of 3e38 breaks the matching. The bounds are far outside real driving and only catch
 # values that are broken.

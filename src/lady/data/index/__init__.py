@@ -1,35 +1,22 @@
-"""The frame order of a cache: ``index.json`` / ``meta.json`` readers, and an index builder for NAVSIM.
+"""The frame order of a cache: the ``index.json`` / ``meta.json`` readers.
 
 NAVSIM's training cache has no frame order (``<cache>/<log>/<token>/``), so LADY keeps one at the
-cache root. For an existing NAVSIM / DiffusionDrive cache build it from the OpenScene log pickles
-(``navsim_logs/<split>/<log>.pkl``, each a list of frame dicts with ``token``, ``timestamp``,
-``log_name``)::
-
-    python -m lady.data.index --cache $NAVSIM_EXP_ROOT/training_cache \
-        --logs $OPENSCENE_DATA_ROOT/navsim_logs/trainval [--profile navsim]
-    python -m lady.data.index --cache DIR --check      # read every token, list the bad ones
-
-Only ``index.json`` (and ``meta.json`` when absent) are written; token files are never touched.
-Tokens in the cache that no log pickle names are reported and left out of the index.
+cache root, ``index.json`` (written by the synthetic world, ``lady.data.cache.write_index``, or, for an
+existing NAVSIM / DiffusionDrive cache, ``python -m lady.data.index``: :mod:`lady.data.index.cli`, from
+the OpenScene log pickles by :func:`lady.data.index.build.build_index`).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
-import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
-from lady.data.cache import builder_path, write_index, write_meta
+from lady.data.cache import builder_path
 from lady.data.errors import (
-    CacheError,
     CorruptFileError,
     IndexInvalidError,
     IndexMissingError,
@@ -45,7 +32,6 @@ from lady.data.schema import (
     Profile,
     get_profile,
 )
-from lady.data.unpickle import check_file_size, restricted_load
 
 __all__ = [
     "LogEntry",
@@ -53,9 +39,6 @@ __all__ = [
     "read_index",
     "read_meta",
     "profile_from_meta",
-    "scan_cache_tokens",
-    "build_index",
-    "IndexReport",
     "GAP_FACTOR",
 ]
 
@@ -328,190 +311,3 @@ def profile_from_meta(
                 path=path,
             )
     return prof
-
-
-# ----------------------------------------------------------------------------- building from NAVSIM logs
-
-
-def scan_cache_tokens(
-    cache_dir: str | os.PathLike, builders: Sequence[str] = REQUIRED_BUILDERS, *, progress: bool = True
-) -> dict[str, list[str]]:
-    """``{log: [token]}`` of tokens holding every builder file (NAVSIM ``CacheOnlyDataset``'s rule)."""
-    cache_dir = Path(cache_dir)
-    log_dirs = sorted(e.name for e in os.scandir(cache_dir) if e.is_dir() and not e.name.startswith("."))
-    out: dict[str, list[str]] = {}
-    for log in tqdm(log_dirs, desc="scan cache", unit="log", disable=not progress):
-        toks = []
-        for e in os.scandir(cache_dir / log):
-            if e.is_dir() and all(os.path.isfile(os.path.join(e.path, f"{b}.gz")) for b in builders):
-                toks.append(e.name)
-        if toks:
-            out[log] = sorted(toks)
-    return out
-
-
-@dataclass
-class IndexReport:
-    """What :func:`build_index` placed and what it could not."""
-
-    placed: int = 0
-    unplaced: list[tuple[str, str]] = field(default_factory=list)  # (log, token) no log pickle names
-    log_mismatch: list[tuple[str, str, str]] = field(default_factory=list)  # (cache log, token, pickle log)
-    duplicate_timestamps: list[tuple[str, str]] = field(default_factory=list)
-    seconds: float = 0.0
-
-    def summary(self) -> str:
-        lines = [f"placed {self.placed} tokens in {self.seconds:.2f} s"]
-        if self.unplaced:
-            lines.append(
-                f"{len(self.unplaced)} cached tokens are in no log pickle (left out), e.g. "
-                + ", ".join(f"{log}/{tok}" for log, tok in self.unplaced[:5])
-            )
-        if self.log_mismatch:
-            lines.append(f"{len(self.log_mismatch)} tokens sit under another log dir than their log_name")
-        if self.duplicate_timestamps:
-            lines.append(f"{len(self.duplicate_timestamps)} tokens share a timestamp with another (left out)")
-        return "\n".join(lines)
-
-
-def _iter_log_pickles(paths: Iterable[str | os.PathLike]) -> list[Path]:
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            out.extend(sorted(p.glob("*.pkl")))
-        elif p.is_file():
-            out.append(p)
-        else:
-            raise FileNotFoundError(
-                f"log pickle path {p} does not exist; expected navsim_logs/<split>[/<log>.pkl]"
-            )
-    return out
-
-
-def build_index(
-    cache_dir: str | os.PathLike,
-    log_pickles: Iterable[str | os.PathLike],
-    *,
-    builders: Sequence[str] = REQUIRED_BUILDERS,
-    progress: bool = True,
-) -> tuple[dict[str, dict[str, list]], IndexReport]:
-    """Order a cache's tokens by the timestamps in OpenScene log pickles.
-
-    Returns ``({log: {"tokens": [...], "timestamps_us": [...]}}, report)`` for :func:`write_index`.
-    """
-    t0 = time.perf_counter()
-    cached = scan_cache_tokens(cache_dir, builders, progress=progress)
-    frames: dict[str, tuple[int, str]] = {}  # token -> (timestamp_us, log_name)
-    for pkl in tqdm(_iter_log_pickles(log_pickles), desc="read logs", unit="log", disable=not progress):
-        check_file_size(pkl)
-        with open(pkl, "rb") as f:
-            try:
-                log_frames = restricted_load(f, source=str(pkl))
-            except EOFError:
-                raise CorruptFileError("truncated log pickle", path=pkl) from None
-            except CacheError:
-                raise
-            except Exception as e:  # a damaged or foreign file can raise almost anything
-                raise CorruptFileError(
-                    f"not a readable log pickle ({type(e).__name__}: {e}); expected an OpenScene "
-                    "navsim_logs/<split>/<log>.pkl",
-                    path=pkl,
-                ) from None
-        if not isinstance(log_frames, list):
-            raise CorruptFileError(
-                f"expected a list of frame dicts, got {type(log_frames).__name__}", path=pkl
-            )
-        for fr in log_frames:
-            try:
-                frames[str(fr["token"])] = (int(fr["timestamp"]), str(fr["log_name"]))
-            except (KeyError, TypeError):
-                raise CorruptFileError(
-                    "a frame lacks token / timestamp / log_name; expected OpenScene frame dicts", path=pkl
-                ) from None
-    report = IndexReport()
-    logs: dict[str, dict[str, list]] = {}
-    for log, toks in cached.items():
-        placed = []
-        for tok in toks:
-            if tok not in frames:
-                report.unplaced.append((log, tok))
-                continue
-            ts, log_name = frames[tok]
-            if log_name != log:
-                report.log_mismatch.append((log, tok, log_name))
-            placed.append((ts, tok))
-        placed.sort()
-        entry: dict[str, list] = {"tokens": [], "timestamps_us": []}
-        for ts, tok in placed:
-            if entry["timestamps_us"] and entry["timestamps_us"][-1] == ts:
-                report.duplicate_timestamps.append((log, tok))
-                continue
-            entry["tokens"].append(tok)
-            entry["timestamps_us"].append(ts)
-        if entry["tokens"]:
-            logs[log] = entry
-            report.placed += len(entry["tokens"])
-    report.seconds = time.perf_counter() - t0
-    return logs, report
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m lady.data.index", description="Build index.json for a NAVSIM-format cache."
-    )
-    ap.add_argument("--cache", required=True, type=Path, help="cache root: <cache>/<log>/<token>/*.gz")
-    ap.add_argument("--logs", nargs="+", help="navsim_logs/<split> dirs or <log>.pkl files")
-    ap.add_argument("--check", action="store_true", help="read every indexed token and report bad ones")
-    ap.add_argument(
-        "--profile", default="navsim", help="profile for meta.json if it is absent (default navsim)"
-    )
-    ap.add_argument("--frame-interval", type=float, default=FRAME_INTERVAL_S, help="seconds between frames")
-    ap.add_argument(
-        "--builders", nargs="+", default=list(REQUIRED_BUILDERS), help="builder files a token needs"
-    )
-    ap.add_argument("--force", action="store_true", help="overwrite an existing index.json")
-    ap.add_argument("--report", type=Path, help="write the unplaced tokens (log token per line) to this file")
-    ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
-    args = ap.parse_args(argv)
-    from lady.utils.cli import USER_ERRORS, debug_requested, report_error
-
-    try:
-        return _run(args, ap)
-    except USER_ERRORS as e:
-        if args.debug or debug_requested():
-            raise
-        report_error(e, ap.prog)
-        return 1
-
-
-def _run(args: argparse.Namespace, ap: argparse.ArgumentParser) -> int:
-    if not args.cache.is_dir():
-        ap.error(f"--cache {args.cache} is not a directory")
-    if args.check:
-        from lady.data.datasets import check_cache
-
-        n, bad = check_cache(args.cache)
-        print(f"checked {n} tokens: {len(bad)} bad")
-        for msg in bad:
-            print("  " + msg)
-        return 1 if bad else 0
-    if not args.logs:
-        ap.error("--logs is required to build the index (or pass --check)")
-    if (args.cache / INDEX_FILE).exists() and not args.force:
-        ap.error(f"{args.cache / INDEX_FILE} exists; pass --force to rebuild it")
-    logs, report = build_index(args.cache, args.logs, builders=args.builders)
-    print(report.summary())
-    if args.report:
-        args.report.write_text("".join(f"{log} {tok}\n" for log, tok in report.unplaced))
-    if not logs:
-        print("error: no cached token was found in the given log pickles; nothing written", file=sys.stderr)
-        return 1
-    write_index(args.cache, logs, frame_interval_s=args.frame_interval)
-    if not (args.cache / META_FILE).exists():
-        write_meta(args.cache, args.profile, frame_interval_s=args.frame_interval)
-    print(f"wrote {args.cache / INDEX_FILE}: {len(logs)} logs, {report.placed} tokens")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,140 @@
+"""Read throughput of the DrivingDataModule's train window loader (samples/s, in one run)::
+
+    python -m lady.bench.read --profile tiny --history-frames 10 --workers 0 2
+    python -m lady.bench.read --profile navsim --tokens 40 --workers 0 2 --format gzip packed
+
+The first batch is left out (DataLoader worker start-up); without ``--cache`` a random cache is written
+to a temporary directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torch.utils.data import DataLoader, default_collate
+
+from lady.data.datamodule import DrivingDataModule
+from lady.data.pack import pack_cache
+from lady.data.random_cache import write_random_cache
+
+
+def measure_read_throughput(
+    cache_dir: str | os.PathLike,
+    history_frames: int,
+    num_workers: int,
+    *,
+    batch_size: int = 4,
+    max_batches: int = 20,
+    shuffle: bool = True,
+    format: Literal["gzip", "packed"] = "gzip",
+) -> dict[str, float]:
+    """Read speed of the train window loader of ``cache_dir``, first batch excluded (worker start-up).
+
+    shuffle: random order as in training; False reads in order as validation does.
+    format: the DataModule's ``format`` (``cache_dir`` is a packed store for ``"packed"``).
+    Returns ``samples_per_s`` (wall clock) and ``cpu_ms_per_sample`` (this process's CPU time per
+    sample: the decoding cost itself with 0 workers, the collation overhead with workers).
+    """
+    dm = DrivingDataModule(
+        cache_dir,
+        history_frames=history_frames,
+        batch_size=batch_size,
+        num_workers=num_workers,
+        split=(1, 0, 0),
+        format=format,
+    )
+    dm.setup()
+    n, t0, c0 = 0, None, 0.0
+    loader = DataLoader(
+        dm.datasets["train"],
+        batch_size=batch_size,
+        shuffle=shuffle,
+        collate_fn=getattr(dm.datasets["train"], "collate_fn", default_collate),
+        num_workers=num_workers,
+        generator=torch.Generator().manual_seed(0),
+    )
+    for i, batch in enumerate(loader):
+        if i == 0:
+            t0, c0 = time.perf_counter(), time.process_time()
+            continue
+        n += len(batch["token"])
+        if i >= max_batches:
+            break
+    if t0 is None or n == 0:
+        raise ValueError(f"{cache_dir} has too few samples to measure; write more tokens")
+    return {
+        "samples_per_s": n / (time.perf_counter() - t0),
+        "cpu_ms_per_sample": 1e3 * (time.process_time() - c0) / n,
+    }
+
+
+def _disk_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def _main(argv: Sequence[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m lady.bench.read", description="Measure read samples/s.")
+    ap.add_argument(
+        "--cache", type=Path, help="an existing gzip cache (default: write a random one in a temp dir)"
+    )
+    ap.add_argument("--profile", default="tiny", help="profile of the random cache")
+    ap.add_argument("--tokens", type=int, default=64, help="tokens of the random cache")
+    ap.add_argument("--history-frames", type=int, default=10)
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--batches", type=int, default=20)
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    ap.add_argument(
+        "--format",
+        nargs="+",
+        choices=("gzip", "packed"),
+        default=["gzip"],
+        help="read formats, measured alternately; packed packs the cache into a temp dir first",
+    )
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)  # the machine is shared; DataLoader workers run single-threaded too
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = args.cache
+        if cache is None:
+            cache = Path(tmp) / "cache"
+            write_random_cache(cache, args.profile, n_logs=2, frames_per_log=args.tokens // 2, metric=True)
+        stores = {"gzip": cache}
+        if "packed" in args.format:
+            stores["packed"] = Path(tmp) / "packed"
+            r = pack_cache(cache, stores["packed"], progress=False)
+            print(f"packed {r['frames']} frames at {r['frames'] / r['seconds']:.1f} frames/s")
+        for fmt in args.format:
+            print(f"disk {fmt}: {_disk_bytes(stores[fmt]) / 2**20:.1f} MiB")
+        for order, w in [(o, w) for o in ("shuffled", "in-order") for w in args.workers]:
+            cpu = {}
+            for fmt in args.format:
+                r = measure_read_throughput(
+                    stores[fmt],
+                    args.history_frames,
+                    w,
+                    batch_size=args.batch_size,
+                    max_batches=args.batches,
+                    shuffle=order == "shuffled",
+                    format=fmt,
+                )
+                cpu[fmt] = r["cpu_ms_per_sample"]
+                print(
+                    f"profile={args.profile} T={args.history_frames} {order} workers={w} format={fmt}: "
+                    f"{r['samples_per_s']:.1f} samples/s, "
+                    f"main-process CPU {r['cpu_ms_per_sample']:.0f} ms/sample"
+                )
+            if w == 0 and len(cpu) == 2:
+                print(
+                    f"  {order}: packed needs {cpu['gzip'] / cpu['packed']:.1f}x less CPU per sample "
+                    "than gzip"
+                )
+
+
+if __name__ == "__main__":
+    _main()

@@ -1,0 +1,5 @@
+import sys
+
+from lady.data.index.cli import main
+
+sys.exit(main())
