@@ -31,7 +31,8 @@ from typing import Any
 
 import yaml
 
-from lady.data.cache import atomic_write_bytes
+from lady.eval.writers import markdown_lines
+from lady.utils.io import atomic_write_bytes
 
 DEFAULT_METRICS = ("val/pdms", "test/pdms", "test/nc", "test/dac", "test/ttc", "test/ep", "test/c")
 
@@ -112,13 +113,13 @@ RUN_COLUMNS = ("seed", "commit", "wall_s")
 def markdown_table(runs: Sequence[dict[str, Any]], metrics: Sequence[str], keys: Sequence[str]) -> str:
     """One row per job: swept values, ``metrics``, then the run's seed, commit and wall time."""
     cols = list(keys) + list(metrics) + list(RUN_COLUMNS)
-    lines = ["| job | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    rows = []
     for r in runs:
         run = r.get("run", {})
         cells = [r["overrides"].get(k) for k in keys] + [r["metrics"].get(m) for m in metrics]
         cells += [run.get("seed"), (run.get("commit") or "-")[:10], run.get("wall_s")]
-        lines.append(f"| {r['job']} | " + " | ".join(_fmt(c) for c in cells) + " |")
-    return "\n".join(lines)
+        rows.append([str(r["job"]), *(_fmt(c) for c in cells)])
+    return "\n".join(markdown_lines(["job", *cols], rows))
 
 
 # ----------------------------------------------------------------------------- evaluation and closed loop
@@ -197,30 +198,33 @@ def evaluation_tables(runs: Sequence[dict[str, Any]], keys: Sequence[str]) -> st
     if labels:
         head = ["job", *keys, *(f"PDMS N={x}" for x in labels), "Best-of-N (inf)"]
         out += ["## Open loop (test logs): PDMS by inference history [95 % CI over logs]", ""]
-        out += ["| " + " | ".join(head) + " |", "|---|" + "---|" * (len(head) - 1)]
+        rows = []
         for r in runs:
             m = r["metrics"]
             cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
             cells += [_interval(m, f"eval/{x}/pdms") for x in labels] + [_interval(m, "eval/inf/bon_pdms")]
-            out.append("| " + " | ".join(cells) + " |")
+            rows.append(cells)
+        out += markdown_lines(head, rows)
         fams = sorted({k.split("/")[3] for k in names if k.startswith("eval/inf/pdms/")})
         if fams:
             head = ["job", *keys, *fams]
             out += ["", "## Open loop per scenario family (N = inf) [95 % CI over logs]", ""]
-            out += ["| " + " | ".join(head) + " |", "|---|" + "---|" * (len(head) - 1)]
+            rows = []
             for r in runs:
                 cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
                 cells += [_interval(r["metrics"], f"eval/inf/pdms/{f}") for f in fams]
-                out.append("| " + " | ".join(cells) + " |")
+                rows.append(cells)
+            out += markdown_lines(head, rows)
     planners = sorted({k.split("/", 1)[1].rsplit("/", 1)[0] for k in names if k.startswith("sim/")})
     if planners:
         head = ["job", *keys, *(f"DS {p}" for p in planners)]
         out += ["", "## Closed loop: driving score", ""]
-        out += ["| " + " | ".join(head) + " |", "|---|" + "---|" * (len(head) - 1)]
+        rows = []
         for r in runs:
             cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
             cells += [_fmt(r["metrics"].get(f"sim/{p}/driving_score")) for p in planners]
-            out.append("| " + " | ".join(cells) + " |")
+            rows.append(cells)
+        out += markdown_lines(head, rows)
     return "\n".join(out)
 
 

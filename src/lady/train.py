@@ -38,10 +38,10 @@ from lady.utils import (
     metric_value,
     process_rank,
     register_resolvers,
-    write_json_atomic,
 )
 from lady.utils.cli import one_line_errors
 from lady.utils.config import CONF_DIR, source_commit
+from lady.utils.io import atomic_write_json
 
 log = RankedLogger(__name__)
 register_resolvers()
@@ -207,7 +207,7 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict[str, float], outp
         "output_dir": str(output_dir),
     }
     output_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(output_dir / "metrics.json", payload)
+    atomic_write_json(output_dir / "metrics.json", payload, indent=2)
     hparams = _flat_hparams(cfg)
     for lg in trainer.loggers:
         final = {f"hparams/{k}": v for k, v in metrics.items() if k.startswith(("val/", "test/"))}

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from lady.data.cache import atomic_write_bytes
+from lady.utils.io import atomic_write_bytes
 
 __all__ = ["compute_anchors", "save_anchors", "plot_anchors"]
 

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from lady.eval.history import HistoryLength, padded_window
 from lady.eval.noise import sample_noise
 from lady.eval.sequences import FrameSequence
+from lady.utils.tensors import flatten_metrics, to_device
 
 # Per-frame outputs kept for scoring: everything with one row per frame except the big or nested ones.
 _DROP_OUTPUTS = ("layers", "bev_semantic_map")
@@ -217,7 +218,7 @@ class HistoryEvaluator:
         for label, outputs in per_length.items():
             for s in range(0, len(seq), self.batch_size):
                 rows = list(range(s, min(len(seq), s + self.batch_size)))
-                target = _to_device(seq.target_batch(rows), self.device)
+                target = to_device(seq.target_batch(rows), self.device)
                 self.update_fn(self.metrics[label], _rows(outputs, slice(rows[0], rows[-1] + 1)), target)
             if self.keep_trajectories:
                 self.trajectories[label].append(outputs["trajectory"].cpu())
@@ -226,27 +227,9 @@ class HistoryEvaluator:
         for seq in tqdm(sequences, desc="evaluate", total=total, unit="log"):
             self.update(seq)
         return HistoryEvaluation(
-            metrics={label: flatten_metrics(m.compute()) for label, m in self.metrics.items()},
+            metrics={
+                label: {k: float(v) for k, v in flatten_metrics(m.compute()).items()}
+                for label, m in self.metrics.items()
+            },
             trajectories=self.trajectories if self.keep_trajectories else {},
         )
-
-
-def _to_device(x: Any, device: torch.device) -> Any:
-    if torch.is_tensor(x):
-        return x.to(device)
-    if isinstance(x, dict):
-        return {k: _to_device(v, device) for k, v in x.items()}
-    return x
-
-
-def flatten_metrics(values: Any, prefix: str = "") -> dict[str, float]:
-    """A metric's ``compute()`` as flat ``name -> float``; nested dicts join their keys with ``/``."""
-    if torch.is_tensor(values) and values.numel() == 1:
-        return {prefix or "value": float(values)}
-    if isinstance(values, (int, float)):
-        return {prefix or "value": float(values)}
-    out: dict[str, float] = {}
-    if isinstance(values, dict):
-        for k, v in values.items():
-            out.update(flatten_metrics(v, f"{prefix}/{k}" if prefix else str(k)))
-    return out

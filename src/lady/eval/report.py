@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from lady.eval.history import HistoryLength
-from lady.eval.writers import atomic_write_text, markdown_table, save_figure, write_csv, write_json
+from lady.eval.writers import markdown_table, save_figure, write_csv, write_json
+from lady.utils.io import atomic_write_text
 
 # Columns of the main markdown table, in this order, where the metric provides them.
 HEADLINE = ("pdms", "nc", "dac", "ttc", "ep", "c", "bon_pdms", "collision", "ade", "fde", "l2_2s")

@@ -1,6 +1,6 @@
 """Atomic writers for result files: JSON, CSV, markdown tables and matplotlib figures.
 
-Every file is written through :func:`lady.data.cache.atomic_write_bytes` (temporary file + rename),
+Every file is written through :func:`lady.utils.io.atomic_write_bytes` (temporary file + rename),
 so a reader never sees half a table and an interrupted run leaves the previous file intact.
 """
 
@@ -8,20 +8,13 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from lady.data.cache import atomic_write_bytes
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    path = Path(path)
-    atomic_write_bytes(path, text.encode("utf-8"))
-    return path
+from lady.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 
 def _jsonable(x: Any) -> Any:
@@ -38,7 +31,7 @@ def _jsonable(x: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, data: Any) -> Path:
-    return atomic_write_text(path, json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
+    return atomic_write_json(path, _jsonable(data), indent=2, sort_keys=False)
 
 
 def write_csv(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> Path:
@@ -61,18 +54,26 @@ def _format_cell(value: Any, digits: int = 4, csv_cell: bool = False) -> str:
     return str(value)
 
 
+def markdown_lines(
+    head: Sequence[str], rows: Iterable[Sequence[str]], right: Sequence[bool] | None = None
+) -> list[str]:
+    """The lines of a GitHub-flavoured markdown table of ready-formatted cells.
+
+    ``right``: per column, whether it is right-aligned (``---:``); default all left.
+    """
+    right = [False] * len(head) if right is None else list(right)
+    rule = "|" + "|".join("---:" if r else "---" for r in right) + "|"
+    return ["| " + " | ".join(head) + " |", rule, *("| " + " | ".join(cells) + " |" for cells in rows)]
+
+
 def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], digits: int = 4) -> str:
-    """A GitHub-flavoured markdown table with ``digits`` decimals for floats."""
-    head = "| " + " | ".join(columns) + " |"
-    rule = "|" + "|".join("---" for _ in columns) + "|"
-    body = ["| " + " | ".join(_format_cell(r.get(c, ""), digits) for c in columns) + " |" for r in rows]
-    return "\n".join([head, rule, *body]) + "\n"
+    """A GitHub-flavoured markdown table of ``rows`` (mappings) with ``digits`` decimals for floats."""
+    body = ([_format_cell(r.get(c, ""), digits) for c in columns] for r in rows)
+    return "\n".join(markdown_lines(columns, body)) + "\n"
 
 
 def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 120) -> Path:
     """Render a matplotlib figure to PNG bytes and write them atomically."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    path = Path(path)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return atomic_write_bytes(path, buf.getvalue())

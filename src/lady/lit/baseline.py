@@ -8,7 +8,8 @@ import lightning as L
 import torch
 from tqdm import tqdm
 
-from lady.lit.module import flatten_metrics, update_metrics
+from lady.lit.module import update_metrics
+from lady.utils.tensors import flatten_metrics
 
 
 @torch.no_grad()

@@ -13,6 +13,7 @@ import torch
 from torch.utils.data import DataLoader, RandomSampler, Sampler
 
 from lady.utils.pylogger import RankedLogger
+from lady.utils.tensors import to_device
 
 log = RankedLogger(__name__)
 
@@ -157,13 +158,6 @@ def _take_rows(batch: Mapping[str, Any], n: int) -> dict[str, Any]:
     return out
 
 
-def _to(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
-    return {
-        k: v.to(device) if isinstance(v, torch.Tensor) else (_to(v, device) if isinstance(v, Mapping) else v)
-        for k, v in batch.items()
-    }
-
-
 def render_bev(
     bev_semantic: np.ndarray | None,
     pixel_size_m: float,
@@ -251,7 +245,7 @@ class BEVImageLogger(L.Callback):
         batch = self._samples(trainer)
         if batch is None:
             return
-        batch = _to(batch, pl_module.device)
+        batch = to_device(batch, pl_module.device)
         gen = torch.Generator(device=pl_module.device).manual_seed(self.seed)
         net = pl_module.net
         was_training = net.training

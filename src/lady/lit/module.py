@@ -25,6 +25,7 @@ from torch import nn
 from lady.lit.schedules import WarmupCosineLR
 from lady.lit.state import detach_state, map_state, reset_rows, state_batch_size
 from lady.utils.pylogger import RankedLogger
+from lady.utils.tensors import flatten_metrics
 
 log = RankedLogger(__name__)
 
@@ -103,7 +104,7 @@ class LadyModule(L.LightningModule):
         first = batch[_ROUTE_FLAG].bool()  # (B,)
         b = first.shape[0]
         fresh = self.net.init_state(b)
-        fresh = _to_device(fresh, self.device)
+        fresh = map_state(lambda t: t.to(self.device), fresh)
         carried = self._states.get(loop)
         if carried is None or state_batch_size(carried) != b:
             # A new loop, or the number of active routes changed: nothing valid to carry.
@@ -235,10 +236,6 @@ class LadyModule(L.LightningModule):
             checkpoint["lady_model_config"] = self.model_config
 
 
-def _to_device(state: Any, device: torch.device) -> Any:
-    return map_state(lambda t: t.to(device), state)
-
-
 # Per-frame batch entries of a route chunk, (B, L, ...) -> (B*L, ...) rows.
 _ROUTE_TARGETS = ("trajectory", "agent_states", "agent_labels", "bev_semantic_map", "status")
 
@@ -301,17 +298,3 @@ def update_metrics(metrics: Any, outputs: Mapping[str, Any], batch: Mapping[str,
         batch["metric"],
         batch.get("scenario"),
     )
-
-
-def flatten_metrics(values: Any, prefix: str = "") -> dict[str, torch.Tensor]:
-    """A metric's ``compute()`` result as flat ``name -> scalar`` (nested dicts join with ``/``)."""
-    if isinstance(values, torch.Tensor) and values.dim() == 0:
-        return {prefix or "value": values}
-    if isinstance(values, int | float):
-        return {prefix or "value": torch.tensor(float(values))}
-    out: dict[str, torch.Tensor] = {}
-    if isinstance(values, Mapping):
-        for k, v in values.items():
-            name = f"{prefix}/{k}" if prefix else str(k)
-            out.update(flatten_metrics(v, name))
-    return out

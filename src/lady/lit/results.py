@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from lady.eval.writers import markdown_lines
+
 # Display order; names as the metric classes report them (lower case).
 SCORE_COLUMNS = ("pdms", "nc", "dac", "ttc", "ep", "c", "ade", "fde")
 
@@ -29,11 +31,6 @@ def format_results_table(metrics: Mapping[str, float]) -> str:
         return ""
     cols = [c for i, c in enumerate(SCORE_COLUMNS) if any(r[1][i] is not None for r in rows)]
     idx = [SCORE_COLUMNS.index(c) for c in cols]
-    head = "| planner | " + " | ".join(c.upper() for c in cols) + " |"
-    sep = "|---|" + "---:|" * len(cols)
-    lines = [head, sep]
-    for label, cells in rows:
-        lines.append(
-            f"| {label} | " + " | ".join("-" if cells[i] is None else f"{cells[i]:.4f}" for i in idx) + " |"
-        )
-    return "\n".join(lines)
+    body = ([label, *("-" if cells[i] is None else f"{cells[i]:.4f}" for i in idx)] for label, cells in rows)
+    head = ["planner", *(c.upper() for c in cols)]
+    return "\n".join(markdown_lines(head, body, right=[False] + [True] * len(cols)))

@@ -19,11 +19,12 @@ from typing import Any
 
 from tqdm import tqdm
 
-from lady.eval.writers import atomic_write_text, markdown_table, write_csv, write_json
+from lady.eval.writers import markdown_table, write_csv, write_json
 from lady.sim.interface import Planner, SimWorld
 from lady.sim.metrics import ABILITIES, PENALTIES, RouteOutcome, summarize
 from lady.sim.runner import RouteTrace, RunConfig, drive_route
 from lady.sim.synth_world import RouteSpec
+from lady.utils.io import atomic_write_text
 
 ROUTE_COLUMNS = (
     "planner", "route", "seed", "tags", "status", "completion", "penalty", "driving_score", "success",

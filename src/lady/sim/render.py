@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from lady.data.cache import atomic_write_bytes
 from lady.data.schema import ObjectType
 from lady.sim.runner import RouteTrace
+from lady.utils.io import atomic_write_bytes
 
 COLORS = {
     -1: (214, 39, 40),  # ego

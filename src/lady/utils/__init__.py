@@ -12,7 +12,6 @@ _EXPORTS = {
     "check_config": "lady.utils.config",
     "metric_value": "lady.utils.config",
     "register_resolvers": "lady.utils.config",
-    "write_json_atomic": "lady.utils.config",
     "instantiate_callbacks": "lady.utils.instantiators",
     "instantiate_loggers": "lady.utils.instantiators",
     "RankedLogger": "lady.utils.pylogger",

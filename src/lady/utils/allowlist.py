@@ -39,6 +39,11 @@ ALLOWED_TARGETS: frozenset[str] = frozenset(
         "lady.metrics.DrivingMetrics",
         "lady.metrics.ConstantVelocityPlanner",
         "lady.metrics.EgoStatusMLP",
+        # closed-loop planners (conf/planner/*.yaml, `closed_loop`)
+        "lady.sim.planners.ExpertPlanner",
+        "lady.sim.planners.ConstantVelocityPlanner",
+        "lady.sim.planners.StandStillPlanner",
+        "lady.sim.lady_planner.LadyPlanner",
     }
 )
 

@@ -14,7 +14,6 @@ Importing this module registers the resolvers the configs in ``lady/conf/`` use:
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Callable, Mapping
@@ -24,7 +23,6 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from lady.data.cache import atomic_write_bytes
 from lady.utils.pylogger import process_rank
 
 
@@ -234,20 +232,6 @@ def check_config(cfg: DictConfig) -> None:
 
 
 # ----------------------------------------------------------------------------- outputs
-
-
-def write_json_atomic(path: str | os.PathLike, payload: Mapping[str, Any]) -> None:
-    """Write ``payload`` as pretty JSON through a temporary file and a rename."""
-    text = json.dumps(payload, indent=2, sort_keys=True, default=_json_default) + "\n"
-    atomic_write_bytes(Path(path), text.encode())
-
-
-def _json_default(obj: Any) -> Any:
-    if hasattr(obj, "item"):
-        return obj.item()
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    return str(obj)
 
 
 def metric_value(metrics: Mapping[str, Any], name: str | None) -> float | None:
