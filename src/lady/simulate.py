@@ -28,17 +28,26 @@ from lady.eval.history import parse_history_lengths
 from lady.lit.checkpoint import check_checkpoint, load_planner
 from lady.sim.closed_loop import evaluate_planner, write_results
 from lady.sim.interface import Planner
-from lady.sim.planners import ConstantVelocityPlanner, ExpertPlanner, StandStillPlanner
 from lady.sim.runner import RunConfig
 from lady.sim.synth_world import RouteSpec, SynthSimWorld, route_specs
 from lady.utils import RankedLogger, register_resolvers
+from lady.utils.allowlist import instantiate_allowed
 from lady.utils.cli import one_line_errors
 from lady.utils.config import CONF_DIR, check_device
 
 log = RankedLogger(__name__)
 register_resolvers()
 
-PLANNER_NAMES = ("lady", "expert", "expert_tracked", "constant_velocity", "stand_still")
+PLANNER_DIR = Path(CONF_DIR) / "planner"
+
+
+def closed_loop_planners() -> dict[str, Path]:
+    """``{name: config file}`` of the planners of ``conf/planner`` that have a ``closed_loop`` block."""
+    out = {}
+    for path in sorted(PLANNER_DIR.glob("*.yaml")):
+        if "closed_loop" in OmegaConf.load(path):
+            out[path.stem] = path
+    return out
 
 
 def profile_for(model: torch.nn.Module | None, requested: str | None) -> str:
@@ -62,10 +71,12 @@ def planner_names(cfg: DictConfig) -> list[str]:
     """The planners of ``sim.planners`` (or ``planner``), checked; a LADY entry's checkpoint is checked
     too (before anything is built)."""
     names = list(cfg.sim.planners) if cfg.sim.get("planners") else [str(cfg.planner.name)]
-    unknown = [n for n in names if n not in PLANNER_NAMES]
+    known = closed_loop_planners()
+    unknown = [n for n in names if n not in known]
     if unknown:
         raise ValueError(
-            f"unknown planners {unknown} in sim.planners / planner; expected names from {PLANNER_NAMES}"
+            f"unknown planners {unknown} in sim.planners / planner; expected names from {sorted(known)} "
+            f"(the files of conf/planner with a closed_loop block)"
         )
     if "lady" in names:
         if not cfg.get("ckpt_path"):
@@ -98,21 +109,21 @@ def check_arguments(cfg: DictConfig) -> list[str]:
 def build_planners(cfg: DictConfig) -> tuple[list[Planner], torch.nn.Module | None]:
     """The planners of ``sim.planners`` (or ``planner``), LADY once per ``sim.frames`` entry."""
     names = planner_names(cfg)
+    files = closed_loop_planners()
     model = None
     planners: list[Planner] = []
     for name in names:
-        if name == "lady":
-            from lady.sim.lady_planner import LadyPlanner
-
+        # the composed `planner` group when it is the one named, else that planner's file of conf/planner
+        composed = name == str(cfg.planner.name)
+        spec = cfg.planner if composed else OmegaConf.load(files[name])
+        source = f"planner={name}" if composed else files[name]
+        build = instantiate_allowed(spec.closed_loop, source=source)
+        if name == "lady":  # a partial: one planner per history mode, all on the checkpoint's model
             model = load_planner(cfg.ckpt_path, torch.device(cfg.device))
             frames = cfg.sim.frames if OmegaConf.is_list(cfg.sim.frames) else [cfg.sim.frames]
-            planners += [LadyPlanner(model, f, seed=int(cfg.seed)) for f in frames]
-        elif name in ("expert", "expert_tracked"):
-            planners.append(ExpertPlanner(tracked=name == "expert_tracked"))
-        elif name == "constant_velocity":
-            planners.append(ConstantVelocityPlanner())
+            planners += [build(model, f, seed=int(cfg.seed)) for f in frames]
         else:
-            planners.append(StandStillPlanner())
+            planners.append(build)
     return planners, model
 
 

@@ -68,3 +68,17 @@ def test_record_keeps_boxes_and_plans_per_tick():
     assert trace.plans[0].shape == (9, 3)
     assert trace.centerline is not None and trace.centerline.shape[1] == 2
     assert np.all(np.diff(trace.progress) >= 0)
+
+
+def test_constant_velocity_in_the_loop_is_the_open_loop_baseline():
+    import numpy as np
+    import torch
+
+    from lady.metrics.baselines import ConstantVelocityPlanner as OpenLoop
+
+    status = torch.tensor([0, 1, 0, 0, 3.0, 4.0, 0.5, 0.0], dtype=torch.float64)  # |v| = 5 m/s
+    plan = ConstantVelocityPlanner().plan({"status_feature": status}, None)
+    assert plan.dtype == np.float64 and plan.shape == (8, 3)
+    np.testing.assert_allclose(plan, OpenLoop()(status[None])[0].numpy())
+    np.testing.assert_allclose(plan[:, 0], 5.0 * 0.5 * np.arange(1, 9))  # straight ahead at |v|
+    assert not plan[:, 1:].any()

@@ -77,3 +77,29 @@ def test_bad_planner_name_and_missing_checkpoint_raise(tmp_path):
         simulate(_cfg("sim.planners=[autopilot]"), tmp_path)
     with pytest.raises(ValueError, match="needs ckpt_path"):
         simulate(_cfg("planner=lady"), tmp_path)
+
+
+def test_planners_are_built_from_the_closed_loop_block_of_their_config():
+    from lady.sim.planners import ConstantVelocityPlanner, ExpertPlanner, StandStillPlanner
+    from lady.simulate import build_planners, closed_loop_planners
+
+    assert set(closed_loop_planners()) == {
+        "lady",
+        "expert",
+        "expert_tracked",
+        "constant_velocity",
+        "stand_still",
+    }
+    cfg = _cfg("planner=expert", "sim.planners=[expert,expert_tracked,constant_velocity,stand_still]")
+    planners, model = build_planners(cfg)
+    assert model is None
+    assert [type(p) for p in planners] == [
+        ExpertPlanner,
+        ExpertPlanner,
+        ConstantVelocityPlanner,
+        StandStillPlanner,
+    ]
+    assert [p.name for p in planners] == ["expert", "expert_tracked", "constant_velocity", "stand_still"]
+    assert planners[0].drives_itself and not planners[1].drives_itself
+    with pytest.raises(ValueError, match=r"unknown planners \['ego_mlp'\].*constant_velocity"):
+        build_planners(_cfg("sim.planners=[ego_mlp]"))

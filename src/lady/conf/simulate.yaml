@@ -19,7 +19,8 @@ seed: 0
 
 sim:
   # Planners driven on the same routes, written into one table; null: just `planner`.
-  # Names: lady | expert | expert_tracked | constant_velocity | stand_still.
+  # Names: the files of conf/planner with a `closed_loop` block (lady, expert, expert_tracked,
+  # constant_velocity, stand_still); each is built from that block's _target_.
   planners: null
   # LADY's history modes: 1 (no history), N (the last N frames recomputed each plan: zero-padded
   # window when N <= the training window, else streamed from the warm state), inf (state carried

@@ -1,20 +1,27 @@
 """PDM-style scorer (NAVSIM v1.1 PDMS and sub-scores, batched in torch), torchmetrics wrappers and the
-floor planners (Contract 5, docs/design.md). See docs/metrics.md."""
+floor planners (Contract 5, docs/design.md). See docs/metrics.md.
 
-from lady.metrics.baselines import ConstantVelocityPlanner, EgoStatusMLP
-from lady.metrics.driving import BestOfNMetric, DisplacementMetric, DrivingMetrics, PDMScoreMetric
-from lady.metrics.geometry import PACIFICA, VehicleParameters
-from lady.metrics.pdm import SCORE_KEYS, PDMScorer
+Names are imported lazily, so that the closed loop's constant-velocity planner (``lady.metrics.baselines``)
+does not pay for importing torchmetrics.
+"""
 
-__all__ = [
-    "PACIFICA",
-    "SCORE_KEYS",
-    "BestOfNMetric",
-    "ConstantVelocityPlanner",
-    "DisplacementMetric",
-    "DrivingMetrics",
-    "EgoStatusMLP",
-    "PDMScoreMetric",
-    "PDMScorer",
-    "VehicleParameters",
-]
+from __future__ import annotations
+
+from lady.utils.lazy import lazy_exports
+
+_EXPORTS = {
+    "ConstantVelocityPlanner": "lady.metrics.baselines",
+    "EgoStatusMLP": "lady.metrics.baselines",
+    "BestOfNMetric": "lady.metrics.driving",
+    "DisplacementMetric": "lady.metrics.driving",
+    "DrivingMetrics": "lady.metrics.driving",
+    "PDMScoreMetric": "lady.metrics.driving",
+    "PACIFICA": "lady.metrics.geometry",
+    "VehicleParameters": "lady.metrics.geometry",
+    "SCORE_KEYS": "lady.metrics.pdm",
+    "PDMScorer": "lady.metrics.pdm",
+}
+
+__all__ = sorted(_EXPORTS)
+
+__getattr__ = lazy_exports(__name__, _EXPORTS)

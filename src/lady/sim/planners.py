@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from lady.data.schema import FRAME_INTERVAL_S, NUM_POSES
+from lady.data.schema import NUM_POSES
+from lady.metrics.baselines import ConstantVelocityPlanner as BaselineConstantVelocity
 from lady.sim.interface import SimWorld
 
 
@@ -35,20 +36,23 @@ class ExpertPlanner:
 
 
 class ConstantVelocityPlanner:
-    """Keep the current velocity vector for 4 s (the status feature's vx, vy), heading unchanged."""
+    """The open-loop baseline in the loop: NAVSIM's ConstantVelocityAgent (straight ahead at the speed
+    |(vx, vy)| of the status feature, :class:`lady.metrics.baselines.ConstantVelocityPlanner`)."""
 
     name = "constant_velocity"
     uses_sensors = True
     drives_itself = False
 
+    def __init__(self) -> None:
+        self.rule = BaselineConstantVelocity()
+
     def reset(self) -> None:
         pass
 
     def plan(self, frame: dict[str, torch.Tensor], world: SimWorld) -> np.ndarray:
-        status = frame["status_feature"].detach().double().cpu()
-        vx, vy = float(status[4]), float(status[5])
-        t = FRAME_INTERVAL_S * np.arange(1, NUM_POSES + 1)  # (8,)
-        return np.stack([vx * t, vy * t, np.zeros_like(t)], axis=-1)
+        status = frame["status_feature"].detach().double().cpu()  # (8,)
+        with torch.no_grad():
+            return self.rule(status[None])[0].numpy()  # (8, 3) float64
 
 
 class StandStillPlanner:
