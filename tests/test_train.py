@@ -44,6 +44,20 @@ def _plugins(tb_dir: Path) -> set[str]:
     return names
 
 
+def _hparams_metric_tags(tb_dir):
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    tags = set()
+    for f in tb_dir.glob("events.out.tfevents.*"):
+        for event in EventFileLoader(str(f)).Load():
+            for value in event.summary.value:
+                if value.metadata.plugin_data.plugin_name == "hparams":
+                    data = plugin_data_pb2.HParamsPluginData.FromString(value.metadata.plugin_data.content)
+                    tags |= {m.name.tag for m in data.experiment.metric_infos}
+    return tags
+
+
 def test_fast_dev_run(cfg_train):
     with open_dict(cfg_train):
         cfg_train.trainer.fast_dev_run = True
@@ -75,9 +89,12 @@ def test_outputs_checkpoints_and_tensorboard(cfg_train, tmp_path):
     assert "val/bev/0" in tags["images"]
     image = acc.Images("val/bev/0")[-1]
     assert image.width > 100 and image.height > 100
-    # hparams with the final metrics (TensorBoard's HPARAMS tab).
+    # hparams with the final metrics (TensorBoard's HPARAMS tab), read from the run's own scalar tags:
+    # no second copy of them as hparams/*.
     assert "hparams" in _plugins(tmp_path / "tensorboard")
-    assert "hparams/test/pdms" in scalars
+    hp_metrics = _hparams_metric_tags(tmp_path / "tensorboard")
+    assert {"val/pdms", "test/pdms"} <= hp_metrics <= scalars
+    assert not [t for t in scalars if t.startswith("hparams/")]
     # checkpoints load with torch's safe loader.
     ckpt = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
     assert ckpt["lady_model_config"]["backbone"] == "rwkv7" and "rng_states" in ckpt
@@ -197,3 +214,21 @@ def test_default_run_beats_constant_velocity(tmp_path):
     for split in ("val", "test"):
         lady, floor = metrics[f"{split}/pdms"], metrics[f"baseline/{split}/pdms"]
         assert lady > floor, (split, lady, floor)
+
+
+def test_optuna_search_without_its_extra_names_the_install_command(monkeypatch, capsys):
+    import importlib.util
+
+    from lady.train import require_plugins
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name.startswith("hydra_plugins") else real(name, *a),
+    )
+    require_plugins(["data.history_frames=4"])  # nothing asked for: no check
+    with pytest.raises(SystemExit) as exit_info:
+        require_plugins(["hparams_search=optuna", "trainer.max_epochs=1"])
+    assert exit_info.value.code == 1
+    assert 'pip install -e ".[optuna]"' in capsys.readouterr().err

@@ -171,11 +171,12 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         seed=int(cfg.eval.seed),
         update_fn=update_fn,
     )
+    uses_history = bool(getattr(planner, "uses_history", True))
+    trained = f"trained on {evaluator.train_frames} frames" if uses_history else "no history"
     log.info(
-        f"evaluating {cfg.planner.name} (trained on {evaluator.train_frames} frames) on {len(logs)} "
+        f"evaluating {cfg.planner.name} ({trained}) on {len(logs)} "
         f"{split} logs of {datamodule.cache_dir} at N = {[h.label for h in lengths]}"
     )
-    uses_history = bool(getattr(planner, "uses_history", True))
     result = evaluator.run(iter_sequences(datamodule.reader, datamodule.index, logs), total=n_pieces)
     info = {
         "planner": str(cfg.planner.name),
@@ -191,6 +192,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
     }
     paths = write_results(out_dir, result.metrics, lengths, evaluator.train_frames, info, uses_history)
     log.info("\n" + Path(paths["md"]).read_text())
+    log.info(f"wrote {', '.join(Path(p).name for p in paths.values())} to {Path(out_dir).resolve()}")
     return {"info": info, "metrics": result.metrics, "paths": {k: str(v) for k, v in paths.items()}}
 
 

@@ -173,6 +173,8 @@ def simulate(cfg: DictConfig, out_dir: str | Path) -> dict[str, Any]:
                                    title=planner.name)  # fmt: skip
             save_gif(frames, out / f"closed_loop_{re.sub(r'[^A-Za-z0-9]+', '_', planner.name)}.gif")
     log.info("closed-loop results\n" + paths["md"].read_text())
+    written = [p.name for p in paths.values()] + sorted(p.name for p in out.glob("closed_loop_*.gif"))
+    log.info(f"wrote {', '.join(written)} to {out.resolve()}")
     return {label: outcomes for label, (outcomes, _) in results.items()}
 
 

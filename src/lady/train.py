@@ -208,12 +208,7 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict[str, float], outp
     }
     output_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(output_dir / "metrics.json", payload, indent=2)
-    hparams = _flat_hparams(cfg)
-    for lg in trainer.loggers:
-        final = {f"hparams/{k}": v for k, v in metrics.items() if k.startswith(("val/", "test/"))}
-        if final:
-            lg.log_hyperparams(hparams, metrics=final)
-        lg.finalize("success")
+    log_hparams(trainer.loggers, _flat_hparams(cfg), metrics)
     table = format_results_table(metrics)
     if table:
         print("\n" + table + "\n")
@@ -238,6 +233,30 @@ def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
     return {k: v for k, v in keys.items() if v is not None}
 
 
+def log_hparams(loggers: list, hparams: dict[str, Any], metrics: dict[str, float]) -> None:
+    """Record the run's hyper-parameters, then finalize each logger.
+
+    TensorBoard's HPARAMS tab reads the final ``val/*`` and ``test/*`` values from the scalars the run
+    already logged under those tags, so only the hparams session is written there (no second copy of
+    the scalars as ``hparams/*``, which ``TensorBoardLogger.log_hyperparams(params, metrics)`` adds).
+    """
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+    final = {k: v for k, v in metrics.items() if k.startswith(("val/", "test/"))}
+    for lg in loggers:
+        if isinstance(lg, TensorBoardLogger) and final:
+            # SummaryWriter.add_hparams would write into a new sub-run with its own scalars; this is
+            # what Lightning's log_hyperparams writes, without its log_metrics call
+            writer = lg.experiment._get_file_writer()
+            for summary in hparams_summary(hparams, final):  # experiment, session start, session end
+                writer.add_summary(summary)
+            writer.flush()
+        else:
+            lg.log_hyperparams(hparams)
+        lg.finalize("success")
+
+
 def _rank_overrides() -> None:
     """Ranks > 0 started by torchrun / srun compose their own config: keep them from writing a second
     ``.hydra/`` into the shared run dir (Lightning's own launcher passes the same flag)."""
@@ -256,7 +275,36 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     )
 
 
+# Config groups that select a Hydra plugin of an optional extra: (group=option, plugin module, extra).
+_PLUGIN_OPTIONS = (("hparams_search=optuna", "hydra_plugins.hydra_optuna_sweeper", "optuna"),)
+
+
+def require_plugins(argv: list[str]) -> None:
+    """Exit with one line naming the ``pip install`` command when ``argv`` selects a config whose Hydra
+    plugin is not installed (Hydra itself only says that ``hydra/sweeper/optuna`` is missing)."""
+    import importlib.util
+    import sys
+
+    for option, module, extra in _PLUGIN_OPTIONS:
+        if not any(a.lstrip("+~") == option for a in argv):
+            continue
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:  # the hydra_plugins namespace itself is absent
+            found = False
+        if not found:
+            print(
+                f"error: {option} needs the Hydra plugin {module.rpartition('.')[2]}, which is not "
+                f'installed; install the extra with `pip install -e ".[{extra}]"` (docs/training.md)',
+                file=sys.stderr,
+            )
+            sys.exit(1)
+
+
 def main() -> None:
+    import sys
+
+    require_plugins(sys.argv[1:])
     _rank_overrides()
     _hydra_main()
 

@@ -3,6 +3,7 @@
 import csv
 import functools
 import json
+import logging
 from pathlib import Path
 
 import lightning as L
@@ -96,7 +97,7 @@ def test_lady_checkpoint_writes_every_file_with_a_row_per_history(trained_checkp
 
 
 @pytest.mark.parametrize("planner", ["constant_velocity", "ego_mlp"])
-def test_baselines_use_the_same_command(planner, eval_cache, tmp_path):
+def test_baselines_use_the_same_command(planner, eval_cache, tmp_path, caplog):
     overrides = [
         f"planner={planner}",
         f"eval.frames={FRAMES}",
@@ -105,7 +106,10 @@ def test_baselines_use_the_same_command(planner, eval_cache, tmp_path):
     ]
     if planner == "constant_velocity":
         overrides.remove("planner.fit.epochs=2")
-    result = evaluate(_compose(overrides), tmp_path, overrides)
+    with caplog.at_level(logging.INFO, logger="lady.evaluate"):
+        result = evaluate(_compose(overrides), tmp_path, overrides)
+    assert f"evaluating {planner} (no history)" in caplog.text and "trained on" not in caplog.text
+    assert "wrote metrics.json" in caplog.text and str(tmp_path.resolve()) in caplog.text
     rows = _read_csv(tmp_path / "metrics.csv")
     assert [r["frames"] for r in rows] == LABELS
     assert len({r["pdms"] for r in rows}) == 1  # no history: the same plan at every length

@@ -41,6 +41,9 @@ def test_expert_beats_stand_still_and_files_are_written(tmp_path):
     assert expert["driving_score"] > 50.0 > still["driving_score"]
     assert still["efficiency"] is None or still["efficiency"] < 15.0
     rows = list(csv.DictReader((tmp_path / "closed_loop_routes.csv").open()))
+    from lady.sim.closed_loop import ROUTE_COLUMNS
+
+    assert list(rows[0]) == list(ROUTE_COLUMNS)
     assert [r["planner"] for r in rows] == ["expert", "stand_still"]
     assert "| expert |" in (tmp_path / "closed_loop.md").read_text()
     gif = Image.open(tmp_path / "closed_loop_expert.gif")
@@ -103,3 +106,15 @@ def test_planners_are_built_from_the_closed_loop_block_of_their_config():
     assert planners[0].drives_itself and not planners[1].drives_itself
     with pytest.raises(ValueError, match=r"unknown planners \['ego_mlp'\].*constant_velocity"):
         build_planners(_cfg("sim.planners=[ego_mlp]"))
+
+
+def test_docs_list_the_route_csv_columns():
+    import re
+    from pathlib import Path
+
+    from lady.sim.closed_loop import ROUTE_COLUMNS
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "simulation.md").read_text()
+    row = next(line for line in doc.splitlines() if line.startswith("| `closed_loop_routes.csv`"))
+    listed = re.search(r"columns `([^`]+)`", row).group(1).split(", ")
+    assert listed == list(ROUTE_COLUMNS)

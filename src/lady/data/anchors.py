@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from lady.utils.io import atomic_write_bytes
+from lady.utils.progress import progress_bar
 
 __all__ = ["compute_anchors", "save_anchors", "plot_anchors"]
 
@@ -61,7 +61,7 @@ def compute_anchors(
     g = torch.Generator().manual_seed(seed)
     centres = _kmeans_pp_init(x, k, g)  # (K, D)
     assign = torch.full((n,), -1, dtype=torch.long)
-    for _ in tqdm(range(iters), desc="k-means", unit="it", disable=not progress):
+    for _ in progress_bar(range(iters), desc="k-means", unit="it", enabled=progress):
         new = torch.cdist(x, centres).argmin(1)  # (N,)
         if torch.equal(new, assign):
             break

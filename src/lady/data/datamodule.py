@@ -19,7 +19,6 @@ import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, default_collate
-from tqdm import tqdm
 
 from lady.data.cache import builder_path
 from lady.data.datasets import SkipCounter, TokenReader
@@ -29,6 +28,7 @@ from lady.data.routes import RouteChunkDataset
 from lady.data.schema import INDEX_FILE, META_FILE, METRIC_BUILDER, Profile
 from lady.data.splits import official_split, split_names
 from lady.data.windows import HistoryWindowDataset
+from lady.utils.progress import progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -325,7 +325,7 @@ class DrivingDataModule(L.LightningDataModule):
         skipped = SkipCounter()
         out = []
         pairs = [(lg, tok) for lg in self.split_logs["train"] for tok in self.index.logs[lg].tokens]
-        for lg, tok in tqdm(pairs, desc="read trajectories", unit="tok", disable=not progress):
+        for lg, tok in progress_bar(pairs, desc="read trajectories", unit="tok", enabled=progress):
             try:
                 out.append(self.reader.targets(lg, tok)["trajectory"])
             except CacheError as e:

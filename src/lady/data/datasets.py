@@ -132,9 +132,8 @@ def check_cache(
 
     Run it before a long training run: the DataModule's ``skip_bad_samples`` would skip the same tokens.
     """
-    from tqdm import tqdm
-
     from lady.data.index import profile_from_meta, read_index, read_meta
+    from lady.utils.progress import progress_bar
 
     cache_dir = Path(cache_dir)
     profile = profile_from_meta(read_meta(cache_dir), expected_profile, path=cache_dir / "meta.json")
@@ -147,7 +146,7 @@ def check_cache(
         has_metric=builder_path(cache_dir, first_log, first.tokens[0], METRIC_BUILDER).is_file(),
     )
     pairs = [(log, tok) for log, e in index.logs.items() for tok in e.tokens]
-    for log, tok in tqdm(pairs, desc="check cache", unit="tok", disable=not progress):
+    for log, tok in progress_bar(pairs, desc="check cache", unit="tok", enabled=progress):
         try:
             reader.features(log, tok)
             reader.targets(log, tok)

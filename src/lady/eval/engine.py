@@ -23,11 +23,11 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import torch
-from tqdm import tqdm
 
 from lady.eval.history import HistoryLength, padded_window
 from lady.eval.noise import sample_noise
 from lady.eval.sequences import FrameSequence
+from lady.utils.progress import progress_bar
 from lady.utils.tensors import flatten_metrics, to_device
 
 # Per-frame outputs kept for scoring: everything with one row per frame except the big or nested ones.
@@ -224,7 +224,7 @@ class HistoryEvaluator:
                 self.trajectories[label].append(outputs["trajectory"].cpu())
 
     def run(self, sequences: Iterable[FrameSequence], total: int | None = None) -> HistoryEvaluation:
-        for seq in tqdm(sequences, desc="evaluate", total=total, unit="log"):
+        for seq in progress_bar(sequences, desc="evaluate", total=total, unit="log"):
             self.update(seq)
         return HistoryEvaluation(
             metrics={

@@ -68,14 +68,14 @@ class OutputsPlanner(nn.Module):
 
 def train_split_status(datamodule: Any, split: str = "train") -> tuple[torch.Tensor, torch.Tensor]:
     """Current ego status (N, 8) and logged trajectory (N, 8, 3) of every token of ``split``."""
-    from tqdm import tqdm
+    from lady.utils.progress import progress_bar
 
     reader, index = datamodule.reader, datamodule.index
     pairs = [(lg, tok) for lg in datamodule.split_logs[split] for tok in index.logs[lg].tokens]
     if not pairs:
         raise ValueError(f"the {split} split is empty; the ego-status MLP has nothing to fit")
     status, trajectory = [], []
-    for lg, tok in tqdm(pairs, desc=f"ego status ({split})", unit="token", leave=False):
+    for lg, tok in progress_bar(pairs, desc=f"ego status ({split})", unit="token", leave=False):
         status.append(reader.features(lg, tok)["status"])
         trajectory.append(reader.targets(lg, tok)["trajectory"])
     return torch.stack(status), torch.stack(trajectory)

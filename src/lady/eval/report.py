@@ -110,7 +110,8 @@ def write_results(
         "csv": write_csv(out / "metrics.csv", rows, columns),
         "md": atomic_write_text(out / "metrics.md", "\n".join(md)),
     }
-    fig = plot_pdms(rows, f"{info.get('planner', '')} (trained on {train_frames} frames)")
+    trained = f"trained on {train_frames} frames" if uses_history else "no history"
+    fig = plot_pdms(rows, f"{info.get('planner', '')} ({trained})")
     paths["png"] = save_figure(fig, out / "pdms_vs_history.png")
     plt.close(fig)
     return paths

@@ -6,9 +6,9 @@ from typing import Any
 
 import lightning as L
 import torch
-from tqdm import tqdm
 
 from lady.lit.module import update_metrics
+from lady.utils.progress import progress_bar
 from lady.utils.tensors import flatten_metrics
 
 
@@ -23,7 +23,7 @@ def score_baseline(datamodule: L.LightningDataModule, split: str, metrics: Any) 
 
     planner = ConstantVelocityPlanner()
     loader = datamodule.val_dataloader() if split == "val" else datamodule.test_dataloader()
-    for batch in tqdm(loader, desc=f"constant velocity ({split})", unit="batch", leave=False):
+    for batch in progress_bar(loader, desc=f"constant velocity ({split})", unit="batch", leave=False):
         plan = planner(batch["status"][:, -1])  # (B, 8, 3) from the current frame's ego status
         update_metrics(metrics, {"trajectory": plan}, batch)
     values = flatten_metrics(metrics.compute())

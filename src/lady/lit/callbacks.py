@@ -188,8 +188,12 @@ def render_bev(
     cmap = plt.get_cmap("viridis")
     lo, hi = float(scores.min()), float(scores.max())
     norm = (scores - lo) / (hi - lo + 1e-9)
-    for m in np.argsort(norm):  # best last, on top
-        ax.plot(-candidates[m, :, 1], candidates[m, :, 0], color=cmap(norm[m]), lw=1.0, alpha=0.8)
+    order = np.argsort(norm)
+    for m in order:  # best last, on top
+        label = "candidates (yellow: best score)" if m == order[-1] else None
+        ax.plot(
+            -candidates[m, :, 1], candidates[m, :, 0], color=cmap(norm[m]), lw=1.0, alpha=0.8, label=label
+        )
     ax.plot(-gt[:, 1], gt[:, 0], "k--", lw=2.0, label="ground truth")
     ax.plot(-candidates[selected, :, 1], candidates[selected, :, 0], color="red", lw=2.2, label="selected")
     ax.plot([0], [0], marker="^", color="k", ms=7)

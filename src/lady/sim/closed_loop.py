@@ -17,14 +17,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from lady.eval.writers import markdown_table, write_csv, write_json
 from lady.sim.interface import Planner, SimWorld
 from lady.sim.metrics import ABILITIES, PENALTIES, RouteOutcome, summarize
 from lady.sim.runner import RouteTrace, RunConfig, drive_route
 from lady.sim.synth_world import RouteSpec
 from lady.utils.io import atomic_write_text
+from lady.utils.progress import progress_bar
 
 ROUTE_COLUMNS = (
     "planner", "route", "seed", "tags", "status", "completion", "penalty", "driving_score", "success",
@@ -49,7 +48,7 @@ def evaluate_planner(
     config = config or RunConfig()
     outcomes, recorded = [], None
     state_max, finite = 0.0, True
-    for spec in tqdm(specs, desc=planner.name, disable=not progress, leave=False):
+    for spec in progress_bar(specs, desc=planner.name, enabled=progress, leave=False):
         cfg = RunConfig(**{**config.__dict__, "record": spec.index == record_route})
         outcome, trace = drive_route(
             make_world(spec), planner, route_id=spec.index, seed=spec.seed, config=cfg

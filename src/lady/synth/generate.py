@@ -269,9 +269,9 @@ def generate(
     manifests: dict[str, dict] = {}
     bar = None
     if progress:
-        from tqdm import tqdm
+        from lady.utils.progress import progress_bar
 
-        bar = tqdm(total=len(jobs), desc=f"synth {profile}", unit="log")
+        bar = progress_bar(total=len(jobs), desc=f"synth {profile}", unit="log")
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("fork").Pool(workers) as pool:
             for man in pool.imap_unordered(run_log, args):

@@ -23,6 +23,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from lady.utils.progress import on_terminal
 from lady.utils.pylogger import process_rank
 
 
@@ -150,6 +151,7 @@ def register_resolvers() -> None:
         ("lady.basename", basename),
         ("lady.synth_world_version", synth_world_version),
         ("lady.recovery_suffix", recovery_suffix),
+        ("lady.on_terminal", on_terminal),
     )
     for name, fn in resolvers:
         if not OmegaConf.has_resolver(name):

@@ -13,11 +13,10 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from lady.data.errors import CacheError, CorruptFileError
 from lady.data.schema import REQUIRED_BUILDERS
 from lady.data.unpickle import check_file_size, restricted_load
+from lady.utils.progress import progress_bar
 
 
 def scan_cache_tokens(
@@ -27,7 +26,7 @@ def scan_cache_tokens(
     cache_dir = Path(cache_dir)
     log_dirs = sorted(e.name for e in os.scandir(cache_dir) if e.is_dir() and not e.name.startswith("."))
     out: dict[str, list[str]] = {}
-    for log in tqdm(log_dirs, desc="scan cache", unit="log", disable=not progress):
+    for log in progress_bar(log_dirs, desc="scan cache", unit="log", enabled=progress):
         toks = []
         for e in os.scandir(cache_dir / log):
             if e.is_dir() and all(os.path.isfile(os.path.join(e.path, f"{b}.gz")) for b in builders):
@@ -89,7 +88,7 @@ def build_index(
     t0 = time.perf_counter()
     cached = scan_cache_tokens(cache_dir, builders, progress=progress)
     frames: dict[str, tuple[int, str]] = {}  # token -> (timestamp_us, log_name)
-    for pkl in tqdm(_iter_log_pickles(log_pickles), desc="read logs", unit="log", disable=not progress):
+    for pkl in progress_bar(_iter_log_pickles(log_pickles), desc="read logs", unit="log", enabled=progress):
         check_file_size(pkl)
         with open(pkl, "rb") as f:
             try:
