@@ -1,8 +1,8 @@
 """Throughput of the PDM scorer: candidates scored per second.
 
-    python -m lady.metrics.bench                       # B = 32, M = 20 and 100, 30 agents, every tracker
-    python -m lady.metrics.bench --threads 1 --speed-spread 1.5 --lateral-spread 1   # plans mostly in lane
-    python -m lady.metrics.bench --batch 8 --candidates 20 --threads 1 --device cpu
+    python -m lady.bench.scorer                       # B = 32, M = 20 and 100, 30 agents, every tracker
+    python -m lady.bench.scorer --threads 1 --speed-spread 1.5 --lateral-spread 1   # plans mostly in lane
+    python -m lady.bench.scorer --batch 8 --candidates 20 --threads 1 --device cpu
 
 Records are synthetic: a straight 3-lane road with 30 vehicles in lane-following traffic around the ego
 (8-14 m gaps, 4-13 m/s); candidates fan out in speed and lateral offset, so some of them collide or come
@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import time
 
 import torch
 
+from lady.bench.timing import measure_latency
 from lady.data.schema import (
     CENTERLINE_POINTS,
     CENTERLINE_START_M,
@@ -119,19 +121,17 @@ def measure(
         lateral_spread=lateral_spread,
     )  # fmt: skip
     scorer = PDMScorer(tracker=tracker)
-    collided = float((scorer(traj, metric)["nc"] < 1).float().mean())
-    wall, cpu = [], []
-    for _ in range(repeats):
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        start, start_cpu = time.perf_counter(), time.process_time()
+    collided = float((scorer(traj, metric)["nc"] < 1).float().mean())  # also the warm-up
+    cpu: list[float] = []
+
+    def call() -> None:
+        start_cpu = time.process_time()
         scorer(traj, metric)
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        wall.append(time.perf_counter() - start)
         cpu.append(time.process_time() - start_cpu)
+
+    wall = measure_latency(call, device=device, warmup=0, repeats=repeats)
     n = batch * candidates
-    return n / sorted(wall)[len(wall) // 2], n / sorted(cpu)[len(cpu) // 2], collided
+    return n / (wall.median_ms / 1e3), n / statistics.median(cpu), collided
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

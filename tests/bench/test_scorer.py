@@ -1,4 +1,4 @@
-from lady.metrics.bench import main, synthetic_batch, synthetic_candidates
+from lady.bench.scorer import main, synthetic_batch, synthetic_candidates
 from lady.metrics.pdm import PDMScorer
 
 
