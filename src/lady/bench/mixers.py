@@ -28,10 +28,10 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from lady.data.cache import atomic_write_bytes
 from lady.mixers import MIXERS, build_mixer, state_nbytes
 from lady.mixers import ops as mops
 from lady.mixers.ops import kernel_path
+from lady.utils.io import atomic_write_bytes
 
 LINEAR = ("rwkv7", "gla", "mamba2", "deltanet")
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import torch
 
-from lady.data.cache import builder_path, check_builder, read_builder
+from lady.data.cache import builder_path, read_builder
+from lady.data.checks import check_builder
 from lady.data.errors import CacheError
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, METRIC_DTYPES, TARGET_BUILDER, Profile
 
@@ -131,9 +132,8 @@ def check_cache(
 
     Run it before a long training run: the DataModule's ``skip_bad_samples`` would skip the same tokens.
     """
-    from tqdm import tqdm
-
     from lady.data.index import profile_from_meta, read_index, read_meta
+    from lady.utils.progress import progress_bar
 
     cache_dir = Path(cache_dir)
     profile = profile_from_meta(read_meta(cache_dir), expected_profile, path=cache_dir / "meta.json")
@@ -146,7 +146,7 @@ def check_cache(
         has_metric=builder_path(cache_dir, first_log, first.tokens[0], METRIC_BUILDER).is_file(),
     )
     pairs = [(log, tok) for log, e in index.logs.items() for tok in e.tokens]
-    for log, tok in tqdm(pairs, desc="check cache", unit="tok", disable=not progress):
+    for log, tok in progress_bar(pairs, desc="check cache", unit="tok", enabled=progress):
         try:
             reader.features(log, tok)
             reader.targets(log, tok)

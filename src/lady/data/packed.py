@@ -35,15 +35,16 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.utils.data import default_collate
 
-from lady.data.cache import atomic_write_json, check_builder
-from lady.data.collate import collate_windows
+from lady.data.checks import check_builder
 from lady.data.datasets import FEATURE_KEYS, TokenReader
 from lady.data.errors import CorruptFileError, IndexInvalidError
 from lady.data.index import CacheIndex, read_index
 from lady.data.rowstore import NpyRows, ZstdRows, open_rows, plain_name
 from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, Profile
 from lady.data.windows import HistoryWindowDataset, finish_window
+from lady.utils.io import atomic_write_json
 
 __all__ = [
     "CODECS",
@@ -322,12 +323,13 @@ class PackedWindowDataset(HistoryWindowDataset):
 
 
 def collate_packed_windows(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """:func:`~lady.data.collate.collate_windows` for samples holding :class:`EncodedFrames`: those keys
-    are decoded into one (B, T, ...) float32 tensor each; the batch is the gzip path's, key order too."""
+    """:func:`torch.utils.data.default_collate` (the window batch) for samples holding
+    :class:`EncodedFrames`: those keys are decoded into one (B, T, ...) float32 tensor each; the batch
+    is the gzip path's, key order too."""
     if not samples:
         raise ValueError("collate_packed_windows got an empty list of samples")
     encoded = [k for k, v in samples[0].items() if isinstance(v, EncodedFrames)]
-    rest = collate_windows([{k: v for k, v in s.items() if k not in encoded} for s in samples])
+    rest = default_collate([{k: v for k, v in s.items() if k not in encoded} for s in samples])
     out: dict[str, Any] = {}
     for key in samples[0]:
         if key not in encoded:

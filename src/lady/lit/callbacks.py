@@ -13,6 +13,7 @@ import torch
 from torch.utils.data import DataLoader, RandomSampler, Sampler
 
 from lady.utils.pylogger import RankedLogger
+from lady.utils.tensors import to_device
 
 log = RankedLogger(__name__)
 
@@ -157,13 +158,6 @@ def _take_rows(batch: Mapping[str, Any], n: int) -> dict[str, Any]:
     return out
 
 
-def _to(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
-    return {
-        k: v.to(device) if isinstance(v, torch.Tensor) else (_to(v, device) if isinstance(v, Mapping) else v)
-        for k, v in batch.items()
-    }
-
-
 def render_bev(
     bev_semantic: np.ndarray | None,
     pixel_size_m: float,
@@ -194,8 +188,12 @@ def render_bev(
     cmap = plt.get_cmap("viridis")
     lo, hi = float(scores.min()), float(scores.max())
     norm = (scores - lo) / (hi - lo + 1e-9)
-    for m in np.argsort(norm):  # best last, on top
-        ax.plot(-candidates[m, :, 1], candidates[m, :, 0], color=cmap(norm[m]), lw=1.0, alpha=0.8)
+    order = np.argsort(norm)
+    for m in order:  # best last, on top
+        label = "candidates (yellow: best score)" if m == order[-1] else None
+        ax.plot(
+            -candidates[m, :, 1], candidates[m, :, 0], color=cmap(norm[m]), lw=1.0, alpha=0.8, label=label
+        )
     ax.plot(-gt[:, 1], gt[:, 0], "k--", lw=2.0, label="ground truth")
     ax.plot(-candidates[selected, :, 1], candidates[selected, :, 0], color="red", lw=2.2, label="selected")
     ax.plot([0], [0], marker="^", color="k", ms=7)
@@ -251,7 +249,7 @@ class BEVImageLogger(L.Callback):
         batch = self._samples(trainer)
         if batch is None:
             return
-        batch = _to(batch, pl_module.device)
+        batch = to_device(batch, pl_module.device)
         gen = torch.Generator(device=pl_module.device).manual_seed(self.seed)
         net = pl_module.net
         was_training = net.training

@@ -24,9 +24,9 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from lady.data.cache import atomic_write_bytes
 from lady.data.index import read_index
 from lady.navsim.records import METRIC_CACHE_FILE
+from lady.utils.io import atomic_write_bytes
 
 MANIFEST = "log.json"
 

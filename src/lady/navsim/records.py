@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from lady.data.cache import atomic_write_bytes, builder_path, dump_builder
+from lady.data.cache import builder_path, dump_builder
 from lady.data.index import profile_from_meta, read_index, read_meta
 from lady.data.schema import (
     CENTERLINE_POINTS,
@@ -53,6 +53,7 @@ from lady.data.schema import (
     Profile,
 )
 from lady.synth.geometry import poses_to_local, to_world
+from lady.utils.io import atomic_write_bytes
 
 METRIC_CACHE_FILE = "metric_cache.pkl"
 OBJECT_RADIUS_M = 100.0  # as the synthetic records: tracks farther than this at first sight are left out
