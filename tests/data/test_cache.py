@@ -8,6 +8,7 @@ import pickle
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from lady.data.cache import builder_path, load_token, write_token
@@ -149,3 +150,32 @@ def test_reading_never_modifies_the_cache(fake_cache_ro: tuple[Path, dict]) -> N
     for _ in dm.train_dataloader():
         pass
     assert snapshot() == before
+
+
+def test_version_1_metric_records_load_padded_to_the_current_horizon(tmp_path: Path) -> None:
+    """A record written with 41 object states (record version 1) passes the checks and reads back with the
+    current 50, the extra states invalid; a record with another length is refused, naming the key."""
+    from lady.data.cache import check_builder, dump_builder, read_builder, write_random_cache
+    from lady.data.datasets import TokenReader
+    from lady.data.errors import SchemaMismatchError
+    from lady.data.schema import METRIC_BUILDER, METRIC_NUM_STATES, METRIC_V1_NUM_STATES
+
+    profile = get_profile("tiny")
+    index = write_random_cache(tmp_path, "tiny", n_logs=1, frames_per_log=2, metric=True)
+    log = next(iter(index))
+    token = index[log]["tokens"][0]
+    path = builder_path(tmp_path, log, token, METRIC_BUILDER)
+    full = read_builder(path)
+    assert full["objects"].shape[1] == METRIC_NUM_STATES == 50
+    v1 = {**full, "objects": full["objects"][:, :METRIC_V1_NUM_STATES].clone(),
+          "objects_valid": full["objects_valid"][:, :METRIC_V1_NUM_STATES].clone()}  # fmt: skip
+    v1["objects_valid"][:3] = True
+    dump_builder(path, v1)
+    check_builder(read_builder(path), METRIC_BUILDER, profile, path=path)
+    got = TokenReader(tmp_path, profile, has_metric=True).metric(log, token)
+    assert got["objects"].shape == (64, 50, 5) and got["objects_valid"].shape == (64, 50)
+    assert torch.equal(got["objects"][:, :41], v1["objects"]) and not got["objects_valid"][:, 41:].any()
+    assert got["objects_valid"][:3, :41].all()
+    bad = {**full, "objects": full["objects"][:, :45], "objects_valid": full["objects_valid"][:, :45]}
+    with pytest.raises(SchemaMismatchError, match="objects"):
+        check_builder(bad, METRIC_BUILDER, profile, path=path)

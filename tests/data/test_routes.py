@@ -57,7 +57,7 @@ def test_chunks_in_time_order_with_first_chunk_flags(fake_cache_ro) -> None:
     assert len(batches) == len(ds)
     b0 = batches[0]
     assert b0["camera"].shape == (2, 4, 3, 64, 256) and b0["trajectory"].shape == (2, 4, 8, 3)
-    assert b0["metric"]["objects"].shape == (2, 4, 64, 41, 5) and b0["first_chunk"].tolist() == [True, True]
+    assert b0["metric"]["objects"].shape == (2, 4, 64, 50, 5) and b0["first_chunk"].tolist() == [True, True]
     assert b0["trajectory"].dtype == torch.float32 and b0["bev_semantic_map"].dtype == torch.long
     played = [seq for seqs in _replay(batches).values() for seq in seqs]
     expected = [list(logs[r.log]["tokens"][r.start : r.end]) for r in ds.routes]

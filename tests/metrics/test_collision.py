@@ -9,18 +9,20 @@ OFFSETS = (0, 3, 6, 9)
 def _dense_contacts(center, heading, speed, objects, valid):
     """Reference: the box test on every (b, m, n, t, k), no broad phase."""
     b, m, t, _ = center.shape
+    states = objects.shape[2]  # the tracks may reach past the ego's last state
     half = torch.tensor([PACIFICA.length / 2, PACIFICA.width / 2])
     direction = torch.stack([torch.cos(heading), torch.sin(heading)], -1)
     found = set()
     for k, off in enumerate(OFFSETS):
-        ego = (center + direction * (speed * off * 0.1).unsqueeze(-1))[:, :, : t - off]  # (B, M, T', 2)
-        obj = objects[:, :, off:]  # (B, N, T', 5)
-        ego_heading = heading[:, :, None, : t - off]
+        n_t = min(t, states - off)  # ego states whose projection has a track state
+        ego = (center + direction * (speed * off * 0.1).unsqueeze(-1))[:, :, :n_t]  # (B, M, T', 2)
+        obj = objects[:, :, off : off + n_t]  # (B, N, T', 5)
+        ego_heading = heading[:, :, None, :n_t]
         obj = obj[:, None]  # (B, 1, N, T', 5)
         hit = oriented_boxes_intersect(
             ego[:, :, None], ego_heading, half, obj[..., :2], obj[..., 2], obj[..., 3:5] / 2
         )
-        hit = hit & valid[:, None, :, off:]
+        hit = hit & valid[:, None, :, off : off + n_t]
         found |= {(*idx, k) for idx in hit.nonzero().tolist()}
     return found
 
@@ -148,3 +150,34 @@ def test_int64_index_path_and_small_gemm_blocks_give_the_same_contacts(monkeypat
     monkeypatch.setattr(collision, "_INT32_INDEX_LIMIT", 0)
     monkeypatch.setattr(collision, "_BLOCK_ELEMENTS", 1)  # one (sample, state) row per GEMM block
     assert torch.equal(contacts(), want)
+
+
+def test_tracks_past_the_last_ego_state_are_met_by_the_projections():
+    """Tracks on 50 states (the record's 4.9 s) for 41 ego states: the TTC projections of the last ego
+    states meet tracks at states 41 ... 49, exactly as the dense test on every pair."""
+    g = torch.Generator().manual_seed(3)
+    b, m, n, t, s = 2, 6, 10, 41, 50
+    ego_times, times = torch.arange(t) * 0.1, torch.arange(s) * 0.1
+    speed = (4 + torch.rand(b, m, 1, generator=g) * 10).expand(b, m, t)
+    heading = ((torch.rand(b, m, 1, generator=g) - 0.5) * 0.2).expand(b, m, t)
+    center = torch.stack([speed * ego_times * torch.cos(heading), speed * ego_times * torch.sin(heading)], -1)
+    objects = torch.zeros(b, n, s, 5)
+    # parked or slow boxes ahead, reached late in the horizon
+    objects[..., 0] = (
+        30 + torch.rand(b, n, 1, generator=g) * 30 + torch.rand(b, n, 1, generator=g) * 2 * times
+    )
+    objects[..., 1] = (torch.rand(b, n, 1, generator=g) - 0.5) * 4
+    objects[..., 3] = 4.5
+    objects[..., 4] = 2.0
+    valid = torch.rand(b, n, s, generator=g) > 0.1
+    _assert_contacts_match_dense(center, heading, speed, objects, valid, min_contacts=50)
+    got = find_contacts(center, heading, speed, objects, valid, PACIFICA, OFFSETS, 0.1)
+    late = got.t + torch.tensor(OFFSETS)[got.k]
+    assert (late > t - 1).any()  # some contacts are with track states past the ego's last one
+    # cut to the ego's 41 states, those contacts are gone and the rest stay
+    short = find_contacts(center, heading, speed, objects[:, :, :t], valid[:, :, :t], PACIFICA, OFFSETS, 0.1)
+    keep = late <= t - 1
+    key = lambda c, i: tuple(int(v[i]) for v in (c.b, c.m, c.n, c.t, c.k))  # noqa: E731
+    assert {key(got, i) for i in keep.nonzero().squeeze(-1).tolist()} == {
+        key(short, i) for i in range(len(short))
+    }

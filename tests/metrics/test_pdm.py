@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from lady.data.schema import ObjectType
+from lady.data.schema import METRIC_NUM_STATES, ObjectType, metric_record_version, upgrade_metric_record
 from lady.metrics.pdm import SCORE_KEYS, PDMScorer
 
 SCORER = PDMScorer()
@@ -81,6 +81,31 @@ def test_ttc_flags_closing_in_without_collision(road):
     slow = road.Track(4.049 + 6.0 + 2.25, 0.0, vx=7.0)
     s = score(road.plan(10.0), road.batch(speed=10.0, tracks=(slow,)))
     assert s["nc"] == 0 and s["ttc"] == 0
+
+
+def test_ttc_sees_objects_up_to_4_9_s_and_a_version_1_record_does_not(road):
+    # At 10 m/s the front bumper is at 4.05 + 10 t m; a parked car with its rear at 50 m is reached only by
+    # projections whose track state t + offset is past 4.0 s (t = 4.0 s, offset 0.6 s: 50.05 m), as in
+    # NAVSIM v1.1, whose observation reaches 5 s. A version-1 record (41 states) has no such state.
+    parked = road.Track(50.0 + 2.25, 0.0)
+    rec = road.batch(speed=10.0, tracks=(parked,))
+    assert rec["objects"].shape[2] == METRIC_NUM_STATES == 50
+    s = score(road.plan(10.0), rec)
+    assert s["nc"] == 1 and s["ttc"] == 0
+    v1 = {**rec, "objects": rec["objects"][:, :, :41], "objects_valid": rec["objects_valid"][:, :, :41]}
+    assert metric_record_version(v1) == 1
+    assert score(road.plan(10.0), v1)["ttc"] == 1
+    # the reader's upgrade pads the version-1 record with invalid states: the same scores
+    up = upgrade_metric_record(v1)
+    assert up["objects"].shape == rec["objects"].shape and not up["objects_valid"][..., 41:].any()
+    assert score(road.plan(10.0), up) == score(road.plan(10.0), v1)
+
+    # 3 m further the 4.9 s projection (t = 4.0 s, offset 0.9 s: 53.05 m) still reaches it; 4 m: nothing
+    def parked_at(rear_x):
+        return road.batch(speed=10.0, tracks=(road.Track(rear_x + 2.25, 0.0),))
+
+    assert score(road.plan(10.0), parked_at(53.0))["ttc"] == 0
+    assert score(road.plan(10.0), parked_at(54.0))["ttc"] == 1
 
 
 def test_five_metres_per_second_squared_fails_comfort(road):

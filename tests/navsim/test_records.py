@@ -166,12 +166,15 @@ def test_records_from_metric_caches_field_by_field(navsim_any, cache_and_metric)
     # objects, nearest first among those present at t = 0: the cone (static), the lead car; then the
     # pedestrian that appears at 2 s
     obj, valid, kind = rec["objects"], rec["objects_valid"], rec["objects_type"]
-    assert valid.sum(1)[:4].tolist() == [41, 41, 21, 0]
+    assert valid.sum(1)[:4].tolist() == [50, 50, 30, 0]  # t = 0 ... 4.9 s (record version 2)
     assert kind[:3].tolist() == [3, 0, 1]  # STATIC, VEHICLE, PEDESTRIAN
     torch.testing.assert_close(obj[1, 0], torch.tensor([30.0, 0.0, 0.0, 4.8, 2.0]), atol=1e-4, rtol=0)
     torch.testing.assert_close(obj[0, 0, :2], torch.tensor([12.0, 7.0]), atol=1e-4, rtol=0)
     torch.testing.assert_close(
         obj[2, 40, :3], torch.tensor([60.0, -6.0 + 1.2 * 2.0, math.pi / 2]), atol=1e-3, rtol=0
+    )
+    torch.testing.assert_close(
+        obj[2, 49, :3], torch.tensor([60.0, -6.0 + 1.2 * 2.9, math.pi / 2]), atol=1e-3, rtol=0
     )
     # PDM-Closed brakes to stop 19.5 m ahead (at 4.9 s): 4 s of it cover 8 * 4 - a * 4^2 / 2 m
     decel = SPEED**2 / (2 * 19.5)

@@ -46,6 +46,7 @@ from lady.data.schema import (
     MAX_STEP_M,
     META_FILE,
     METRIC_BUILDER,
+    METRIC_V1_NUM_STATES,
     REQUIRED_BUILDERS,
     SCHEMA_VERSION,
     TARGET_BUILDER,
@@ -331,6 +332,14 @@ def _range_problem(key: str, t: torch.Tensor) -> str | None:
     return None
 
 
+def _is_v1_metric_shape(builder: str, key: str, got: tuple[int, ...], want: tuple[int, ...]) -> bool:
+    """A version-1 metric record's objects (41 states instead of 50): accepted, padded on reading."""
+    if builder != METRIC_BUILDER or key not in ("objects", "objects_valid") or len(got) != len(want):
+        return False
+    time_axis = 1
+    return got[time_axis] == METRIC_V1_NUM_STATES and got[:1] + got[2:] == want[:1] + want[2:]
+
+
 def check_builder(
     data: Mapping[str, torch.Tensor],
     builder: str,
@@ -354,7 +363,7 @@ def check_builder(
                 token=token,
             )
         t = data[key]
-        if tuple(t.shape) != tuple(shape):
+        if tuple(t.shape) != tuple(shape) and not _is_v1_metric_shape(builder, key, tuple(t.shape), shape):
             raise SchemaMismatchError(
                 f"{builder}[{key!r}] has shape {tuple(t.shape)}, expected {tuple(shape)} "
                 f"(profile {profile.name!r}); is the cache at another resolution?",

@@ -15,7 +15,14 @@ import torch
 
 from lady.data.cache import builder_path, check_builder, read_builder
 from lady.data.errors import CacheError
-from lady.data.schema import FEATURE_BUILDER, METRIC_BUILDER, METRIC_DTYPES, TARGET_BUILDER, Profile
+from lady.data.schema import (
+    FEATURE_BUILDER,
+    METRIC_BUILDER,
+    METRIC_DTYPES,
+    TARGET_BUILDER,
+    Profile,
+    upgrade_metric_record,
+)
 
 __all__ = ["TokenReader", "SkipCounter", "check_cache", "FEATURE_KEYS", "TARGET_KEYS"]
 
@@ -99,7 +106,7 @@ class TokenReader:
     def metric(self, log: str, token: str) -> dict[str, torch.Tensor]:
         """The schema's metric record (keys of ``Profile.metric_shapes``)."""
         d = self._read(log, token, METRIC_BUILDER)
-        return {k: d[k] for k in self.profile.metric_shapes()}
+        return upgrade_metric_record({k: d[k] for k in self.profile.metric_shapes()})
 
     def zero_features(self) -> dict[str, torch.Tensor]:
         return {

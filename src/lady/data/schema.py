@@ -27,11 +27,16 @@ heading counter-clockwise, rear axle at the origin):
     drivable_origin_res  (3,) float32      [x0, y0, r]
     centerline           (101, 3) float32  route centerline (x, y, heading) at 1 m arc steps,
                                            s = -10 ... +90 m from the ego's projection
-    objects              (64, 41, 5) f32   future boxes (x, y, heading, length, width), t = 0, 0.1, ... 4 s
-    objects_valid        (64, 41) bool     slot i exists at step t
+    objects              (64, 50, 5) f32   future boxes (x, y, heading, length, width), t = 0, 0.1, ... 4.9 s
+    objects_valid        (64, 50) bool     slot i exists at step t
     objects_type         (64,) int64       ObjectType (padding slots hold VEHICLE and are never valid)
     expert_progress      () float32        progress of the expert along the centerline over 4 s, metres
     ego_dynamics         (4,) float32      [vx, vy, ax, ay] at t = 0 (as status_feature[4:8])
+
+Record versions (``METRIC_RECORD_VERSION``), told apart by the objects' time axis: version 1 held 41 object
+states (t = 0 ... 4 s); version 2 holds 50, as far as NAVSIM's TTC looks (its 41 ego states projected by
+up to 0.9 s). Readers accept both; :func:`upgrade_metric_record` pads a version-1 record's objects with
+invalid states, so it is scored with what it has (TTC's projections past 4 s meet nothing).
 """
 
 from __future__ import annotations
@@ -54,7 +59,9 @@ NUM_STATUS = 8  # [cmd_left, cmd_straight, cmd_right, cmd_unknown, vx, vy, ax, a
 NUM_BEV_CLASSES = 7
 
 METRIC_HZ = 10
-METRIC_NUM_STATES = 41  # t = 0 ... 4.0 s at 10 Hz
+METRIC_NUM_STATES = 50  # object states, t = 0 ... 4.9 s at 10 Hz (the ego's 41 states + TTC's 0.9 s)
+METRIC_RECORD_VERSION = 2
+METRIC_V1_NUM_STATES = 41  # record version 1: object states t = 0 ... 4.0 s
 METRIC_MAX_OBJECTS = 64
 CENTERLINE_POINTS = 101
 CENTERLINE_START_M = -10.0
@@ -180,6 +187,35 @@ METRIC_DTYPES = {
     "expert_progress": "float32",
     "ego_dynamics": "float32",
 }
+
+
+def metric_record_version(record: dict) -> int:
+    """1 or 2 from a metric record's (or a batch's) ``objects_valid`` time axis; raises otherwise."""
+    states = record["objects_valid"].shape[-1]
+    versions = {METRIC_V1_NUM_STATES: 1, METRIC_NUM_STATES: METRIC_RECORD_VERSION}
+    if states not in versions:
+        raise ValueError(
+            f"metric record has {states} object states; expected {METRIC_NUM_STATES} (version "
+            f"{METRIC_RECORD_VERSION}) or {METRIC_V1_NUM_STATES} (version 1)"
+        )
+    return versions[states]
+
+
+def upgrade_metric_record(record: dict) -> dict:
+    """The record (or batch) with its objects on the current ``METRIC_NUM_STATES`` time axis: a version-1
+    record's 41 states are padded with invalid ones (zero boxes); a current record is returned as it is."""
+    if metric_record_version(record) == METRIC_RECORD_VERSION:
+        return record
+    import torch
+
+    extra = METRIC_NUM_STATES - METRIC_V1_NUM_STATES
+    objects, valid = record["objects"], record["objects_valid"]
+    out = dict(record)
+    out["objects"] = torch.cat(
+        [objects, objects.new_zeros(*objects.shape[:-2], extra, objects.shape[-1])], -2
+    )
+    out["objects_valid"] = torch.cat([valid, valid.new_zeros(*valid.shape[:-1], extra)], -1)
+    return out
 
 
 def get_profile(name: str) -> Profile:

@@ -87,19 +87,32 @@ class _TrackWindows:
     any_valid: Tensor
 
 
+def fit_time_axis(objects: Tensor, valid: Tensor, states: int) -> tuple[Tensor, Tensor]:
+    """Tracks on exactly ``states`` time steps: cut, or padded with invalid states (zero boxes).
+
+    objects (B, N, S, 5), valid (B, N, S) -> (B, N, states, 5), (B, N, states).
+    """
+    have = objects.shape[2]
+    if have >= states:
+        return objects[:, :, :states], valid[:, :, :states]
+    return pad(objects, (0, 0, 0, states - have)), pad(valid, (0, states - have))
+
+
 def _track_windows(objects: Tensor, valid: Tensor, horizon: int) -> _TrackWindows:
-    """Bounds of each track over the windows t ... t + horizon. objects (B, N, T, 5), valid (B, N, T).
+    """Bounds of each track over the windows t ... t + horizon of the ego states t = 0 ... T - 1.
+
+    objects (B, N, T + horizon, 5), valid (B, N, T + horizon): the tracks as far as the last window reaches.
 
     Where the window's first or last state is missing, motion = 0 and the anchor is the window's middle
     (or current) position, so the deviation is the plain spread. The deviation takes one pass per window
     offset over contiguous time slices (the windows of all t at once, faster here than arithmetic on an
     unfolded (T, horizon + 1) view); the maxima are an ``unfold`` view reduced by ``amax``.
     """
-    t = objects.shape[2]
+    t = objects.shape[2] - horizon
     mid = horizon // 2
-    # Contiguous per-field (B, T + H, N) tensors; states past the end are padded as invalid.
-    ok = pad(valid.transpose(1, 2), (0, 0, 0, horizon))
-    fields = pad(objects.transpose(1, 2), (0, 0, 0, 0, 0, horizon))  # (B, T + H, N, 5)
+    # Contiguous per-field (B, T + H, N) tensors.
+    ok = valid.transpose(1, 2)
+    fields = objects.transpose(1, 2)  # (B, T + H, N, 5)
     x, y, h, length, width = (fields[..., i].contiguous() for i in range(5))
     ends = ok[:, :t] & ok[:, horizon:]  # (B, T, N)
     mid_ok = ok[:, mid : mid + t]
@@ -191,12 +204,14 @@ def find_contacts(
     """All (b, m, n, t, k) where the ego box at state t, moved ahead along its heading by
     speed * offsets[k] * dt, meets track n's box at state t + offsets[k] (touching counts).
 
-    center (B, M, T, 2) box centres, heading / speed (B, M, T); objects (B, N, T, 5); valid (B, N, T).
+    center (B, M, T, 2) box centres, heading / speed (B, M, T); objects (B, N, S, 5), valid (B, N, S): the
+    tracks at states 0 ... S - 1, those past the record (S < T + max(offsets)) meet nothing.
     """
     b, m, t, _ = center.shape
     n = objects.shape[1]
     device, dtype = center.device, center.dtype
     horizon = max(offsets)
+    objects, valid = fit_time_axis(objects, valid, t + horizon)
     empty = torch.zeros(0, dtype=torch.long, device=device)
 
     # Ego fields, time-major (B, T, M) like the pair layout.
@@ -237,8 +252,8 @@ def find_contacts(
     if lin.numel() == 0:
         return Contacts(empty, empty, empty, empty, empty)
     # Index arithmetic in int32 where it fits (int64 division is several times slower on CPU); the
-    # padded track tables have B (T + H) N rows.
-    largest = max(near.numel() * len(offsets), b * (t + horizon) * n)  # (K, P) offsets, padded tables
+    # track tables have B (T + H) N rows.
+    largest = max(near.numel() * len(offsets), b * (t + horizon) * n)  # (K, P) offsets, track tables
     index = torch.int32 if largest < _INT32_INDEX_LIMIT else torch.long
     lin = lin.to(index)
     obj_row = lin // m  # (b * T + t) * N + n
@@ -248,17 +263,17 @@ def find_contacts(
     bi = bt // t
     ti = bt - bi * t
     ego_row = bt * m + mi  # row of (b, t, m) in the time-major ego tables
-    obj_base = obj_row + bi * (horizon * n)  # row of (b, t, n) in the padded (B, T+H, N) tables
+    obj_base = obj_row + bi * (horizon * n)  # row of (b, t, n) in the (B, T+H, N) track tables
 
     # ---- narrow phase on the near pairs. Row gathers with index_select (much faster on CPU than
-    # multi-dimensional advanced indexing) from tables padded in time by the horizon, so t + offset
-    # needs no bounds check; padded and invalid states carry a negative squared reach that nothing passes.
+    # multi-dimensional advanced indexing) from tables that reach the horizon past the last ego state, so
+    # t + offset needs no bounds check; invalid states carry a negative squared reach that nothing passes.
     ex, ey = cx.view(-1).index_select(0, ego_row), cy.view(-1).index_select(0, ego_row)
     ec, es = cos_a.view(-1).index_select(0, ego_row), sin_a.view(-1).index_select(0, ego_row)
     e_step = step.reshape(-1).index_select(0, ego_row)
     sx, sy = e_step * ec, e_step * es  # the ego's step per state, as the reference (speed * dt) * heading
-    track = pad(objects.transpose(1, 2), (0, 0, 0, 0, 0, horizon))  # (B, T + H, N, 5)
-    ok = pad(valid.transpose(1, 2), (0, 0, 0, horizon))  # (B, T + H, N)
+    track = objects.transpose(1, 2)  # (B, T + H, N, 5)
+    ok = valid.transpose(1, 2)  # (B, T + H, N)
     radius = torch.linalg.vector_norm(track[..., 3:5], dim=-1) / 2 + vehicle.bounding_radius
     tables = {
         "x": track[..., 0],

@@ -13,8 +13,8 @@ what a metric record carries (a drivable raster and one route centerline instead
 - no traffic lights (NAVSIM v1 has none either) and no PDM-Closed proposal: EP is normalised by a
   ``reference=`` plan scored alongside (as NAVSIM scores PDM-Closed's), else by the logged expert's
   progress (``expert_progress``);
-- objects only over the record's 4 s: TTC's projections past 4.0 s meet nothing (NAVSIM v1.1 looks
-  at objects up to 4.9 s), and only the 64 nearest objects within 100 m at t = 0;
+- only the 64 nearest objects within 100 m at t = 0; a version-1 record's objects stop at 4.0 s, so there
+  TTC's projections past 4.0 s meet nothing (a version-2 record, like NAVSIM v1.1, reaches 4.9 s);
 - DAC reads the 4 footprint corners from the raster (a corner off the raster is off-road);
 - agent velocities (for "track stopped") are finite differences of the 10 Hz boxes; static objects are
   always stopped, as nuPlan's ``is_track_stopped`` says for non-agents;
@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from lady.data.schema import CENTERLINE_START_M, CENTERLINE_STEP_M, ObjectType
-from lady.metrics.collision import Contacts, find_contacts, first_per_track
+from lady.metrics.collision import Contacts, find_contacts, first_per_track, fit_time_axis
 from lady.metrics.comfort import comfort_score
 from lady.metrics.geometry import (
     PACIFICA,
@@ -46,6 +46,7 @@ from lady.metrics.geometry import (
     relative_angle,
 )
 from lady.metrics.tracker import (
+    NUM_STATES,
     STATE_DT,
     BicycleConfig,
     EgoStates,
@@ -130,7 +131,7 @@ class PDMScorer:
     progress (raw centerline progress in metres, before the NC * DAC factor), on_route (every state's
     centre within ``route_tolerance_m`` of the route centerline), on_road (= dac). Runs under
     inference_mode on the device of the inputs and returns ordinary tensors (no grad); candidates are
-    scored in chunks of M so that the (B, m, N, 41) pair tensors stay below ``max_pairs`` elements.
+    scored in chunks of M so that the (B, m, N, 50) pair tensors stay below ``max_pairs`` elements.
     """
 
     def __init__(
@@ -185,6 +186,9 @@ class PDMScorer:
         trajectories = trajectories.float()
         metric = {k: metric[k].to(trajectories.device) for k in METRIC_KEYS}
         objects, valid, types = _compact_objects(metric)
+        # the tracks as far as TTC looks (41 ego states projected by up to 0.9 s); a shorter record is
+        # padded with invalid states
+        objects, valid = fit_time_axis(objects, valid, NUM_STATES + max(TTC_OFFSETS))
         b, m = trajectories.shape[:2]
         pairs_per_candidate = b * objects.shape[1] * objects.shape[2]
         chunk = max(1, self.max_pairs // max(pairs_per_candidate, 1))
@@ -265,7 +269,7 @@ class PDMScorer:
         """
         veh = self.vehicle
         b, m, t = states.x.shape
-        n = objects.shape[1]
+        n, t_obj = objects.shape[1:3]
         nc = torch.ones(b * m, device=states.x.device)
         if not len(contacts):
             return nc.reshape(b, m)
@@ -276,7 +280,7 @@ class PDMScorer:
             return nc.reshape(b, m)
         bi, mi, ni, ti = (v.index_select(0, first) for v in (contacts.b, contacts.m, contacts.n, contacts.t))
         ego = (bi * m + mi) * t + ti  # rows of the flat (B, M, T) state tables
-        obj = (bi * n + ni) * t + ti  # rows of the flat (B, N, T) track tables
+        obj = (bi * n + ni) * t_obj + ti  # rows of the flat (B, N, T_obj) track tables
         ego_stopped = _take(states.speed, ego) <= STOPPED_SPEED
         is_static = types.reshape(-1).index_select(0, bi * n + ni) == ObjectType.STATIC
         track_stopped = (_object_speed_at(objects, valid, obj, ti, STATE_DT) <= STOPPED_SPEED) | is_static
@@ -301,7 +305,7 @@ class PDMScorer:
     ) -> Tensor:
         """TTC per candidate (B, M): 0 if a constant-speed projection first meets a track ahead."""
         b, m, t = states.x.shape
-        n = objects.shape[1]
+        n, t_obj = objects.shape[1:3]
         ttc = torch.ones(b * m, device=states.x.device)
         if not len(contacts):
             return ttc.reshape(b, m)
@@ -317,7 +321,7 @@ class PDMScorer:
         )
         ego = (bi * m + mi) * t + ti
         offsets = torch.tensor(TTC_OFFSETS, device=ti.device)
-        obj = (bi * n + ni) * t + ti + offsets.index_select(0, ki)  # the track at the projected state
+        obj = (bi * n + ni) * t_obj + ti + offsets.index_select(0, ki)  # the track at the projected state
         rear = torch.stack([_take(states.x, ego), _take(states.y, ego)], dim=-1)
         target = objects[..., :2].reshape(-1, 2).index_select(0, obj)
         angle = relative_angle(rear, _take(states.heading, ego), target)

@@ -11,9 +11,10 @@ every token of the training cache (its ``index.json``) that has a metric cache, 
 * ``drivable_area``: the profile's raster, a cell drivable when its centre lies in a ROADBLOCK,
   INTERSECTION, DRIVABLE_AREA or CARPARK_AREA polygon of ``PDMDrivableMap`` (the layers NAVSIM's DAC uses);
 * ``centerline``: ``PDMPath`` sampled at 1 m from 10 m behind the ego's projection to 90 m ahead;
-* ``objects``: the boxes of ``PDMObservation``'s 10 Hz occupancy maps at t = 0 ... 4 s (centre, heading
+* ``objects``: the boxes of ``PDMObservation``'s 10 Hz occupancy maps at t = 0 ... 4.9 s (centre, heading
   and size read from each box polygon's FL, RL, RR, FR corners), the 64 nearest tracks (those present
-  at t = 0 first), type from ``unique_objects``;
+  at t = 0 first), type from ``unique_objects``; an observation shorter than 4.9 s (the v2 devkit's
+  covers 4 s) leaves the later states invalid;
 * ``expert_progress``: the PDM-Closed trajectory's box-centre progress along the centerline over 4 s
   (NAVSIM's EP reference); ``ego_dynamics``: the rear axle's velocity and acceleration.
 
@@ -195,10 +196,10 @@ def record_from_metric_cache(mc: Any, profile: Profile) -> dict[str, torch.Tenso
     cl[:, 0] += over * np.cos(inside[:, 2])
     cl[:, 1] += over * np.sin(inside[:, 2])
 
-    # objects: boxes of the 10 Hz occupancy maps, t = 0 ... 4 s
+    # objects: boxes of the 10 Hz occupancy maps, t = 0 ... 4.9 s (as far as the observation reaches)
     tracks: dict[str, np.ndarray] = {}
     unique = mc.observation.unique_objects
-    for t in range(METRIC_NUM_STATES):
+    for t in range(min(METRIC_NUM_STATES, len(mc.observation._global_to_local_idcs))):
         occ = mc.observation[t]
         for token, polygon in zip(occ.tokens, occ._geometries):
             if token not in unique:

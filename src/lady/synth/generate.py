@@ -136,7 +136,8 @@ def perturb_ego(world: World, rng: np.random.Generator) -> tuple[float, float]:
 
 
 def simulate(world: World, frames: int, recovery_seed: int | None = None) -> list:
-    """Snapshots of every 10 Hz step for ``frames`` tokens plus the 4 s future of the last one.
+    """Snapshots of every 10 Hz step for ``frames`` tokens plus the 4.9 s future of the last one (the metric
+    record's object horizon).
 
     ``recovery_seed``: perturb the ego at :func:`recovery_steps` (drawn from this seed)."""
     perturb = set(recovery_steps(frames)) if recovery_seed is not None else set()

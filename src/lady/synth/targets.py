@@ -1,7 +1,8 @@
 """Builder dicts of one token from a recorded run: transfuser_feature, transfuser_target, lady_metric.
 
 A recorded run is the list of 10 Hz :class:`Snapshot` s of a world; the token at step ``k`` uses
-steps ``k .. k + 40`` for its future (trajectory every 5th step, metric boxes every step).
+steps ``k .. k + 40`` for its future trajectory (every 5th step) and ``k .. k + 49`` for the metric
+record's object boxes (every step: NAVSIM's TTC projects the 4 s of ego states by up to 0.9 s).
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from lady.synth.render import Renderer
 from lady.synth.roads import Route
 
 STEPS_PER_FRAME = 5  # 10 Hz simulation, 2 Hz frames
-FUTURE_STEPS = METRIC_NUM_STATES - 1  # 4 s at 10 Hz
+EGO_FUTURE_STEPS = NUM_POSES * STEPS_PER_FRAME  # 4 s at 10 Hz: the trajectory and the expert's progress
+FUTURE_STEPS = METRIC_NUM_STATES - 1  # 4.9 s at 10 Hz: the steps recorded past a token
 
 
 def status_vector(snap, route: Route) -> np.ndarray:
@@ -45,7 +47,7 @@ def token_builders(
     with_metric: bool = True,
     recording: Recording | None = None,
 ) -> dict[str, dict]:
-    """``{builder: {key: tensor}}`` for the token at step ``k`` of ``snaps`` (needs ``k + 40`` recorded).
+    """``{builder: {key: tensor}}`` for the token at step ``k`` of ``snaps`` (needs ``k + 49`` recorded).
 
     ``recording``: ``Recording(snaps)``, built once for all the tokens of a run (else per token).
     """
@@ -73,7 +75,7 @@ def token_builders(
 
 class Recording:
     """The object boxes of a recorded run indexed by (step, id), so that a token's future boxes over its
-    41 steps are one lookup: ``boxes_of(ids, k0, k1)``."""
+    50 steps are one lookup: ``boxes_of(ids, k0, k1)``."""
 
     def __init__(self, snaps: list, k0: int = 0):
         self.k0 = k0  # snaps[0] is step k0 of the run
@@ -100,7 +102,7 @@ def metric_record(
 ) -> dict[str, torch.Tensor]:
     """The scorer's record (schema.py): drivable raster, centerline, 64 objects' future boxes, progress.
 
-    ``recording``: ``Recording(snaps)`` of the whole run, shared by its tokens (else built for these 41
+    ``recording``: ``Recording(snaps)`` of the whole run, shared by its tokens (else built for these 50
     steps).
     """
     snap = snaps[k]
@@ -109,9 +111,9 @@ def metric_record(
     lane = world.route.lanes[snap.home_lane].path
     s0, _ = lane.project(pose[:2])
     cl = lane.interp(s0 + CENTERLINE_START_M + CENTERLINE_STEP_M * np.arange(CENTERLINE_POINTS))
-    end_pose = snaps[k + FUTURE_STEPS].ego_pose
+    end_pose = snaps[k + EGO_FUTURE_STEPS].ego_pose
     s1, _ = lane.project(end_pose[:2], s0, window=80.0)
-    # the nearest objects now; their boxes over the next 4 s, matched by id
+    # the nearest objects now; their boxes over the next 4.9 s, matched by id
     objects = np.zeros((METRIC_MAX_OBJECTS, METRIC_NUM_STATES, 5), np.float32)
     valid = np.zeros((METRIC_MAX_OBJECTS, METRIC_NUM_STATES), bool)
     otype = np.full(METRIC_MAX_OBJECTS, int(ObjectType.VEHICLE), np.int64)
