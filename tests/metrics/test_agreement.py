@@ -47,3 +47,54 @@ def test_options_are_checked():
     with pytest.raises(SystemExit, match="EPDMS"):
         _parse(["out=x", "version=v2"])
     assert _parse(["out=x", "tokens=7"])["tokens"] == 7
+
+
+def _tiny_checkpoint(path):
+    """A lady.train-style checkpoint of an untrained tiny LADY (config + net.* weights)."""
+    import torch
+
+    from lady.model import build_lady
+
+    torch.manual_seed(0)
+    net = build_lady("tiny", history_frames=2)
+    torch.save(
+        {
+            "lady_model_config": {"_target_": "lady.model.build_lady", "size": "tiny", "history_frames": 2},
+            "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+        },
+        path,
+    )
+    return net
+
+
+def test_model_candidates_stream_the_tokens_history(tmp_path):
+    """ckpt_path= candidates: the model's candidate set at a token of a recorded drive, its history frames
+    streamed through LADY.plan; seeded, so the same token gives the same set, another token another."""
+    import torch
+
+    from lady.data.datasets import FEATURE_KEYS
+    from lady.metrics.candidates import ModelCandidates
+    from lady.synth.generate import build_world, plan_jobs, simulate
+    from lady.synth.render import Renderer
+
+    net = _tiny_checkpoint(tmp_path / "last.ckpt").eval()
+    job = plan_jobs(0, 1, 3)[0]
+    world = build_world(job)
+    snaps = simulate(world, 3)
+    model = ModelCandidates(str(tmp_path / "last.ckpt"), "tiny", seed=5)
+    got = model(snaps, world, 2)
+    k = net.decoder.anchors.shape[0]
+    assert got.shape == (k, 8, 3) and got.dtype == np.float64 and np.isfinite(got).all()
+    assert np.array_equal(model(snaps, world, 2), got)
+    assert not np.array_equal(model(snaps, world, 0), got)  # another token: other inputs
+    # the same as streaming frames 1 and 2 through the net by hand (history_frames = 2)
+    renderer, state = Renderer.get("tiny"), net.init_state(1)
+    with torch.no_grad():
+        for f in (1, 2):
+            feats = renderer.features(snaps[5 * f], world)
+            frame = {new: feats[old][None] for old, new in FEATURE_KEYS.items()}
+            gen = torch.Generator().manual_seed(5) if f == 2 else None
+            _, out, state = net.plan(frame, state, generator=gen)
+    np.testing.assert_allclose(got, out["candidates"][0].double().numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="profile='navsim'"):
+        ModelCandidates(str(tmp_path / "last.ckpt"), "navsim")

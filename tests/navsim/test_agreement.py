@@ -34,3 +34,27 @@ def test_agreement_report(navsim_v1, tmp_path):
     again = tmp_path / "again"
     main([f"out={again}", "tokens=3", "tracker=lqr", "frames=4", f"inputs={tmp_path / 'inputs.pt'}"])
     assert json.loads((again / "agreement.json").read_text())["scores"] == report["scores"]
+
+
+def test_agreement_with_workers_and_a_models_candidates(navsim_v1, tmp_path):
+    """workers=2 gives the same official scores as one process; ckpt_path= adds the model's candidates."""
+    import numpy as np
+
+    from lady.metrics.agreement import main
+
+    from ..metrics.test_agreement import _tiny_checkpoint
+
+    net = _tiny_checkpoint(tmp_path / "last.ckpt")
+    k = net.decoder.anchors.shape[0]
+    one, two = tmp_path / "one", tmp_path / "two"
+    args = ["tokens=2", "tracker=lqr", "frames=2", f"ckpt_path={tmp_path / 'last.ckpt'}"]
+    main([f"out={one}", *args])
+    main([f"out={two}", *args, "workers=2"])
+    a, b = np.load(one / "scores.npz"), np.load(two / "scores.npz")
+    assert list(a["token"]) == list(b["token"]) and len(set(a["token"])) == 2
+    for key in ("official_pdms", "official_ttc", "ours_pdms"):
+        np.testing.assert_array_equal(a[key], b[key])
+    report = json.loads((one / "agreement.json").read_text())
+    assert report["candidates_per_token"] == 24 + k
+    names = list(a["candidate"][: 24 + k])
+    assert names[24:] == [f"model{i}" for i in range(k)]
