@@ -21,8 +21,9 @@ into ``out``:
 - ``scores.npz``: every candidate's scores from both.
 
 ``workers=N`` shares the logs out to N processes (the same report; the official candidates/s is then per
-process, from the summed scoring time). The official scorer is the devkit's: ``version=v1`` needs NAVSIM v1.1 on the path. ``version=v2`` (EPDMS
-against the v2 devkit) is refused until ``PDMScorer`` has the EPDMS terms.
+process, from the summed scoring time). The official scorer is the devkit's: ``version=v1`` needs NAVSIM
+v1.1 on the path. ``version=v2`` (EPDMS against the v2 devkit) is refused until ``PDMScorer`` has the
+EPDMS terms.
 """
 
 from __future__ import annotations
