@@ -57,6 +57,9 @@ def _tiny_checkpoint(path):
 
     torch.manual_seed(0)
     net = build_lady("tiny", history_frames=2)
+    with torch.no_grad():  # away from the zero-initialised heads, so the plans depend on the frames
+        for p in net.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
     torch.save(
         {
             "lady_model_config": {"_target_": "lady.model.build_lady", "size": "tiny", "history_frames": 2},
