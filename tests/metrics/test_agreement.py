@@ -101,3 +101,20 @@ def test_model_candidates_stream_the_tokens_history(tmp_path):
     np.testing.assert_allclose(got, out["candidates"][0].double().numpy(), atol=1e-6)
     with pytest.raises(ValueError, match="profile='navsim'"):
         ModelCandidates(str(tmp_path / "last.ckpt"), "navsim")
+
+
+def test_collected_inputs_are_saved_atomically_and_load_weights_only(tmp_path):
+    """What an (interrupted) run collected so far is written as inputs.pt, readable by inputs=."""
+    import torch
+
+    from lady.metrics.agreement import KEYS, _save_inputs
+
+    record = {"objects": torch.zeros(64, 50, 5), "objects_valid": torch.zeros(64, 50, dtype=torch.bool)}
+    meta = [{"token": "t0", "family": "merging", "candidate": f"c{i}"} for i in range(24)]
+    official = {k: [np.full(24, 0.5)] for k in KEYS}
+    _save_inputs(tmp_path / "inputs.pt", ([record], [np.ones((24, 8, 3))], meta, official, 1.5, 2.5, 1))
+    assert [p.name for p in tmp_path.iterdir()] == ["inputs.pt"]  # no temporary left
+    saved = torch.load(tmp_path / "inputs.pt", weights_only=True)
+    assert saved["tokens"] == 1 and saved["meta"] == meta and saved["candidates"].shape == (1, 24, 8, 3)
+    assert saved["official"]["pdms"].shape == (1, 24) and saved["t_official"] == 1.5
+    assert torch.equal(saved["records"][0]["objects"], record["objects"])

@@ -112,18 +112,9 @@ def run(cfg: dict, progress: bool = True) -> dict:
         off_scores = {k: list(v.numpy()) for k, v in saved["official"].items()}
         t_official, t_build, done = saved["t_official"], saved["t_build"], saved["tokens"]
     else:
-        collected = _collect(cfg, jobs, per_log, anchors, progress)
+        collected = _collect(cfg, jobs, per_log, anchors, progress, save_to=out / "inputs.pt")
         records, cands, meta, off_scores, t_official, t_build, done = collected
-        saved = {
-            "records": records,
-            "candidates": torch.from_numpy(np.stack(cands)),
-            "meta": meta,
-            "official": {k: torch.from_numpy(np.stack(v)) for k, v in off_scores.items()},
-            "t_official": t_official,
-            "t_build": t_build,
-            "tokens": done,
-        }
-        torch.save(saved, out / "inputs.pt")  # re-score with inputs=<out>/inputs.pt
+        _save_inputs(out / "inputs.pt", collected)  # re-score with inputs=<out>/inputs.pt
     # ours: every token's candidates in one batched call per tracker (the first is the report's main one)
     batch = {k: torch.stack([r[k] for r in records]) for k in records[0]}
     traj = torch.from_numpy(np.stack(cands)).float()
@@ -169,9 +160,39 @@ def run(cfg: dict, progress: bool = True) -> dict:
     return report
 
 
-def _collect(cfg: dict, jobs: list, per_log: int, anchors: np.ndarray, progress: bool = True) -> tuple:
+def _save_inputs(path: Path, collected: tuple) -> None:
+    """Write the collected records, candidates and official scores (``inputs=`` reads them back)."""
+    import os
+
+    records, cands, meta, off_scores, t_official, t_build, done = collected
+    saved = {
+        "records": records,
+        "candidates": torch.from_numpy(np.stack(cands)),
+        "meta": meta,
+        "official": {k: torch.from_numpy(np.stack(v)) for k, v in off_scores.items()},
+        "t_official": t_official,
+        "t_build": t_build,
+        "tokens": done,
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(saved, tmp)
+    os.replace(tmp, path)
+
+
+def _collect(
+    cfg: dict,
+    jobs: list,
+    per_log: int,
+    anchors: np.ndarray,
+    progress: bool = True,
+    save_to: Path | None = None,
+    save_every_s: float = 300.0,
+) -> tuple:
     """Build the tokens' scenes and records, and score their candidates with the official scorer; with
-    ``workers`` > 1 the logs are shared out to that many processes (results in log order either way)."""
+    ``workers`` > 1 the logs are shared out to that many processes (results in log order either way).
+
+    ``save_to``: the tokens collected so far are written there every ``save_every_s`` seconds, so an
+    interrupted run can still be reported (``inputs=``)."""
     quotas, left = [], cfg["tokens"]
     for job in jobs:
         q = min(per_log, job.frames, left)
@@ -191,6 +212,7 @@ def _collect(cfg: dict, jobs: list, per_log: int, anchors: np.ndarray, progress:
         parts = pool.imap(_collect_log, quotas)
     else:
         pool, parts = None, map(_collect_log, quotas)
+    last_save = time.perf_counter()
     try:
         for part in parts:
             cands += part["candidates"]
@@ -201,6 +223,9 @@ def _collect(cfg: dict, jobs: list, per_log: int, anchors: np.ndarray, progress:
             t_official += part["t_official"]
             t_build += part["t_build"]
             done += len(part["records"])
+            if save_to is not None and time.perf_counter() - last_save > save_every_s:
+                _save_inputs(save_to, (records, cands, meta, off_scores, t_official, t_build, done))
+                last_save = time.perf_counter()
             if progress:
                 print(f"\r{done}/{cfg['tokens']} tokens", end="", file=sys.stderr, flush=True)
     finally:
