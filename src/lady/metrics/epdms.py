@@ -1,0 +1,76 @@
+"""Pieces of NAVSIM v2's EPDMS in torch: lane keeping, the human filter and the aggregation.
+
+    lk = lane_keeping(lateral, in_intersection)       # (B, M, T) -> (B, M) in {0, 1}
+    terms = human_filter(terms, human_terms)          # a term the human drive fails counts as passed
+    score = epdms(terms)                      # NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC [+ 2 EC]) / 16
+
+Definitions follow the v2 devkit's ``PDMScorer`` (``_calculate_lane_keeping``, ``_aggregate_pdm_scores``)
+and ``navsim.evaluate.pdm_score`` (the human penalty filter). Not here yet: DDC, TLC, HC and EC, which
+need what the metric record does not hold (lane, direction and traffic-light layers, past ego poses, the
+previous frame's plan); ``PDMScorer`` does not compute EPDMS.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+MULTIPLICATIVE = ("nc", "dac", "ddc", "tlc")
+WEIGHTS = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}
+LANE_KEEPING_LIMIT_M = 0.5  # lane_keeping_deviation_limit (hydraMDP++)
+LANE_KEEPING_WINDOW_S = 2.0  # lane_keeping_horizon_window
+
+
+def lane_keeping(
+    lateral: Tensor,
+    in_intersection: Tensor | None = None,
+    dt: float = 0.1,
+    limit_m: float = LANE_KEEPING_LIMIT_M,
+    window_s: float = LANE_KEEPING_WINDOW_S,
+) -> Tensor:
+    """LK per candidate: 0 once the box centre has been more than ``limit_m`` from the route centerline
+    for ``window_s`` in a row, else 1. States in an intersection neither count nor break the run.
+
+    lateral (B, M, T): distance (or signed offset) of the box centre from the centerline at each state;
+    in_intersection (B, M, T) bool or None -> (B, M) float.
+    """
+    steps = math.ceil(window_s / dt)
+    exceed = lateral.abs() > limit_m
+    skip = torch.zeros_like(exceed) if in_intersection is None else in_intersection.bool()
+    run = torch.zeros(exceed.shape[:-1], dtype=torch.int64, device=lateral.device)
+    failed = torch.zeros_like(run, dtype=torch.bool)
+    for t in range(exceed.shape[-1]):  # T = 41 small steps; the run length has no closed form with skips
+        run = torch.where(skip[..., t], run, torch.where(exceed[..., t], run + 1, torch.zeros_like(run)))
+        failed |= run >= steps
+    return (~failed).to(lateral.dtype)
+
+
+def human_filter(terms: dict[str, Tensor], human: dict[str, Tensor]) -> dict[str, Tensor]:
+    """NAVSIM v2's human penalty filter: where the human (logged) drive scores 0 on a term, every
+    candidate's value of that term becomes 1.
+
+    terms: key -> (B, M); human: key -> (B,) the human drive's terms (keys missing there are kept).
+    """
+    out = dict(terms)
+    for key, value in terms.items():
+        if key in human:
+            failed = (human[key] == 0).unsqueeze(-1).expand_as(value)
+            out[key] = torch.where(failed, torch.ones_like(value), value)
+    return out
+
+
+def epdms(terms: dict[str, Tensor]) -> Tensor:
+    """EPDMS = NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16; without ``ec`` (no previous
+    frame) its weight is dropped: (5 EP + 5 TTC + 2 LK + 2 HC) / 14. terms: key -> (B, M)."""
+    missing = [k for k in (*MULTIPLICATIVE, "ep", "ttc", "lk", "hc") if k not in terms]
+    if missing:
+        raise KeyError(f"epdms: missing terms {missing}; expected {MULTIPLICATIVE} and {tuple(WEIGHTS)}")
+    weights = {k: w for k, w in WEIGHTS.items() if k in terms}
+    product = torch.stack([terms[k] for k in MULTIPLICATIVE]).prod(dim=0)
+    weighted = sum(w * terms[k] for k, w in weights.items()) / sum(weights.values())
+    return product * weighted
+
+
+__all__ = ["MULTIPLICATIVE", "WEIGHTS", "epdms", "human_filter", "lane_keeping"]

@@ -1,0 +1,102 @@
+"""EPDMS pieces (lady.metrics.epdms): lane keeping, the human filter and the aggregation; lane keeping
+against the NAVSIM v2 devkit's own term."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lady.data.schema import CENTERLINE_POINTS, CENTERLINE_START_M, CENTERLINE_STEP_M
+from lady.metrics.epdms import epdms, human_filter, lane_keeping
+from lady.metrics.geometry import project_to_centerline
+
+
+def _runs(*pieces: tuple[float, int]) -> torch.Tensor:
+    """(1, 1, T) lateral offsets from (value, count) pieces."""
+    return torch.cat([torch.full((n,), v) for v, n in pieces])[None, None]
+
+
+def test_lane_keeping_fails_after_two_seconds_off_the_centerline():
+    assert lane_keeping(_runs((0.0, 10), (0.6, 19), (0.0, 12))).item() == 1.0  # 1.9 s off
+    assert lane_keeping(_runs((0.0, 10), (-0.6, 20), (0.0, 11))).item() == 0.0  # 2.0 s off (either side)
+    assert lane_keeping(_runs((0.6, 15), (0.2, 1), (0.6, 15), (0.0, 10))).item() == 1.0  # a break resets
+    assert lane_keeping(_runs((0.5, 41))).item() == 1.0  # the limit itself is inside
+    # states in an intersection neither count nor break the run
+    lateral = _runs((0.6, 12), (0.0, 5), (0.6, 8), (0.0, 16))
+    inside = torch.zeros_like(lateral, dtype=torch.bool)
+    inside[..., 12:17] = True
+    assert lane_keeping(lateral).item() == 1.0 and lane_keeping(lateral, inside).item() == 0.0
+
+
+def test_human_filter_and_aggregation():
+    ones = torch.ones(2, 3)
+    terms = {k: ones.clone() for k in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")}
+    terms["ttc"][0, 1] = 0.0
+    terms["ep"] = torch.tensor([[1.0, 0.5, 0.25], [1.0, 1.0, 1.0]])
+    terms["tlc"][1, 2] = 0.0
+    got = epdms(terms)
+    want = torch.tensor([[1.0, (5 * 0.5 + 0 + 2 + 2) / 14, (5 * 0.25 + 5 + 4) / 14], [1.0, 1.0, 0.0]])
+    torch.testing.assert_close(got, want)
+    with_ec = {**terms, "ec": torch.tensor([[0.0, 1.0, 1.0], [1.0, 1.0, 1.0]])}
+    assert epdms(with_ec)[0, 0].item() == pytest.approx(14 / 16)
+    # the human drive fails TTC in sample 0 and TLC in sample 1: those terms pass for every candidate there
+    human = {"ttc": torch.tensor([0.0, 1.0]), "tlc": torch.tensor([1.0, 0.0])}
+    filtered = human_filter(terms, human)
+    assert filtered["ttc"][0].tolist() == [1.0, 1.0, 1.0] and filtered["tlc"][1].tolist() == [1.0, 1.0, 1.0]
+    assert torch.equal(filtered["ep"], terms["ep"]) and torch.equal(
+        terms["ttc"][0], torch.tensor([1.0, 0, 1])
+    )
+    with pytest.raises(KeyError, match="lk"):
+        epdms({k: v for k, v in terms.items() if k != "lk"})
+
+
+@pytest.mark.navsim
+def test_lane_keeping_equals_the_v2_devkits_term(navsim_v2):
+    """Box centres weaving around a curved route centerline, some through an intersection square: our LK
+    from the record's 1 m centerline equals the devkit's ``_calculate_lane_keeping`` on the same states."""
+    import shapely
+    from navsim.planning.simulation.planner.pdm_planner.observation.pdm_occupancy_map import PDMDrivableMap
+    from navsim.planning.simulation.planner.pdm_planner.scoring.pdm_scorer import PDMScorer
+    from navsim.planning.simulation.planner.pdm_planner.utils.pdm_enums import WeightedMetricIndex
+    from navsim.planning.simulation.planner.pdm_planner.utils.pdm_path import PDMPath
+    from nuplan.common.actor_state.state_representation import StateSE2
+    from nuplan.common.maps.maps_datatypes import SemanticMapLayer
+    from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
+
+    radius = 120.0  # a left curve of the route: centre line (R sin(s/R), R (1 - cos(s/R)))
+
+    def on_curve(s, d):
+        h = s / radius
+        return np.stack([np.sin(h) * (radius - d), radius - np.cos(h) * (radius - d)], -1), h
+
+    g = np.random.default_rng(0)
+    m, t = 40, 41
+    times = np.arange(t) * 0.1
+    s = 5.0 + g.uniform(2, 14, (m, 1)) * times  # arc positions (M, T)
+    # lateral offsets: piecewise constant levels away from the 0.5 m limit, switching at random steps
+    levels = g.choice([-1.2, -0.7, -0.3, 0.0, 0.3, 0.7, 1.2], (m, 4))
+    switch = np.sort(g.integers(0, t, (m, 3)), axis=1)
+    d = levels[np.arange(m)[:, None], (np.arange(t)[None, :, None] >= switch[:, None, :]).sum(-1)]
+    xy, _ = on_curve(s, d)  # (M, T, 2)
+    # the record's centerline: 1 m steps from s = -10 m; the devkit's path over the same arc
+    cs = CENTERLINE_START_M + CENTERLINE_STEP_M * np.arange(CENTERLINE_POINTS)
+    cxy, ch = on_curve(cs, np.zeros_like(cs))
+    centerline = torch.tensor(np.concatenate([cxy, ch[:, None]], -1), dtype=torch.float32)
+    square = shapely.Polygon([(30, -5), (42, -5), (42, 15), (30, 15)])  # straddles the route at x 30-42
+    sc = PDMScorer(TrajectorySampling(num_poses=40, interval_length=0.1))
+    sc._num_proposals = m
+    sc._ego_coords = np.repeat(xy[:, :, None], 5, axis=2)  # only the CENTER point is read
+    sc._centerline = PDMPath([StateSE2(float(x), float(y), float(h)) for (x, y), h in zip(cxy, ch)])
+    sc._drivable_area_map = PDMDrivableMap(["1"], [SemanticMapLayer.INTERSECTION], np.array([square]))
+    sc._weighted_metrics = np.zeros((len(WeightedMetricIndex), m))
+    sc._calculate_lane_keeping()
+    official = sc._weighted_metrics[WeightedMetricIndex.LANE_KEEPING]
+
+    centers = torch.tensor(xy, dtype=torch.float32)[None]  # (1, M, T, 2)
+    _, lateral = project_to_centerline(centers, centerline[None], CENTERLINE_START_M, CENTERLINE_STEP_M)
+    inside = torch.from_numpy(shapely.contains_xy(square, xy[..., 0], xy[..., 1]))[None]
+    ours = lane_keeping(lateral, inside)[0].numpy()
+    assert 5 < official.sum() < m - 5  # both outcomes occur
+    assert inside.any() and np.array_equal(ours, official)
+    assert not np.array_equal(lane_keeping(lateral)[0].numpy(), official)  # the intersection rule matters
