@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from lady.data.schema import CENTERLINE_POINTS, CENTERLINE_START_M, CENTERLINE_STEP_M
-from lady.metrics.epdms import epdms, human_filter, lane_keeping
+from lady.metrics.epdms import epdms, extended_comfort, human_filter, lane_keeping
 from lady.metrics.geometry import project_to_centerline
 
 
@@ -100,3 +100,55 @@ def test_lane_keeping_equals_the_v2_devkits_term(navsim_v2):
     assert 5 < official.sum() < m - 5  # both outcomes occur
     assert inside.any() and np.array_equal(ours, official)
     assert not np.array_equal(lane_keeping(lateral)[0].numpy(), official)  # the intersection rule matters
+
+
+def test_extended_comfort_compares_the_shared_time_of_two_plans():
+    t = torch.arange(41) * 0.1
+    accel = (1.0 + 0.3 * torch.sin(t))[None, None].repeat(1, 3, 1)  # (1, 3, 41)
+    heading = (0.05 * t)[None, None].repeat(1, 3, 1)
+    # the previous plan, 0.5 s earlier: the same drive shifted by 5 states
+    t_prev = torch.arange(-5, 36) * 0.1
+    prev_accel, prev_heading = 1.0 + 0.3 * torch.sin(t_prev)[None], 0.05 * t_prev[None]  # (1, 41)
+    accel[0, 1] += 1.0  # a step of 1 m/s^2: RMS 1.0 > 0.7
+    heading[0, 2] += 0.15 * torch.sin(3 * t)  # weaving: yaw rate differs by up to 0.45 rad/s
+    got = extended_comfort(accel, heading, prev_accel, prev_heading)
+    assert got.tolist() == [[1.0, 0.0, 0.0]]
+    # one previous plan per candidate works the same
+    again = extended_comfort(
+        accel, heading, prev_accel[:, None].expand(1, 3, 41), prev_heading[:, None].expand(1, 3, 41)
+    )
+    assert torch.equal(again, got)
+
+
+@pytest.mark.navsim
+def test_extended_comfort_equals_the_v2_devkits_two_frame_comfort(navsim_v2):
+    """Random smooth plan pairs: ours equals ``ego_is_two_frame_extended_comfort`` on the devkit's overlap
+    (the current plan's first 36 states against the previous plan's last 36)."""
+    from navsim.planning.simulation.planner.pdm_planner.scoring.pdm_comfort_metrics import (
+        ego_is_two_frame_extended_comfort,
+    )
+    from navsim.planning.simulation.planner.pdm_planner.utils.pdm_enums import StateIndex
+
+    g = np.random.default_rng(1)
+    n, t = 200, 41
+    times = np.arange(t) * 0.1
+    base_a = g.uniform(-2, 2, (n, 1)) + g.uniform(0, 1, (n, 1)) * np.sin(g.uniform(0.5, 3, (n, 1)) * times)
+    base_h = g.uniform(-3, 3, (n, 1)) + g.uniform(-0.3, 0.3, (n, 1)) * times
+    scale = g.choice([0.01, 0.05, 0.2, 1.0], (n, 1))  # how far the two frames' plans differ
+    states = np.zeros((2, n, t, StateIndex.size()))
+    for i in range(2):  # i = 0 the previous plan, 1 the current one; the same drive 5 states apart
+        shift = times + 0.5 * i
+        a = base_a + scale * g.normal(size=(n, 1)) * np.sin(2 * shift) * i
+        h = base_h + 0.05 * i + scale * 0.3 * g.normal(size=(n, 1)) * np.sin(1.5 * shift) * i
+        states[i, ..., StateIndex.ACCELERATION_X] = a * 0.8
+        states[i, ..., StateIndex.ACCELERATION_Y] = a * 0.6
+        states[i, ..., StateIndex.HEADING] = np.angle(np.exp(1j * h))  # wrapped
+    prev, cur = states
+    official = ego_is_two_frame_extended_comfort(cur[:, :-5], prev[:, 5:], np.arange(36) * 0.1)
+    mag = torch.from_numpy(
+        np.hypot(states[..., StateIndex.ACCELERATION_X], states[..., StateIndex.ACCELERATION_Y])
+    )
+    heading = torch.from_numpy(states[..., StateIndex.HEADING])
+    ours = extended_comfort(mag[1][None], heading[1][None], mag[0][None], heading[0][None])[0].numpy()
+    assert 20 < official.sum() < n - 20  # both outcomes occur
+    np.testing.assert_array_equal(ours.astype(bool), official)

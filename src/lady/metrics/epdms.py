@@ -1,13 +1,15 @@
 """Pieces of NAVSIM v2's EPDMS in torch: lane keeping, the human filter and the aggregation.
 
     lk = lane_keeping(lateral, in_intersection)       # (B, M, T) -> (B, M) in {0, 1}
+    ec = extended_comfort(accel, heading, prev_accel, prev_heading)   # this plan vs the previous frame's
     terms = human_filter(terms, human_terms)          # a term the human drive fails counts as passed
     score = epdms(terms)                      # NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC [+ 2 EC]) / 16
 
-Definitions follow the v2 devkit's ``PDMScorer`` (``_calculate_lane_keeping``, ``_aggregate_pdm_scores``)
-and ``navsim.evaluate.pdm_score`` (the human penalty filter). Not here yet: DDC, TLC, HC and EC, which
-need what the metric record does not hold (lane, direction and traffic-light layers, past ego poses, the
-previous frame's plan); ``PDMScorer`` does not compute EPDMS.
+Definitions follow the v2 devkit's ``PDMScorer`` (``_calculate_lane_keeping``, ``_aggregate_pdm_scores``),
+its ``pdm_comfort_metrics.ego_is_two_frame_extended_comfort`` with ``SceneAggregator``'s overlap, and
+``navsim.evaluate.pdm_score`` (the human penalty filter). Not here yet: DDC, TLC and HC, which need what
+the metric record does not hold (lane, direction and traffic-light layers, past ego poses);
+``PDMScorer`` does not compute EPDMS.
 """
 
 from __future__ import annotations
@@ -17,10 +19,15 @@ import math
 import torch
 from torch import Tensor
 
+from lady.metrics.comfort import _unwrap, savgol
+
 MULTIPLICATIVE = ("nc", "dac", "ddc", "tlc")
 WEIGHTS = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}
 LANE_KEEPING_LIMIT_M = 0.5  # lane_keeping_deviation_limit (hydraMDP++)
 LANE_KEEPING_WINDOW_S = 2.0  # lane_keeping_horizon_window
+# Extended comfort: RMS bounds of the differences between this frame's and the previous frame's plan
+EC_THRESHOLDS = {"acceleration": 0.7, "jerk": 0.5, "yaw_rate": 0.1, "yaw_accel": 0.1}
+EC_OVERLAP_STEPS = 5  # frames 0.5 s apart, states 0.1 s apart
 
 
 def lane_keeping(
@@ -45,6 +52,47 @@ def lane_keeping(
         run = torch.where(skip[..., t], run, torch.where(exceed[..., t], run + 1, torch.zeros_like(run)))
         failed |= run >= steps
     return (~failed).to(lateral.dtype)
+
+
+def _ec_features(accel: Tensor, heading: Tensor, dt: float) -> dict[str, Tensor]:
+    """The devkit's ``extract_features``: acceleration magnitude (SG window 8), jerk (SG derivative of it,
+    window 15), yaw rate and yaw acceleration (SG derivatives of the unwrapped heading, window 5, poly 2),
+    each rounded to 8 decimals as the devkit does. (..., T) each -> (..., T) each."""
+    acc = savgol(accel, 8, 2).round(decimals=8)
+    yaw = _unwrap(heading)
+    return {
+        "acceleration": acc,
+        "jerk": savgol(acc, 15, 2, deriv=1, delta=dt).round(decimals=8),
+        "yaw_rate": savgol(yaw, 5, 2, deriv=1, delta=dt).round(decimals=8),
+        "yaw_accel": savgol(yaw, 5, 2, deriv=2, delta=dt).round(decimals=8),
+    }
+
+
+def extended_comfort(
+    accel: Tensor,
+    heading: Tensor,
+    prev_accel: Tensor,
+    prev_heading: Tensor,
+    overlap_steps: int = EC_OVERLAP_STEPS,
+    dt: float = 0.1,
+) -> Tensor:
+    """EC per candidate: 1 if this plan's simulated states and the previous frame's agree over the time
+    they share (RMS differences of acceleration, jerk, yaw rate and yaw acceleration within bounds).
+
+    accel (B, M, T): acceleration magnitude |(a_x, a_y)| of the simulated states, heading (B, M, T);
+    prev_accel, prev_heading (B, T) or (B, M, T): the previous frame's plan, simulated from that frame's
+    state, ``overlap_steps`` states earlier. Computed in float64 -> (B, M) float.
+    """
+    cur = _ec_features(accel[..., :-overlap_steps].double(), heading[..., :-overlap_steps].double(), dt)
+    prev_a, prev_h = prev_accel[..., overlap_steps:].double(), prev_heading[..., overlap_steps:].double()
+    if prev_a.ndim == cur["acceleration"].ndim - 1:  # one previous plan per sample
+        prev_a, prev_h = prev_a.unsqueeze(-2), prev_h.unsqueeze(-2)
+    prev = _ec_features(prev_a, prev_h, dt)
+    ok = torch.ones(cur["acceleration"].shape[:-1], dtype=torch.bool, device=accel.device)
+    for key, bound in EC_THRESHOLDS.items():
+        rms = (cur[key] - prev[key]).square().mean(dim=-1).sqrt()
+        ok &= rms <= bound
+    return ok.to(accel.dtype)
 
 
 def human_filter(terms: dict[str, Tensor], human: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -73,4 +121,4 @@ def epdms(terms: dict[str, Tensor]) -> Tensor:
     return product * weighted
 
 
-__all__ = ["MULTIPLICATIVE", "WEIGHTS", "epdms", "human_filter", "lane_keeping"]
+__all__ = ["MULTIPLICATIVE", "WEIGHTS", "epdms", "extended_comfort", "human_filter", "lane_keeping"]
