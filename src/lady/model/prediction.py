@@ -3,7 +3,7 @@
 Each agent query (the ones the detection head turns into boxes) also predicts where its agent will be
 over the planning horizon: the displacement (dx, dy) of its centre from the current position at
 0.5 s, 1 s, ... 4 s, in the ego frame of the current token. The targets come from the metric record's
-10 Hz object boxes (``objects`` (64, 41, 5), the NAVSIM metric cache's equivalent where present):
+10 Hz object boxes (``objects`` (64, 50, 5), the NAVSIM metric cache's equivalent where present):
 every ground-truth agent box is paired with the metric object nearest its centre at t = 0 (within
 ``match_m``), and that object's boxes at steps 5, 10, ..., 40 give the future. A predicted agent is
 supervised through the detection head's Hungarian matching, so prediction p's future is compared with
@@ -67,19 +67,19 @@ def prediction_targets(
     """Future displacement of every GT agent box from the metric record's object boxes.
 
     gt_states (N, A, 5) boxes (x, y, heading, length, width), gt_valid (N, A) bool, metric with
-    ``objects`` (N, O, 41, 5) and ``objects_valid`` (N, O, 41). Returns target (N, A, 8, 2) = the matched
-    object's centre at 0.5 ... 4 s minus its centre at t = 0, and valid (N, A, 8): a valid GT box with a
-    metric object within ``match_m`` at t = 0 that still exists at that step.
+    ``objects`` (N, O, S, 5) and ``objects_valid`` (N, O, S), S >= 41 states. Returns target (N, A, 8, 2)
+    = the matched object's centre at 0.5 ... 4 s minus its centre at t = 0, and valid (N, A, 8): a valid
+    GT box with a metric object within ``match_m`` at t = 0 that still exists at that step.
     """
-    objects = metric["objects"].to(gt_states.device).float()  # (N, O, 41, 5)
-    exists = metric["objects_valid"].to(gt_states.device).bool()  # (N, O, 41)
+    objects = metric["objects"].to(gt_states.device).float()  # (N, O, S, 5)
+    exists = metric["objects_valid"].to(gt_states.device).bool()  # (N, O, S)
     dist = (gt_states[:, :, None, :2].float() - objects[:, None, :, 0, :2]).norm(dim=-1)  # (N, A, O)
     dist = dist.masked_fill(~exists[:, None, :, 0], float("inf"))
     nearest, idx = dist.min(dim=-1)  # (N, A)
     matched = gt_valid.bool() & (nearest < match_m)
     steps = torch.as_tensor(PREDICTION_STEPS, device=objects.device)
     rows = torch.arange(objects.shape[0], device=objects.device)[:, None]  # (N, 1)
-    picked = objects[rows, idx]  # (N, A, 41, 5)
+    picked = objects[rows, idx]  # (N, A, S, 5)
     target = picked[:, :, steps, :2] - picked[:, :, :1, :2]  # (N, A, 8, 2)
     valid = exists[rows, idx][:, :, steps] & matched[..., None]  # (N, A, 8)
     return target, valid
