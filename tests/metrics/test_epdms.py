@@ -152,3 +152,44 @@ def test_extended_comfort_equals_the_v2_devkits_two_frame_comfort(navsim_v2):
     ours = extended_comfort(mag[1][None], heading[1][None], mag[0][None], heading[0][None])[0].numpy()
     assert 20 < official.sum() < n - 20  # both outcomes occur
     np.testing.assert_array_equal(ours.astype(bool), official)
+
+
+@pytest.mark.navsim
+def test_history_comfort_equals_the_v2_devkits_comfort_on_the_padded_states(navsim_v2):
+    """v2's comfort (accelerations shifted to the box centre) on 15 past states + 41 plan states: ours
+    equals ``ego_is_comfortable(...).all(-1)`` of the v2 devkit, per check and overall."""
+    from navsim.planning.simulation.planner.pdm_planner.scoring.pdm_comfort_metrics import ego_is_comfortable
+    from navsim.planning.simulation.planner.pdm_planner.utils.pdm_enums import StateIndex
+
+    from lady.metrics.epdms import comfort_checks_v2, history_comfort
+
+    g = np.random.default_rng(2)
+    n, tp, t = 300, 15, 41
+    times = np.arange(tp + t) * 0.1
+    amp = g.choice([0.3, 1.0, 2.5], (n, 1))  # from comfortable to not
+    w = g.uniform(0.5, 4.0, (n, 1))
+    states = np.zeros((n, tp + t, StateIndex.size()))
+    states[..., StateIndex.ACCELERATION_X] = g.uniform(-2, 1, (n, 1)) + amp * np.sin(w * times)
+    states[..., StateIndex.ACCELERATION_Y] = 0.5 * amp * np.cos(w * times)
+    yaw_rate = g.uniform(-0.3, 0.3, (n, 1)) + 0.3 * amp * np.sin(0.7 * w * times)
+    states[..., StateIndex.ANGULAR_VELOCITY] = yaw_rate
+    states[..., StateIndex.ANGULAR_ACCELERATION] = 0.3 * amp * 0.7 * w * np.cos(0.7 * w * times)
+    states[..., StateIndex.HEADING] = np.angle(
+        np.exp(1j * (g.uniform(-3, 3, (n, 1)) + np.cumsum(yaw_rate, 1) * 0.1))
+    )
+    official = ego_is_comfortable(states, times)  # (n, 6)
+    sig = {
+        "a_lon": states[..., StateIndex.ACCELERATION_X],
+        "a_lat": states[..., StateIndex.ACCELERATION_Y],
+        "heading": states[..., StateIndex.HEADING],
+        "yaw_rate": states[..., StateIndex.ANGULAR_VELOCITY],
+        "yaw_accel": states[..., StateIndex.ANGULAR_ACCELERATION],
+    }
+    sig = {k: torch.from_numpy(v) for k, v in sig.items()}
+    checks = comfort_checks_v2(*(sig[k] for k in ("a_lon", "a_lat", "heading", "yaw_rate", "yaw_accel")))
+    np.testing.assert_array_equal(checks.numpy(), official)
+    assert 20 < official.all(-1).sum() < n - 20 and not official[:, 0].all()  # both outcomes, lon included
+    # HC: the same states split into the past (one per sample) and one candidate each
+    past = {k: v[:, :tp] for k, v in sig.items()}
+    current = {k: v[:, None, tp:] for k, v in sig.items()}
+    np.testing.assert_array_equal(history_comfort(past, current)[:, 0].numpy().astype(bool), official.all(-1))

@@ -2,14 +2,16 @@
 
     lk = lane_keeping(lateral, in_intersection)       # (B, M, T) -> (B, M) in {0, 1}
     ec = extended_comfort(accel, heading, prev_accel, prev_heading)   # this plan vs the previous frame's
+    hc = history_comfort(past, current)               # v2's comfort over the past 1.5 s + the plan
     terms = human_filter(terms, human_terms)          # a term the human drive fails counts as passed
     score = epdms(terms)                      # NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC [+ 2 EC]) / 16
 
 Definitions follow the v2 devkit's ``PDMScorer`` (``_calculate_lane_keeping``, ``_aggregate_pdm_scores``),
 its ``pdm_comfort_metrics.ego_is_two_frame_extended_comfort`` with ``SceneAggregator``'s overlap, and
-``navsim.evaluate.pdm_score`` (the human penalty filter). Not here yet: DDC, TLC and HC, which need what
-the metric record does not hold (lane, direction and traffic-light layers, past ego poses);
-``PDMScorer`` does not compute EPDMS.
+``navsim.evaluate.pdm_score`` (the human penalty filter), and HC's v2 comfort (``ego_is_comfortable`` of
+the v2 devkit, on the past human states followed by the plan's). Not here yet: DDC and TLC, which need
+what the metric record does not hold (lane, direction and traffic-light layers), and the record's past
+ego states for HC; ``PDMScorer`` does not compute EPDMS.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import math
 import torch
 from torch import Tensor
 
-from lady.metrics.comfort import _unwrap, savgol
+from lady.metrics.comfort import _check_bounds, _unwrap, savgol
+from lady.metrics.geometry import PACIFICA
 
 MULTIPLICATIVE = ("nc", "dac", "ddc", "tlc")
 WEIGHTS = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}
@@ -95,6 +98,55 @@ def extended_comfort(
     return ok.to(accel.dtype)
 
 
+def comfort_checks_v2(
+    a_lon: Tensor,
+    a_lat: Tensor,
+    heading: Tensor,
+    yaw_rate: Tensor,
+    yaw_accel: Tensor,
+    dt: float = 0.1,
+    rear_to_center: float = PACIFICA.rear_axle_to_center,
+) -> Tensor:
+    """NAVSIM v2's six comfort checks, each over all states -> bool (..., 6) (``COMFORT_CHECKS`` order).
+
+    As v1.1's (``lady.metrics.comfort``) with two changes: the longitudinal acceleration and jerk are read
+    at the box centre the way the v2 devkit shifts them (``state_array_to_center_state_array``): a_lon +
+    d (w^2 + dw/dt), d the rear axle to centre distance (the lateral term is unchanged; the jerk
+    magnitude stays at the rear axle); and the filter windows are the devkit's defaults (8, 15).
+    Inputs (..., T): rear-axle body-frame accelerations, heading, yaw rate and yaw acceleration.
+    """
+    a_center = a_lon + rear_to_center * (yaw_rate.square() + yaw_accel)
+    # v2 no longer passes window_length = n_time: the devkit's defaults apply, window 8 for the
+    # accelerations and 15 for the jerks (of the window-8 accelerations); the yaw filters are v1.1's
+    smooth = lambda y: savgol(y, 8, 2)  # noqa: E731
+    jerk_of = lambda y: savgol(savgol(y, 8, 2), 15, 2, deriv=1, delta=dt)  # noqa: E731
+    yaw = _unwrap(heading)
+    checks = _check_bounds(
+        smooth(a_center),
+        smooth(a_lat),
+        jerk_of(torch.hypot(a_lon, a_lat)),
+        jerk_of(a_center),
+        savgol(yaw, 5, 3, deriv=2, delta=dt),
+        savgol(yaw, 5, 2, deriv=1, delta=dt),
+    )
+    return torch.stack([c.all(dim=-1) for c in checks], dim=-1)
+
+
+def history_comfort(past: dict[str, Tensor], current: dict[str, Tensor], dt: float = 0.1) -> Tensor:
+    """HC per candidate: v2's comfort on the past human states (10 Hz, oldest first, the current state
+    excluded) followed by the plan's simulated states.
+
+    past: a_lon, a_lat, heading, yaw_rate, yaw_accel (B, Tp) each; current: the same keys (B, M, T) each
+    -> (B, M) float.
+    """
+    keys = ("a_lon", "a_lat", "heading", "yaw_rate", "yaw_accel")
+    m = current["a_lon"].shape[1]
+    joined = [
+        torch.cat([past[k].unsqueeze(1).expand(-1, m, -1).to(current[k]), current[k]], -1) for k in keys
+    ]
+    return comfort_checks_v2(*joined, dt=dt).all(dim=-1).to(current["a_lon"].dtype)
+
+
 def human_filter(terms: dict[str, Tensor], human: dict[str, Tensor]) -> dict[str, Tensor]:
     """NAVSIM v2's human penalty filter: where the human (logged) drive scores 0 on a term, every
     candidate's value of that term becomes 1.
@@ -121,4 +173,13 @@ def epdms(terms: dict[str, Tensor]) -> Tensor:
     return product * weighted
 
 
-__all__ = ["MULTIPLICATIVE", "WEIGHTS", "epdms", "extended_comfort", "human_filter", "lane_keeping"]
+__all__ = [
+    "MULTIPLICATIVE",
+    "WEIGHTS",
+    "comfort_checks_v2",
+    "epdms",
+    "extended_comfort",
+    "history_comfort",
+    "human_filter",
+    "lane_keeping",
+]
