@@ -36,6 +36,7 @@ def test_agreement_report(navsim_v1, tmp_path):
     assert json.loads((again / "agreement.json").read_text())["scores"] == report["scores"]
 
 
+@pytest.mark.slow  # ~2 minutes on 2 shared cores: three devkit runs, two of them in spawned workers
 def test_agreement_with_workers_and_a_models_candidates(navsim_v1, tmp_path):
     """workers=2 gives the same official scores as one process; ckpt_path= adds the model's candidates."""
     import numpy as np
