@@ -162,7 +162,9 @@ def run(cfg: dict, progress: bool = True) -> dict:
 
 def _save_inputs(path: Path, collected: tuple) -> None:
     """Write the collected records, candidates and official scores (``inputs=`` reads them back)."""
-    import os
+    import io
+
+    from lady.data.cache import atomic_write_bytes
 
     records, cands, meta, off_scores, t_official, t_build, done = collected
     saved = {
@@ -174,9 +176,9 @@ def _save_inputs(path: Path, collected: tuple) -> None:
         "t_build": t_build,
         "tokens": done,
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(saved, tmp)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    torch.save(saved, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _collect(
