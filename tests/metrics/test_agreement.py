@@ -47,3 +47,74 @@ def test_options_are_checked():
     with pytest.raises(SystemExit, match="EPDMS"):
         _parse(["out=x", "version=v2"])
     assert _parse(["out=x", "tokens=7"])["tokens"] == 7
+
+
+def _tiny_checkpoint(path):
+    """A lady.train-style checkpoint of an untrained tiny LADY (config + net.* weights)."""
+    import torch
+
+    from lady.model import build_lady
+
+    torch.manual_seed(0)
+    net = build_lady("tiny", history_frames=2)
+    with torch.no_grad():  # away from the zero-initialised heads, so the plans depend on the frames
+        for p in net.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    torch.save(
+        {
+            "lady_model_config": {"_target_": "lady.model.build_lady", "size": "tiny", "history_frames": 2},
+            "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+        },
+        path,
+    )
+    return net
+
+
+def test_model_candidates_stream_the_tokens_history(tmp_path):
+    """ckpt_path= candidates: the model's candidate set at a token of a recorded drive, its history frames
+    streamed through LADY.plan; seeded, so the same token gives the same set, another token another."""
+    import torch
+
+    from lady.data.datasets import FEATURE_KEYS
+    from lady.metrics.candidates import ModelCandidates
+    from lady.synth.generate import build_world, plan_jobs, simulate
+    from lady.synth.render import Renderer
+
+    net = _tiny_checkpoint(tmp_path / "last.ckpt").eval()
+    job = plan_jobs(0, 1, 3)[0]
+    world = build_world(job)
+    snaps = simulate(world, 3)
+    model = ModelCandidates(str(tmp_path / "last.ckpt"), "tiny", seed=5)
+    got = model(snaps, world, 2)
+    k = net.decoder.anchors.shape[0]
+    assert got.shape == (k, 8, 3) and got.dtype == np.float64 and np.isfinite(got).all()
+    assert np.array_equal(model(snaps, world, 2), got)
+    assert not np.array_equal(model(snaps, world, 0), got)  # another token: other inputs
+    # the same as streaming frames 1 and 2 through the net by hand (history_frames = 2)
+    renderer, state = Renderer.get("tiny"), net.init_state(1)
+    with torch.no_grad():
+        for f in (1, 2):
+            feats = renderer.features(snaps[5 * f], world)
+            frame = {new: feats[old][None] for old, new in FEATURE_KEYS.items()}
+            gen = torch.Generator().manual_seed(5) if f == 2 else None
+            _, out, state = net.plan(frame, state, generator=gen)
+    np.testing.assert_allclose(got, out["candidates"][0].double().numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="profile='navsim'"):
+        ModelCandidates(str(tmp_path / "last.ckpt"), "navsim")
+
+
+def test_collected_inputs_are_saved_atomically_and_load_weights_only(tmp_path):
+    """What an (interrupted) run collected so far is written as inputs.pt, readable by inputs=."""
+    import torch
+
+    from lady.metrics.agreement import KEYS, _save_inputs
+
+    record = {"objects": torch.zeros(64, 50, 5), "objects_valid": torch.zeros(64, 50, dtype=torch.bool)}
+    meta = [{"token": "t0", "family": "merging", "candidate": f"c{i}"} for i in range(24)]
+    official = {k: [np.full(24, 0.5)] for k in KEYS}
+    _save_inputs(tmp_path / "inputs.pt", ([record], [np.ones((24, 8, 3))], meta, official, 1.5, 2.5, 1))
+    assert [p.name for p in tmp_path.iterdir()] == ["inputs.pt"]  # no temporary left
+    saved = torch.load(tmp_path / "inputs.pt", weights_only=True)
+    assert saved["tokens"] == 1 and saved["meta"] == meta and saved["candidates"].shape == (1, 24, 8, 3)
+    assert saved["official"]["pdms"].shape == (1, 24) and saved["t_official"] == 1.5
+    assert torch.equal(saved["records"][0]["objects"], record["objects"])
