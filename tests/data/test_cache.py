@@ -155,7 +155,9 @@ def test_reading_never_modifies_the_cache(fake_cache_ro: tuple[Path, dict]) -> N
 def test_version_1_metric_records_load_padded_to_the_current_horizon(tmp_path: Path) -> None:
     """A record written with 41 object states (record version 1) passes the checks and reads back with the
     current 50, the extra states invalid; a record with another length is refused, naming the key."""
-    from lady.data.cache import check_builder, dump_builder, read_builder, write_random_cache
+    from lady.data.cache import dump_builder, read_builder
+    from lady.data.checks import check_builder
+    from lady.data.random_cache import write_random_cache
     from lady.data.datasets import TokenReader
     from lady.data.errors import SchemaMismatchError
     from lady.data.schema import METRIC_BUILDER, METRIC_NUM_STATES, METRIC_V1_NUM_STATES

@@ -63,7 +63,10 @@ def _tensor_digest(root: Path) -> str:
 # sha256 of the loaded tensors of the ``small_cache`` fixture, per WORLD_VERSION (recorded when builder
 # files were still written by a byte-stable pickler, before they went through cache.write_token). A change
 # of what a seed writes must bump WORLD_VERSION and record the new digest here.
-SMALL_CACHE_DIGEST = {3: "6a51fcf97a6f543c9ee9464f2904bc592cbcf1c5d91090272990474ed8863a9c"}
+SMALL_CACHE_DIGEST = {
+    3: "6a51fcf97a6f543c9ee9464f2904bc592cbcf1c5d91090272990474ed8863a9c",
+    4: "9a11a017415f9271d872f4de12fce30d0355472af4dd8e247fc929889f725324",
+}
 
 
 @pytest.fixture(scope="module")

@@ -38,7 +38,8 @@ LOG_MANIFEST = "log.json"
 # 2: protected left-turn phases, yielding past the stop line, main-road cars holding for the ego in
 #    priority junctions, bypasses given up when oncoming traffic closes the gap.
 # 3: the camera is an 8-bit image / 255 (k / 255 exactly, as NAVSIM's), not float RGB.
-WORLD_VERSION = 3
+# 4: the metric record's object boxes reach 4.9 s (50 states, record version 2), as NAVSIM's TTC looks.
+WORLD_VERSION = 4
 TIMESTAMP_BASE_US = 1_600_000_000_000_000
 
 
