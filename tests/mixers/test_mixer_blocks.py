@@ -275,3 +275,43 @@ def test_training_after_inference_mode(mixer_name):
     y, _ = block(x.clone().requires_grad_(True))
     y.sum().backward()
     assert all(p.grad is not None for p in block.parameters() if p.requires_grad)
+
+
+@pytest.mark.parametrize("length", [1, 7, 32, 70])
+def test_inference_fast_path_equals_the_plain_form_in_a_stack(mixer_name, length):
+    # Without gradients a block may take a fused fast path; plain_forms() forces the plain form, its
+    # twin. A three-layer stack (RWKV-7's v_first crosses layers) with a carried state, then a second call.
+    from lady.mixers import MixerStack
+    from lady.mixers.layers import plain_forms
+
+    from .conftest import SMALL, perturb_
+
+    torch.manual_seed(0)
+    stack = perturb_(MixerStack(mixer_name, 32, 2, 3, **SMALL.get(mixer_name, {})))
+    g = torch.Generator().manual_seed(5)
+    x1, x2 = torch.randn(2, 9, 32, generator=g), torch.randn(2, length, 32, generator=g)
+    with torch.inference_mode():
+        y1, s1 = stack(x1)
+        y2, s2 = stack(x2, s1)
+        with plain_forms():
+            p1, t1 = stack(x1)
+            p2, t2 = stack(x2, t1)
+    assert rel_err(y1, p1) < 1e-6 and rel_err(y2, p2) < 1e-6
+    for a, b in zip(s2.layers, t2.layers):
+        assert_states_close(a, b, tol=1e-6)
+
+
+def test_fused_weights_follow_parameter_updates():
+    # The fast path's stacked weights are cached; an in-place update (an optimiser step) rebuilds them.
+    from lady.mixers.layers import plain_forms
+
+    block = small_block("rwkv7")
+    x = torch.randn(1, 6, 32, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        block(x)
+        block.key.weight.mul_(3.0)
+        block.w_lora.A.add_(0.5)
+        y, _ = block(x)
+        with plain_forms():
+            ref, _ = block(x)
+    assert rel_err(y, ref) < 1e-6

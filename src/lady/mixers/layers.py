@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -15,6 +18,40 @@ def token_shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tenso
     xx = torch.cat([first, x[:, :-1] - x[:, 1:]], dim=1)
     # clone: a view of x would keep the whole (B, L, D) activation alive inside the carried state
     return xx, x[:, -1].clone()
+
+
+_FAST_PATHS = [True]
+
+
+@contextlib.contextmanager
+def plain_forms() -> Iterator[None]:
+    """Inside this block every mixer block runs its plain form (the training path) even without
+    gradients: the twin each inference fast path is tested against."""
+    _FAST_PATHS.append(False)
+    try:
+        yield
+    finally:
+        _FAST_PATHS.pop()
+
+
+def fast_path() -> bool:
+    """Whether a block may take its inference fast path: no autograd graph is being recorded (no_grad or
+    inference mode) and no :func:`plain_forms` block is active."""
+    return _FAST_PATHS[-1] and not torch.is_grad_enabled()
+
+
+def fused_weights(module: torch.nn.Module, params: Sequence[torch.Tensor], build: Callable[[], Any]) -> Any:
+    """``build()`` (the fused tensors a fast path reads, e.g. stacked projection weights), cached on
+    ``module`` until one of ``params`` changes: an optimiser step or ``load_state_dict`` bumps a
+    tensor's version, ``.to()`` moves its storage. Built outside inference mode, so a cache made while
+    planning stays usable in a later no_grad call."""
+    key = tuple((p._version, p.data_ptr(), p.dtype) for p in params)
+    cached = module.__dict__.get("_fused_weights")
+    if cached is None or cached[0] != key:
+        with torch.inference_mode(False), torch.no_grad():
+            cached = (key, build())
+        module.__dict__["_fused_weights"] = cached
+    return cached[1]
 
 
 def run_core(step, chunk, state: torch.Tensor | None, *tensors: torch.Tensor, v_dim: int, scale: float):

@@ -14,7 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .base import MixerBlock
-from .layers import run_core, split_heads, squared_relu, token_shift
+from .layers import fast_path, fused_weights, run_core, split_heads, squared_relu, token_shift
 from .ops import chunk_rwkv7, rwkv7_step
 from .state import MixerState
 
@@ -118,6 +118,8 @@ class RWKV7Block(MixerBlock):
         return {"shift_att": (B, C), "wkv": (B, H, N, N), "shift_ffn": (B, C)}
 
     def _forward(self, x, state, ctx):
+        if fast_path():
+            return self._fast_forward(x, state, ctx)
         if self.ln0 is not None:
             x = self.ln0(x)
         st = state or RWKV7State(None, None, None)  # type: ignore[arg-type]
@@ -163,3 +165,82 @@ class RWKV7Block(MixerBlock):
         k = torch.addcmul(x, xx, self.ffn_x_k)
         h = self.ffn_key(k)
         return self.ffn_value(squared_relu(h)), shift
+
+    # -----------------------------------------------------------------------------------------
+    # Inference fast path: the same block in fewer, larger ops (its plain twin: _time_mix and
+    # _channel_mix above, compared in tests/mixers)
+    # -----------------------------------------------------------------------------------------
+
+    def _fused(self):
+        """Stacked weights: the six token-shift lerps (r, k, v, w, a, g), the r/k/v projections, and the
+        LoRAs (v if present, w, a, g) zero-padded to one rank, so each family is one batched matmul."""
+        loras = [m for m in (self.v_lora, self.w_lora, self.a_lora, self.g_lora) if m is not None]
+        params = [self.x_r, self.x_k, self.x_v, self.x_w, self.x_a, self.x_g, self.receptance.weight]
+        params += [self.key.weight, self.value.weight, self.k_k, self.k_a]
+        params += [p for m in loras for p in m.parameters()]
+
+        def build():
+            C = self.d_model
+            mix = torch.stack([self.x_r, self.x_k, self.x_v, self.x_w, self.x_a, self.x_g]).view(6, 1, 1, C)
+            rkv = torch.stack([m.weight.t() for m in (self.receptance, self.key, self.value)])  # (3, C, C)
+            rank = max(m.A.shape[1] for m in loras)
+            like = dict(dtype=self.key.weight.dtype, device=self.key.weight.device)
+            down = torch.zeros(len(loras), C, rank, **like)
+            up, bias = torch.zeros(len(loras), rank, C, **like), torch.zeros(len(loras), 1, C, **like)
+            for i, m in enumerate(loras):
+                down[i, :, : m.A.shape[1]] = m.A
+                up[i, : m.A.shape[1]] = m.B  # padded rows zero: the padded hidden units add nothing
+                if m.bias is not None:
+                    bias[i, 0] = m.bias
+            return mix, rkv, down, up, bias, -self.k_k, 1 - self.k_a
+
+        return fused_weights(self, params, build)
+
+    def _fast_forward(self, x, state, ctx):
+        B, L, C = x.shape
+        H = self.n_heads
+        mix, rkv, down, up, bias, neg_k_k, one_minus_k_a = self._fused()
+        if self.ln0 is not None:
+            x = self.ln0(x)
+        xn = self.ln1(x)
+        xx, shift_att = _shift(xn, None if state is None else state.shift_att)
+        mixed = torch.addcmul(xn, xx, mix).view(6, B * L, C)  # x + xx·μ for r, k, v, w, a, g
+        r, k, v = torch.bmm(mixed[:3], rkv).view(3, B, L, C).unbind(0)
+        n = down.shape[0]  # LoRAs: (v,) w, a, g read the last n mixes
+        h = torch.bmm(mixed[6 - n :], down)  # (n, B·L, rank)
+        h[-3].tanh_()  # w's first layer
+        h[-1].sigmoid_()  # g's first layer
+        lo = torch.baddbmm(bias, h, up)  # (n, B·L, C)
+        gates = torch.sigmoid(lo[:-1]).view(n - 1, B, L, C)  # (v,) w, a
+        if self.v_lora is None or "v_first" not in ctx:
+            ctx["v_first"] = v
+        else:
+            v = torch.lerp(v, ctx["v_first"], gates[0])
+        log_w, a = gates[-2] * -_LOG_DECAY_SCALE, gates[-1]
+        g = lo[-1].view(B, L, C)
+        neg_kappa = F.normalize(split_heads(k * neg_k_k, H), dim=-1, eps=1e-12)  # (B, L, H, N)
+        k = k * torch.addcmul(one_minus_k_a, a, self.k_a)
+        r_, k_, v_, a_, w_ = (split_heads(t, H) for t in (r, k, v, a, log_w))
+        kappa_a = (neg_kappa * a_).neg_()
+        wkv = None if state is None else state.wkv
+        o, wkv = run_core(
+            rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, neg_kappa, kappa_a, v_dim=self.head_dim, scale=1.0
+        )
+        o = self.ln_x(o.reshape(B * L, C)).view(B, L, H, -1)
+        bonus = torch.linalg.vecdot(r_ * self.r_k, k_).unsqueeze(-1)
+        o = torch.addcmul(o, bonus, v_).view(B * L, C) * g.view(B * L, C)
+        x = torch.addmm(x.reshape(B * L, C), o, self.output.weight.t()).view(B, L, C)  # x + output(o·g)
+        xn = self.ln2(x)
+        xx, shift_ffn = _shift(xn, None if state is None else state.shift_ffn)
+        h = self.ffn_key(torch.addcmul(xn, xx, self.ffn_x_k)).relu_().square_()
+        x = torch.addmm(x.view(B * L, C), h.view(B * L, -1), self.ffn_value.weight.t()).view(B, L, C)
+        return x, RWKV7State(shift_att, wkv, shift_ffn)
+
+
+def _shift(x: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`token_shift` in two ops: [prev or 0; x[:-1]] − x, and the new cache x_{L-1}."""
+    if prev is None:
+        before = F.pad(x[:, :-1], (0, 0, 1, 0))
+    else:
+        before = torch.cat([prev.unsqueeze(1).to(x.dtype), x[:, :-1]], dim=1)
+    return before - x, x[:, -1].clone()

@@ -96,8 +96,58 @@ def chunk_rwkv7(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(r.dtype), ht
-    o, S = _chunk_rwkv7_torch(r, w, k, v, a, b, scale, zero_state(r, v, initial_state))
+    if r.shape[1] <= CHUNK:  # one chunk (every per-frame call of the small models): no padding, no scan
+        o, S = _one_chunk_rwkv7(r, w, k, v, a, b, scale, initial_state)
+    else:
+        o, S = _chunk_rwkv7_torch(r, w, k, v, a, b, scale, zero_state(r, v, initial_state))
     return o.to(r.dtype), (S if output_final_state else None)
+
+
+def _one_chunk_rwkv7(q, w, k, v, a, b, scale, S0):
+    """:func:`_chunk_rwkv7_torch` for T <= CHUNK as one chunk of T rows, its plain twin in the tests.
+
+    The same algebra without the chunk layout: no zero padding to CHUNK rows, no inter-chunk scan, and
+    with no initial state (every cross-attention call) the terms that read it are skipped. Inputs
+    [B, T, H, ·]; S0 [B, H, K, V] or None. Returns (o [B, T, H, V] float32, S [B, H, K, V] float32).
+    """
+    T = q.shape[1]
+    if scale != 1.0:
+        q = q * scale
+    # (B, H, 2T, K): rows [q; a] and [k; b] of the chunk stacked (one copy each), w and v head-major.
+    qa = upcast(torch.cat([q, a], dim=1)).transpose(1, 2)
+    kb = upcast(torch.cat([k, b], dim=1)).transpose(1, 2)
+    w, v = upcast(w).transpose(1, 2), upcast(v).transpose(1, 2)
+    G = w.cumsum(-2)  # inclusive log decay, (B, H, T, K)
+    G_end = G[..., -1:, :]
+    ref = G[..., T // 2 : T // 2 + 1, :]
+    if not factorizable(ref, G_end):  # decays too spread out for one factorized matmul: the general form
+        v = v.transpose(1, 2)
+        return _chunk_rwkv7_torch(q, w.transpose(1, 2), k, v, a, b, 1.0, zero_state(q, v, S0))
+    g_qa = torch.cat([G, G - w], dim=-2)  # inclusive for the q rows, exclusive for the a rows
+
+    def per_half(x, f):  # x (B, H, 2T, K) times f (B, H, T, K) on both halves
+        return (x.unflatten(-2, (2, T)) * f.unsqueeze(-3)).flatten(-3, -2)
+
+    qa_ref = qa * torch.exp(g_qa - ref)
+    A = qa_ref @ per_half(kb, torch.exp(ref - G)).mT  # (B, H, 2T, 2T): [[qk, qb], [ak, ab]]
+    A.mul_(_score_mask(T, A.dtype, A.device))
+    qa_in = qa_ref * torch.exp(ref)
+    A_qk, A_qb, A_ak, A_ab = A[..., :T, :T], A[..., :T, T:], A[..., T:, :T], A[..., T:, T:]
+    eye = torch.eye(T, dtype=w.dtype, device=w.device)
+    ut = solve_unit_lower(eye - A_ab, eye.expand_as(A_ab))  # (I − A_ab)⁻¹
+    P = ut @ A_ak
+    kb_end = per_half(kb, torch.exp(G_end - G))
+    kT_end, bT_end = kb_end[..., :T, :].mT, kb_end[..., T:, :].mT  # (B, H, K, T)
+    S = _baddmm(kT_end, bT_end, P) @ v  # the chunk's own writes (K̃ᵀ + B̃ᵀ P) V
+    o = _baddmm(A_qk, A_qb, P) @ v  # (B, H, T, V)
+    if S0 is not None:  # + what the initial state contributes: o += (q_in + A_qb W) S0, S += M S0
+        W = ut @ qa_in[..., T:, :]
+        M = bT_end @ W
+        M.diagonal(dim1=-2, dim2=-1).add_(torch.exp(G_end).squeeze(-2))
+        S0 = upcast(S0)
+        o = o + _baddmm(qa_in[..., :T, :], A_qb, W) @ S0
+        S = S + M @ S0
+    return o.transpose(1, 2), S
 
 
 def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
