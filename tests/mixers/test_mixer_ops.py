@@ -239,11 +239,11 @@ def test_simple_gla_shared_q_and_k_gradcheck(harsh):
     assert torch.autograd.gradcheck(f, (q1, k1, v, g, h0), fast_mode=True)
 
 
-@pytest.mark.parametrize("T", [1, 7, 20, 32])
+@pytest.mark.parametrize("T", [1, 7, 20, 32, 69, 96])
 @pytest.mark.parametrize("with_state", [False, True])
 @pytest.mark.parametrize("harsh", [1.0, 8.0])
 def test_rwkv7_one_chunk_form_equals_the_general_chunked_form(T, with_state, harsh):
-    # T <= CHUNK takes the one-chunk form (no padding, no scan, no state terms without a state); its
+    # T <= ONE_CHUNK takes the one-chunk form (no padding, no scan, no state terms without a state); its
     # plain twin is the general chunked form over zero-padded chunks, and both equal the recurrence.
     from lady.mixers.ops import rwkv7
     from lady.mixers.ops._common import zero_state
@@ -255,5 +255,6 @@ def test_rwkv7_one_chunk_form_equals_the_general_chunked_form(T, with_state, har
     o1, s1 = rwkv7._one_chunk_rwkv7(*args, 1.0, h0)
     o2, s2 = rwkv7._chunk_rwkv7_torch(*args, 1.0, zero_state(args[0], args[3], h0))
     o3, s3 = ops.fused_recurrent_rwkv7(*args, initial_state=h0, output_final_state=True)
-    assert rel_err(o1, o2) < 1e-6 and rel_err(s1, s2) < 1e-6
-    assert rel_err(o1, o3) < 1e-5 and rel_err(s1, s3) < 1e-5
+    tol = 3e-6 if harsh == 1.0 else 1e-5  # decays beyond RWKV-7's range: the chunked forms' own tolerance
+    assert rel_err(o1, o2) < tol and rel_err(s1, s2) < tol
+    assert rel_err(o1, o3) < tol and rel_err(s1, s3) < tol

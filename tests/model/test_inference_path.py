@@ -70,3 +70,33 @@ def test_plan_equals_the_reference_loop(backbone):
             # Below the last layer no candidate head runs at inference.
             assert set(out["layers"][0]) == {"candidates"}
             assert traj.shape == (2, NUM_POSES, 3)
+
+
+@pytest.mark.parametrize(
+    "backbone,cross",
+    [("rwkv7", "lica"), ("rwkv7", "softmax"), ("gla", "lica"), ("mamba2", "lica")]
+    + [("deltanet", "lica"), ("transformer", "lica")],
+)
+def test_plan_fast_paths_equal_the_plain_forms(backbone, cross):
+    # plan takes the mixers' inference fast paths (fused weights, one-chunk cores); plain_forms() runs
+    # the training-path forms instead. Streamed frames with a carried state: trajectories, candidates
+    # and scores agree within 1e-5, and so does the state.
+    from lady.mixers.layers import plain_forms
+    from lady.model.state import state_tensors
+
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_micro(backbone, cross=cross)).eval()
+    batch = make_batch(b=2, t=3)
+    g = torch.Generator().manual_seed(1)
+    fast = plain = model.init_state(2)
+    for i in range(3):
+        frame = {k: batch[k][:, i] for k in ("camera", "lidar", "status")}
+        noise = torch.randn(2, MICRO["anchors"], NUM_POSES, 2, generator=g)
+        traj, out, fast = model.plan(frame, fast, noise=noise)
+        with plain_forms():
+            want_traj, want, plain = model.plan(frame, plain, noise=noise)
+        torch.testing.assert_close(traj, want_traj, rtol=0, atol=1e-5)
+        for key in ("candidates", "scores", "confidence"):
+            torch.testing.assert_close(out[key], want[key], rtol=0, atol=1e-5)
+        for a, b in zip(state_tensors(fast.fusion), state_tensors(plain.fusion), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

@@ -24,6 +24,10 @@ from ._common import check_qkv, step_loop, upcast, zero_state
 from ._dispatch import fla_op
 
 CHUNK = 32  # the factorized intra-chunk form stays exact to ~1e-6 here for any RWKV-7 decay
+# Up to this many tokens a call is one chunk of T rows (every per-frame call of the small models, the
+# cross-attention calls of both): measured within 1.6e-6 (relative) of the float64 recurrence at
+# T = 48 ... 96, random and worst-case RWKV-7 decays, against 5e-7 for the general form.
+ONE_CHUNK = 96
 
 
 def rwkv7_step(
@@ -96,7 +100,7 @@ def chunk_rwkv7(
         h0 = None if initial_state is None else initial_state.float()
         o, ht = fla(*lo, scale=scale, initial_state=h0, output_final_state=output_final_state)
         return o.to(r.dtype), ht
-    if r.shape[1] <= CHUNK:  # one chunk (every per-frame call of the small models): no padding, no scan
+    if r.shape[1] <= ONE_CHUNK:  # one chunk: no padding, no inter-chunk scan
         o, S = _one_chunk_rwkv7(r, w, k, v, a, b, scale, initial_state)
     else:
         o, S = _chunk_rwkv7_torch(r, w, k, v, a, b, scale, zero_state(r, v, initial_state))
@@ -104,7 +108,7 @@ def chunk_rwkv7(
 
 
 def _one_chunk_rwkv7(q, w, k, v, a, b, scale, S0):
-    """:func:`_chunk_rwkv7_torch` for T <= CHUNK as one chunk of T rows, its plain twin in the tests.
+    """:func:`_chunk_rwkv7_torch` for T <= ONE_CHUNK as one chunk of T rows, its plain twin in the tests.
 
     The same algebra without the chunk layout: no zero padding to CHUNK rows, no inter-chunk scan, and
     with no initial state (every cross-attention call) the terms that read it are skipped. Inputs
