@@ -132,3 +132,28 @@ def test_score_head_judges_the_layer_output():
     base.requires_grad_(True)
     layer(query, base, ctx, t)["scores"].sum().backward()
     assert base.grad is None or not base.grad.any()
+
+
+def test_point_embeddings_equal_their_per_axis_formulas():
+    # sine_embed_xy and (de)normalize_xy run both axes in one pass: bit-equal to the per-axis forms.
+    import math
+
+    from lady.model.diffusion import X_OFFSET, X_RANGE, Y_OFFSET, Y_RANGE
+
+    def per_axis_sine(xy, num_feats, temperature=10000.0):
+        dim_t = torch.arange(num_feats, dtype=xy.dtype)
+        dim_t = temperature ** (2 * (dim_t // 2) / num_feats)
+
+        def embed(v):
+            p = v[..., None] * (2 * math.pi) / dim_t
+            return torch.stack([p[..., 0::2].sin(), p[..., 1::2].cos()], dim=-1).flatten(-2)
+
+        return torch.cat([embed(xy[..., 1]), embed(xy[..., 0])], dim=-1)
+
+    xy = torch.randn(3, 20, 8, 2, generator=torch.Generator().manual_seed(0)) * 30
+    for num_feats in (8, 16, 32):
+        assert torch.equal(sine_embed_xy(xy, num_feats), per_axis_sine(xy, num_feats))
+    x, y = xy.unbind(-1)
+    norm = torch.stack([2 * (x + X_OFFSET) / X_RANGE - 1, 2 * (y + Y_OFFSET) / Y_RANGE - 1], dim=-1)
+    denorm = torch.stack([(x + 1) / 2 * X_RANGE - X_OFFSET, (y + 1) / 2 * Y_RANGE - Y_OFFSET], dim=-1)
+    assert torch.equal(normalize_xy(xy), norm) and torch.equal(denormalize_xy(xy), denorm)

@@ -2,7 +2,8 @@
 
 Both are full pre-norm blocks with residuals: ``out = block(queries, context)`` with queries
 (B, M, D), context (B, N, D) and out (B, M, D), so either can be swapped in wherever the model
-cross-attends (the query decoder and the diffusion decoder).
+cross-attends (the query decoder and the diffusion decoder). Both run as ``attend(encode(queries),
+context)``: the query encoder, then the read of the context, so a caller can reuse an encoding.
 """
 
 from __future__ import annotations
@@ -38,10 +39,16 @@ class LinearCrossAttention(nn.Module):
 
     def forward(self, queries: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """queries (B, M, D), context (B, N, D) -> (B, M, D)."""
-        m = queries.shape[1]
-        q, _ = self.query_encoder(queries, state=None)  # (B, M, D)
+        return self.attend(self.encode(queries), context)
+
+    def encode(self, queries: torch.Tensor) -> torch.Tensor:
+        """The query encoder alone: (B, M, D) -> (B, M, D)."""
+        return self.query_encoder(queries, state=None)[0]
+
+    def attend(self, q: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """The rest of the block on encoded queries q (B, M, D) and context (B, N, D) -> (B, M, D)."""
         y, _ = self.context_block(torch.cat([context, q], dim=1), state=None)  # (B, N + M, D)
-        return y[:, -m:]
+        return y[:, -q.shape[1] :]
 
 
 class SoftmaxCrossAttention(nn.Module):
@@ -70,7 +77,14 @@ class SoftmaxCrossAttention(nn.Module):
 
     def forward(self, queries: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """queries (B, M, D), context (B, N, D) -> (B, M, D)."""
-        q, _ = self.query_encoder(queries, state=None)  # (B, M, D)
+        return self.attend(self.encode(queries), context)
+
+    def encode(self, queries: torch.Tensor) -> torch.Tensor:
+        """The query encoder alone: (B, M, D) -> (B, M, D)."""
+        return self.query_encoder(queries, state=None)[0]
+
+    def attend(self, q: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """The rest of the block on encoded queries q (B, M, D) and context (B, N, D) -> (B, M, D)."""
         kv = self.norm_kv(context)
         x = q + self.attn(self.norm_q(q), kv, kv, need_weights=False)[0]  # (B, M, D)
         return x + self.ffn(self.norm_ffn(x))

@@ -10,6 +10,7 @@ noisy points and refines each mode's clean anchor (see ``TruncatedDiffusionDecod
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import torch
 from torch import nn
 
 from lady.data.schema import NUM_POSES
+from lady.mixers.layers import fast_path, fused_weights
 from lady.model.cross_attention import build_cross_attention
 
 SCORE_NAMES = ("nc", "dac", "ttc", "ep", "c")
@@ -33,29 +35,39 @@ X_OFFSET, X_RANGE, Y_OFFSET, Y_RANGE = 1.2, 56.9, 20.0, 46.0
 
 
 def normalize_xy(xy: torch.Tensor) -> torch.Tensor:
-    """Metric (..., 2) -> normalised (..., 2)."""
-    x = 2 * (xy[..., 0] + X_OFFSET) / X_RANGE - 1
-    y = 2 * (xy[..., 1] + Y_OFFSET) / Y_RANGE - 1
-    return torch.stack([x, y], dim=-1)
+    """Metric (..., 2) -> normalised (..., 2): 2 (v + offset) / range − 1 on both axes at once."""
+    offset, rng = _xy_constants(xy.dtype, xy.device)
+    return 2 * (xy + offset) / rng - 1
 
 
 def denormalize_xy(xy: torch.Tensor) -> torch.Tensor:
-    """Normalised (..., 2) -> metric (..., 2)."""
-    x = (xy[..., 0] + 1) / 2 * X_RANGE - X_OFFSET
-    y = (xy[..., 1] + 1) / 2 * Y_RANGE - Y_OFFSET
-    return torch.stack([x, y], dim=-1)
+    """Normalised (..., 2) -> metric (..., 2): (v + 1) / 2 · range − offset."""
+    offset, rng = _xy_constants(xy.dtype, xy.device)
+    return (xy + 1) / 2 * rng - offset
+
+
+@functools.cache
+def _xy_constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    with torch.inference_mode(False):  # cached: stays usable by autograd after an inference call
+        offset = torch.tensor([X_OFFSET, Y_OFFSET], dtype=dtype, device=device)
+        return offset, torch.tensor([X_RANGE, Y_RANGE], dtype=dtype, device=device)
+
+
+@functools.cache
+def _sine_dims(num_feats: int, temperature: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    with torch.inference_mode(False):
+        dim_t = torch.arange(num_feats, dtype=dtype, device=device)
+        return temperature ** (2 * (dim_t // 2) / num_feats)  # (F,)
 
 
 def sine_embed_xy(xy: torch.Tensor, num_feats: int, temperature: float = 10000.0) -> torch.Tensor:
-    """DAB-DETR sine embedding of metric points: (..., 2) -> (..., 2 * num_feats), [y-part, x-part]."""
-    dim_t = torch.arange(num_feats, dtype=xy.dtype, device=xy.device)
-    dim_t = temperature ** (2 * (dim_t // 2) / num_feats)  # (F,)
+    """DAB-DETR sine embedding of metric points: (..., 2) -> (..., 2 * num_feats), [y-part, x-part].
 
-    def embed(v: torch.Tensor) -> torch.Tensor:
-        p = v[..., None] * (2 * math.pi) / dim_t  # (..., F)
-        return torch.stack([p[..., 0::2].sin(), p[..., 1::2].cos()], dim=-1).flatten(-2)
-
-    return torch.cat([embed(xy[..., 1]), embed(xy[..., 0])], dim=-1)
+    Per axis v: p = v·2π / dim_t, then sin on the even and cos on the odd features, interleaved; both
+    axes in one pass (y first)."""
+    dim_t = _sine_dims(num_feats, float(temperature), xy.dtype, xy.device)
+    p = xy.flip(-1)[..., None] * (2 * math.pi) / dim_t  # (..., 2, F): y then x
+    return torch.stack([p[..., 0::2].sin(), p[..., 1::2].cos()], dim=-1).flatten(-3)
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
@@ -205,16 +217,20 @@ class CascadeLayer(nn.Module):
         query: torch.Tensor,
         base: torch.Tensor,
         context: torch.Tensor,
-        time_emb: torch.Tensor,
+        time_emb: torch.Tensor | None,
         ego: torch.Tensor | None = None,
+        film: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The layer's features x (N, M, D) and its candidates (N, M, 8, 3); arguments as ``forward``."""
+        """The layer's features x (N, M, D) and its candidates (N, M, 8, 3); arguments as ``forward``.
+        ``film`` (N or 1, 1, 2D): the time modulation ``self.film(time_emb)`` when already computed."""
         n, m = query.shape[:2]
         if ego is not None:
             query = query + self.ego(ego)
         x = self.cross(query, context)  # (N, M, D)
         x = self.norm(x + self.ffn(x))
-        shift, scale = self.film(time_emb)[:, None].chunk(2, dim=-1)  # (N, 1, D) each
+        if film is None:
+            film = self.film(time_emb)[:, None]  # (N, 1, 2D)
+        shift, scale = film.chunk(2, dim=-1)  # (N or 1, 1, D) each
         x = modulate(x, shift, scale)
         reg = self.regression(x).view(n, m, NUM_POSES, 3)
         xy = base + reg[..., :2]  # residual refinement
@@ -279,9 +295,11 @@ class TruncatedDiffusionDecoder(nn.Module):
         context: torch.Tensor,
         ego: torch.Tensor | None = None,
         judge: str = "all",
+        films: list[torch.Tensor] | None = None,
     ) -> list[dict[str, torch.Tensor]]:
         """One pass of the cascade. points (N, M, 8, 2) the noisy sample x_t in metres, t (N,), ego
-        (N, 1, D) the ego query or None -> one output dict per layer.
+        (N, 1, D) the ego query or None -> one output dict per layer. ``films``: every layer's time
+        modulation at this t (see ``step_films``), when already computed.
 
         ``judge``: which layers run the confidence / score / map heads -- ``all``, ``last`` (the
         others give candidates only) or ``none`` (an intermediate DDIM step of inference, which reads
@@ -296,20 +314,34 @@ class TruncatedDiffusionDecoder(nn.Module):
         """
         if judge not in ("all", "last", "none"):
             raise ValueError(f"judge must be 'all', 'last' or 'none', got {judge!r}")
-        time_emb = self.time_mlp(timestep_embedding(t, self.d_model))  # (N, D)
+        time_emb = None if films is not None else self.time_mlp(timestep_embedding(t, self.d_model))  # (N, D)
         base = self.anchors.expand_as(points)  # (N, M, 8, 2): mode m always starts from anchor m
         outputs = []
         for i, layer in enumerate(self.layers):
             # Each layer re-encodes the points it reads (DiffusionDrive reads them through its BEV
             # grid sampling; here the cross-attention reads the context, so the points enter the query).
             query = self.point_encoder(sine_embed_xy(points, self.num_feats).flatten(-2))  # (N, M, D)
-            x, candidates = layer.refine(query, base, context, time_emb, ego)
+            film = None if films is None else films[i]
+            x, candidates = layer.refine(query, base, context, time_emb, ego, film)
             out = {"candidates": candidates}
             if judge == "all" or (judge == "last" and i == len(self.layers) - 1):
                 out.update(layer.judge(x, candidates))
             outputs.append(out)
             points = base = candidates[..., :2].detach()
         return outputs
+
+    def step_films(self) -> list[list[torch.Tensor]]:
+        """Every layer's time modulation (1, 1, 2D) at every inference timestep, ``[step][layer]``: they
+        depend on the weights only, so inference computes them once (cached until the weights change)."""
+
+        def build():
+            t = torch.tensor(self.infer_steps, device=self.anchors.device)
+            time_emb = self.time_mlp(timestep_embedding(t, self.d_model))  # (steps, D)
+            per_layer = [layer.film(time_emb)[:, None, None] for layer in self.layers]  # (steps, 1, 1, 2D)
+            return [[f[i] for f in per_layer] for i in range(len(self.infer_steps))]
+
+        params = [*self.time_mlp.parameters(), *(p for layer in self.layers for p in layer.film.parameters())]
+        return fused_weights(self, params, build)
 
     def forward(
         self,
@@ -346,11 +378,13 @@ class TruncatedDiffusionDecoder(nn.Module):
             x0, noise, torch.full((n,), self.infer_t, device=device, dtype=torch.long)
         )
         outputs: list[dict[str, torch.Tensor]] = []
+        films = self.step_films() if fast_path() else None
         for i, k in enumerate(self.infer_steps):
             final = i == len(self.infer_steps) - 1
             x = x.clamp(-1, 1)
             t = torch.full((n,), k, device=device, dtype=torch.long)
-            outputs = self.decode(denormalize_xy(x), t, context, ego, judge if final else "none")
+            step_films = None if films is None else films[i]
+            outputs = self.decode(denormalize_xy(x), t, context, ego, judge if final else "none", step_films)
             if not final:  # the last step's x_{t-1} is read by nothing
                 x0_pred = normalize_xy(outputs[-1]["candidates"][..., :2])
                 x = self.scheduler.step(x0_pred, int(k), x)

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lady.data.schema import NUM_AGENTS, NUM_BEV_CLASSES, NUM_STATUS
+from lady.mixers.layers import fast_path, fused_weights
 from lady.model.cross_attention import build_cross_attention
 
 
@@ -61,11 +62,22 @@ class QueryDecoder(nn.Module):
         self.norm = nn.LayerNorm(d_model)
 
     def forward(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        q = self.queries.expand(context.shape[0], -1, -1)  # (N, 31, D)
-        for layer in self.layers:
+        n = context.shape[0]
+        if fast_path():  # the first layer encodes the learned queries alone: the same every frame
+            q = self.layers[0].attend(self._first_encoding().expand(n, -1, -1), context)
+        else:
+            q = self.layers[0](self.queries.expand(n, -1, -1), context)  # (N, 31, D)
+        for layer in self.layers[1:]:
             q = layer(q, context)
         q = self.norm(q)
         return q[:, :1], q[:, 1:]
+
+    def _first_encoding(self) -> torch.Tensor:
+        """The first layer's query encoding of the learned queries (1, 31, D), cached until the weights
+        change."""
+        first = self.layers[0]
+        params = [self.queries, *first.query_encoder.parameters()]
+        return fused_weights(self, params, lambda: first.encode(self.queries))
 
 
 class AgentHead(nn.Module):

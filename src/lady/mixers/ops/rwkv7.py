@@ -135,16 +135,19 @@ def _one_chunk_rwkv7(q, w, k, v, a, b, scale, S0):
     qa_ref = qa * torch.exp(g_qa - ref)
     A = qa_ref @ per_half(kb, torch.exp(ref - G)).mT  # (B, H, 2T, 2T): [[qk, qb], [ak, ab]]
     A.mul_(_score_mask(T, A.dtype, A.device))
-    qa_in = qa_ref * torch.exp(ref)
     A_qk, A_qb, A_ak, A_ab = A[..., :T, :T], A[..., :T, T:], A[..., T:, :T], A[..., T:, T:]
-    eye = torch.eye(T, dtype=w.dtype, device=w.device)
-    ut = solve_unit_lower(eye - A_ab, eye.expand_as(A_ab))  # (I − A_ab)⁻¹
-    P = ut @ A_ak
+    eye = _eye(T, A.dtype, A.device)
+    if S0 is None:  # P = (I − A_ab)⁻¹ A_ak in one solve; nothing reads the state
+        P = solve_unit_lower(eye - A_ab, A_ak)
+    else:
+        ut = solve_unit_lower(eye - A_ab, eye.expand_as(A_ab))  # (I − A_ab)⁻¹
+        P = ut @ A_ak
     kb_end = per_half(kb, torch.exp(G_end - G))
     kT_end, bT_end = kb_end[..., :T, :].mT, kb_end[..., T:, :].mT  # (B, H, K, T)
     S = _baddmm(kT_end, bT_end, P) @ v  # the chunk's own writes (K̃ᵀ + B̃ᵀ P) V
     o = _baddmm(A_qk, A_qb, P) @ v  # (B, H, T, V)
     if S0 is not None:  # + what the initial state contributes: o += (q_in + A_qb W) S0, S += M S0
+        qa_in = qa_ref * torch.exp(ref)
         W = ut @ qa_in[..., T:, :]
         M = bT_end @ W
         M.diagonal(dim1=-2, dim2=-1).add_(torch.exp(G_end).squeeze(-2))
@@ -212,6 +215,12 @@ def _baddmm(base: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tenso
     """base + x @ y over the leading (batch) dims, in one batched call."""
     out = torch.baddbmm(*(t.reshape(-1, *t.shape[-2:]) for t in (base, x, y)))
     return out.view(*x.shape[:-2], *out.shape[-2:])
+
+
+@functools.cache
+def _eye(C: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    with torch.inference_mode(False):  # cached: must stay usable by autograd (see _causal_float)
+        return torch.eye(C, dtype=dtype, device=device)
 
 
 @functools.cache
