@@ -3,7 +3,15 @@
 import pytest
 import torch
 
-from lady.mixers import MixerStack, StackState, build_mixer_stack, reset_state_rows, state_nbytes
+from lady.mixers import (
+    MIXERS,
+    MixerStack,
+    StackState,
+    build_mixer_stack,
+    reset_state_rows,
+    state_nbytes,
+)
+from lady.mixers.state import state_tensors
 
 from .conftest import SMALL, perturb_, rel_err
 
@@ -56,3 +64,26 @@ def test_stack_bad_state():
         stack(torch.randn(1, 4, 32), s3.layers[0])
     with pytest.raises(KeyError, match="valid names"):
         build_mixer_stack("nope", 32, 2, 2)
+
+
+@pytest.mark.parametrize("name", sorted(MIXERS))
+def test_keep_returns_the_last_outputs_and_the_same_state(name):
+    # keep=m: the last m outputs of the full call (a fast path may skip the others' output side) and
+    # the same state, with and without gradients.
+    torch.manual_seed(0)
+    stack = perturb_(MixerStack(name, 32, 2, 2, **SMALL.get(name, {})))
+    x = torch.randn(2, 40, 32, generator=torch.Generator().manual_seed(2))
+    for mode in (torch.enable_grad, torch.inference_mode):
+        with mode():
+            full, s_full = stack(x)
+            for m in (1, 7, 40):
+                y, s = stack(x, keep=m)
+                assert y.shape == (2, m, 32)
+                assert rel_err(y, full[:, -m:]) < 1e-6
+                for a, b in zip(state_tensors(s), state_tensors(s_full)):
+                    if a.is_floating_point() and a.numel():
+                        assert rel_err(a, b) < 1e-6
+                    else:
+                        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="keep"):
+        stack(x, keep=0)

@@ -226,9 +226,15 @@ class RWKV7Block(MixerBlock):
         o, wkv = run_core(
             rwkv7_step, chunk_rwkv7, wkv, r_, w_, k_, v_, neg_kappa, kappa_a, v_dim=self.head_dim, scale=1.0
         )
+        keep = ctx.get("keep")
+        if keep is not None and keep < L:
+            # The caller reads the last `keep` outputs only: the output side runs on those and the row
+            # before them (the channel mix's token shift reads it); the stack drops that row.
+            L = keep + 1
+            o, r_, k_, v_, g, x = (t[:, -L:] for t in (o, r_, k_, v_, g, x))
         o = self.ln_x(o.reshape(B * L, C)).view(B, L, H, -1)
         bonus = torch.linalg.vecdot(r_ * self.r_k, k_).unsqueeze(-1)
-        o = torch.addcmul(o, bonus, v_).view(B * L, C) * g.view(B * L, C)
+        o = torch.addcmul(o, bonus, v_).reshape(B * L, C) * g.reshape(B * L, C)
         x = torch.addmm(x.reshape(B * L, C), o, self.output.weight.t()).view(B, L, C)  # x + output(o·g)
         xn = self.ln2(x)
         xx, shift_ffn = _shift(xn, None if state is None else state.shift_ffn)

@@ -35,8 +35,14 @@ class MixerStack(nn.Module):
             build_mixer(name, d_model, n_heads, layer_id=i, n_layers=n_layers, **kw) for i in range(n_layers)
         )
 
-    def forward(self, x: torch.Tensor, state: StackState | None = None) -> tuple[torch.Tensor, StackState]:
-        """x (B, L, D), state from this stack or None -> (y (B, L, D), new state)."""
+    def forward(
+        self, x: torch.Tensor, state: StackState | None = None, keep: int | None = None
+    ) -> tuple[torch.Tensor, StackState]:
+        """x (B, L, D), state from this stack or None -> (y (B, L, D), new state).
+
+        ``keep``: only the last ``keep`` outputs are wanted (y (B, keep, D), the state unchanged); a
+        block's fast path may then skip the output side of its last layer for the other tokens.
+        """
         if state is not None:
             if not isinstance(state, StackState):
                 raise TypeError(
@@ -47,11 +53,17 @@ class MixerStack(nn.Module):
                     f"MixerStack({self.name}): the state has {len(state.layers)} layers, this stack "
                     f"{self.n_layers}; pass the state this stack returned."
                 )
+        if keep is not None and not 0 < keep <= x.shape[1]:
+            raise ValueError(f"MixerStack({self.name}): keep={keep} must lie in [1, L={x.shape[1]}].")
         ctx: dict[str, Any] = {}
         states = []
         for i, block in enumerate(self.blocks):
+            if keep is not None and i == self.n_layers - 1:
+                ctx["keep"] = keep  # read by the last block only: lower layers feed every token up
             x, s = block(x, None if state is None else state.layers[i], ctx)
             states.append(s)
+        if keep is not None and x.shape[1] != keep:
+            x = x[:, -keep:]
         return x, StackState(tuple(states))
 
 

@@ -47,8 +47,8 @@ class LinearCrossAttention(nn.Module):
 
     def attend(self, q: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """The rest of the block on encoded queries q (B, M, D) and context (B, N, D) -> (B, M, D)."""
-        y, _ = self.context_block(torch.cat([context, q], dim=1), state=None)  # (B, N + M, D)
-        return y[:, -q.shape[1] :]
+        y, _ = self.context_block(torch.cat([context, q], dim=1), state=None, keep=q.shape[1])  # (B, M, D)
+        return y
 
 
 class SoftmaxCrossAttention(nn.Module):
