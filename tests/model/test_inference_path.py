@@ -100,3 +100,25 @@ def test_plan_fast_paths_equal_the_plain_forms(backbone, cross):
             torch.testing.assert_close(out[key], want[key], rtol=0, atol=1e-5)
         for a, b in zip(state_tensors(fast.fusion), state_tensors(plain.fusion), strict=True):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_cached_step_constants_follow_the_schedule_and_the_weights():
+    # The decoder's per-step time modulation is cached: a new schedule or an optimiser step rebuilds it.
+    from lady.mixers.layers import plain_forms
+
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_micro()).eval()
+    batch = make_batch(b=1, t=1)
+    frame = {k: batch[k][:, 0] for k in ("camera", "lidar", "status")}
+    noise = torch.randn(1, MICRO["anchors"], NUM_POSES, 2, generator=torch.Generator().manual_seed(1))
+    model.plan(frame, noise=noise)
+    for change in ("schedule", "weights"):
+        if change == "schedule":
+            model.decoder.infer_steps = (10, 5, 0)
+        else:
+            with torch.no_grad():
+                model.decoder.time_mlp[0].weight.mul_(2.0)
+        traj, _, _ = model.plan(frame, noise=noise)
+        with plain_forms():
+            want, _, _ = model.plan(frame, noise=noise)
+        torch.testing.assert_close(traj, want, rtol=0, atol=1e-5)

@@ -40,12 +40,15 @@ def fast_path() -> bool:
     return _FAST_PATHS[-1] and not torch.is_grad_enabled()
 
 
-def fused_weights(module: torch.nn.Module, params: Sequence[torch.Tensor], build: Callable[[], Any]) -> Any:
+def fused_weights(
+    module: torch.nn.Module, params: Sequence[torch.Tensor], build: Callable[[], Any], extra: Any = None
+) -> Any:
     """``build()`` (the fused tensors a fast path reads, e.g. stacked projection weights), cached on
-    ``module`` until one of ``params`` changes: an optimiser step or ``load_state_dict`` bumps a
-    tensor's version, ``.to()`` moves its storage. Built outside inference mode, so a cache made while
-    planning stays usable in a later no_grad call."""
-    key = tuple((p._version, p.data_ptr(), p.dtype) for p in params)
+    ``module`` until one of ``params`` changes (an optimiser step or ``load_state_dict`` bumps a
+    tensor's version, ``.to()`` moves its storage) or ``extra`` (any other setting the result depends
+    on) differs. Built outside inference mode, so a cache made while planning stays usable in a later
+    no_grad call."""
+    key = (extra, *((p._version, p.data_ptr(), p.dtype) for p in params))
     cached = module.__dict__.get("_fused_weights")
     if cached is None or cached[0] != key:
         with torch.inference_mode(False), torch.no_grad():

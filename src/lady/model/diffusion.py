@@ -341,7 +341,7 @@ class TruncatedDiffusionDecoder(nn.Module):
             return [[f[i] for f in per_layer] for i in range(len(self.infer_steps))]
 
         params = [*self.time_mlp.parameters(), *(p for layer in self.layers for p in layer.film.parameters())]
-        return fused_weights(self, params, build)
+        return fused_weights(self, params, build, extra=self.infer_steps)
 
     def forward(
         self,
