@@ -55,5 +55,15 @@ class MixerBlock(nn.Module):
     ) -> tuple[torch.Tensor, MixerState]:
         raise NotImplementedError
 
+    @staticmethod
+    def kept_rows(ctx: dict[str, Any], *xs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The last ``ctx["keep"]`` rows of each (B, L, ...) tensor when the stack asked for only those
+        outputs (``MixerStack(keep=...)``), else the tensors unchanged: per-token output sides (output
+        projections, FFNs) then skip the rows nobody reads."""
+        keep = ctx.get("keep")
+        if keep is None or keep >= xs[0].shape[1]:
+            return xs
+        return tuple(x[:, -keep:] for x in xs)
+
     def extra_repr(self) -> str:
         return f"d_model={self.d_model}, n_heads={self.n_heads}, layer_id={self.layer_id}/{self.n_layers}"

@@ -86,6 +86,7 @@ class DeltaNetBlock(MixerBlock):
         S = None if state is None else state.recurrent
         scale = self.head_dim**-0.5
         o, S = run_core(delta_rule_step, chunk_delta_rule, S, q, k, v, beta, v_dim=self.head_dim, scale=scale)
-        x = x + self.o_proj(self.o_norm(o).reshape(B, L, D))
+        o, x = self.kept_rows(ctx, o, x)  # the FFN and the output side are per token
+        x = x + self.o_proj(self.o_norm(o).reshape(B, o.shape[1], D))
         x = x + self.mlp(self.mlp_norm(x))
         return x, DeltaNetState(S, cq, ck, cv)

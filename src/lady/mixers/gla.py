@@ -103,7 +103,8 @@ class GLABlock(MixerBlock):
         S = None if state is None else state.recurrent
         scale = self.head_k**-0.5
         o, S = run_core(gla_step, chunk_gla, S, q, k, v, gk, v_dim=self.head_v, scale=scale)  # (B, L, H, Dv)
-        o = self.g_norm(o, split_heads(self.g_proj(h), H)).reshape(B, L, self.value_dim)
+        o, h, x = self.kept_rows(ctx, o, h, x)  # the FFN and the output side are per token
+        o = self.g_norm(o, split_heads(self.g_proj(h), H)).reshape(B, o.shape[1], self.value_dim)
         x = x + self.o_proj(o)
         x = x + self.mlp(self.mlp_norm(x))
         return x, GLAState(S, cq, ck, cv)

@@ -115,8 +115,9 @@ class Mamba2Block(MixerBlock):
         y, S = run_core(
             simple_gla_step, chunk_simple_gla, S, Cm, Bm, v, g, v_dim=P, scale=1.0
         )  # (B, L, H, P)
+        y, xs, z, x = self.kept_rows(ctx, y, xs, z, x)  # the FFN and the output side are per token
         y = torch.addcmul(y, xs, self.D.view(H, 1))  # + D·x
-        x = x + self.out_proj(self.out_norm(y.reshape(B, L, Di), z))
+        x = x + self.out_proj(self.out_norm(y.reshape(B, y.shape[1], Di), z))
         if self.mlp is not None:
             x = x + self.mlp(self.mlp_norm(x))
         return x, Mamba2State(S, conv_cache)
