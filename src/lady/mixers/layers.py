@@ -48,6 +48,8 @@ def fused_weights(
     tensor's version, ``.to()`` moves its storage) or ``extra`` (any other setting the result depends
     on) differs. Built outside inference mode, so a cache made while planning stays usable in a later
     no_grad call."""
+    if torch.jit.is_tracing() or torch.compiler.is_compiling():  # an export: fused ops in the graph, no cache
+        return build()
     key = (extra, *((p._version, p.data_ptr(), p.dtype) for p in params))
     cached = module.__dict__.get("_fused_weights")
     if cached is None or cached[0] != key:
