@@ -157,9 +157,9 @@ def test_version_1_metric_records_load_padded_to_the_current_horizon(tmp_path: P
     current 50, the extra states invalid; a record with another length is refused, naming the key."""
     from lady.data.cache import dump_builder, read_builder
     from lady.data.checks import check_builder
-    from lady.data.random_cache import write_random_cache
     from lady.data.datasets import TokenReader
     from lady.data.errors import SchemaMismatchError
+    from lady.data.random_cache import write_random_cache
     from lady.data.schema import METRIC_BUILDER, METRIC_NUM_STATES, METRIC_V1_NUM_STATES
 
     profile = get_profile("tiny")
