@@ -9,7 +9,8 @@
 # the demo passes over its 56 train logs three times): 100 logs x 30 frames, a 70 / 10 / 20 split
 # (20 unseen test logs; the split is random by log, so with seed 0 a family has 1-5 of them), 2 epochs
 # (262 steps at batch 16), the demo's learning rate and warm-up. The agent prediction head is on (its
-# loss weight in model.net.loss_weights), feature state dropout off as in the demo.
+# loss weight in model.net.loss_weights), feature state dropout off as in the demo. The cache stays gzip:
+# at this size its packed form is not faster end to end (docs/data.md, "Packed figures").
 defaults:
   - override /data: synthetic
   - override /model: tiny
