@@ -4,6 +4,7 @@ float32 fallback; resumable, atomic packing; nothing read from a packed store ex
 from __future__ import annotations
 
 import gzip
+import io
 import json
 import pickle
 import shutil
@@ -191,7 +192,10 @@ def test_hand_written_8bit_cache_packs_into_8_bits(tmp_path: Path):
     for log in logs:
         feats = read_log_manifest(tmp_path / "p", log)["builders"][FEATURE_BUILDER]
         assert feats["camera_feature"]["encoding"] == feats["lidar_feature"]["encoding"] == "uint8"
-        assert feats["camera_feature"]["storage"] == "zstd" and feats["status_feature"]["storage"] == "npy"
+        assert (
+            feats["camera_feature"]["storage"] == "zstd"
+            and feats["status_feature"]["storage"] == "zstd_block"
+        )
     assert_same_loaders(tmp_path / "c", tmp_path / "p", history_frames=4, batch_size=2, split=(1, 0, 0))
     # codec none: plain memory-mapped arrays, one byte per camera value
     pack_cache(tmp_path / "c", tmp_path / "n", progress=False, codec="none")
@@ -288,7 +292,9 @@ def test_a_pickled_array_in_a_packed_store_is_refused_unrun(packed_tiny: Path, t
     man = read_log_manifest(root, log)
     f = root / log / man["builders"][TARGET_BUILDER]["trajectory"]["file"]
     n = len(man["tokens"])
-    np.save(f, np.array([_Boom()] * n, dtype=object), allow_pickle=True)
+    buf = io.BytesIO()  # a pickled .npy in place of the key's file (a block or a plain .npy)
+    np.save(buf, np.array([_Boom()] * n, dtype=object), allow_pickle=True)
+    f.write_bytes(buf.getvalue())
     index, reader = open_packed(root, get_profile("tiny"), load_metric=True)
     with pytest.raises(CorruptFileError, match="trajectory"):
         reader.targets(log, man["tokens"][0])

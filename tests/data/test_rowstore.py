@@ -69,3 +69,22 @@ def test_a_row_read_without_its_keyframe_dictionary_is_a_corrupt_file(tmp_path):
         store.row(1)
     with pytest.raises(CorruptFileError, match="keyframe_every"):
         open_rows(tmp_path, {**rec, "keyframe_every": 0}, 5)
+
+
+def test_block_rows_hold_a_small_key_as_one_frame_and_refuse_a_truncated_file(tmp_path):
+    from lady.data.rowstore import BlockRows
+
+    rows = np.random.default_rng(2).normal(size=(30, 30, 5)).astype(np.float32)
+    w = BlockRows(tmp_path / "a.npy.zst", 30, np.float32, (30, 5), write=True)
+    for r in rows:
+        w.append(r)
+    w.close()
+    rec = {"encoding": "raw", "dtype": "<f4", "shape": [30, 5], "file": "a.npy.zst", **w.record()}
+    assert rec["storage"] == "zstd_block"
+    store = open_rows(tmp_path, rec, 30)
+    np.testing.assert_array_equal(store.rows(0, 30), rows)
+    np.testing.assert_array_equal(store.row(7), rows[7])
+    data = (tmp_path / "a.npy.zst").read_bytes()
+    (tmp_path / "a.npy.zst").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CorruptFileError, match="a.npy.zst"):
+        open_rows(tmp_path, rec, 30)

@@ -28,6 +28,7 @@ from lady.data.rowstore import (
     FEATURE_ZSTD_LEVEL,
     MIN_COMPRESSED_ROW_BYTES,
     ZSTD_LEVEL,
+    BlockRows,
     NpyRows,
     ZstdRows,
     zstandard_module,
@@ -118,6 +119,8 @@ class PackedLogWriter:
             level, every = (FEATURE_ZSTD_LEVEL, FEATURE_KEYFRAME_EVERY) if feature else (ZSTD_LEVEL, 1)
             path = self.tmp / f"{name}.zst"
             return ZstdRows(path, self.n, dtype, shape, write=True, level=level, keyframe_every=every)
+        if self.codec == "zstd":  # a small key: the whole log's rows as one zstd frame
+            return BlockRows(self.tmp / f"{name}.npy.zst", self.n, dtype, shape, write=True)
         return NpyRows(self.tmp / f"{name}.npy", self.n, dtype, shape, write=True)
 
     def _start_key(self, builder: str, key: str, a: np.ndarray) -> None:

@@ -1,6 +1,9 @@
 """Row stores of a packed log (``lady.data.packed``): one key's rows, one per frame, in time order.
 
-- :class:`NpyRows`: ``<name>.npy``, (N, ...), memory-mapped; small keys, or any key with codec none.
+- :class:`NpyRows`: ``<name>.npy``, (N, ...), memory-mapped; any key with codec none.
+- :class:`BlockRows`: ``<name>.npy.zst``, the whole (N, ...) array of a small key (rows under 1 KiB)
+  as one zstd frame of its ``.npy`` bytes, decompressed into memory when the log is opened (a log's
+  small keys are a few KiB; one frame compresses what repeats from frame to frame).
 - :class:`ZstdRows`: ``<name>.zst`` (the rows compressed one by one, zstd frames concatenated) and
   ``<name>.offsets.npy`` ((N + 1,) int64 byte offsets). With ``keyframe_every = G > 1`` every G-th row
   (a keyframe) is compressed on its own and each row after it with the keyframe's bytes as a zstd
@@ -26,6 +29,7 @@ __all__ = [
     "FEATURE_ZSTD_LEVEL",
     "MIN_COMPRESSED_ROW_BYTES",
     "ZSTD_LEVEL",
+    "BlockRows",
     "NpyRows",
     "ZstdRows",
     "open_rows",
@@ -110,6 +114,47 @@ class NpyRows:
 
     def close(self) -> None:
         self.a.flush()
+        del self.a
+
+
+class BlockRows(NpyRows):
+    """A small key's (N, ...) rows as one zstd frame (``<name>.npy.zst``), held in memory once read."""
+
+    storage = "zstd_block"
+
+    def __init__(
+        self,
+        path: Path,
+        n: int,
+        dtype: np.dtype,
+        shape: tuple[int, ...],
+        *,
+        write: bool = False,
+        level: int = 19,
+    ):
+        self._zstd = zstandard_module()
+        self.path, self.dtype, self.shape, self.level = path, np.dtype(dtype), tuple(shape), level
+        if self.dtype.kind not in _PLAIN_KINDS:
+            raise CorruptFileError(f"dtype {self.dtype} is not a plain number type", path=path)
+        if write:
+            self.a, self.n = np.zeros((n, *self.shape), self.dtype), 0
+            return
+        nbytes = n * self.dtype.itemsize * int(np.prod(self.shape, dtype=np.int64))
+        try:
+            raw = self._zstd.ZstdDecompressor().decompress(path.read_bytes(), max_output_size=nbytes)
+        except (OSError, self._zstd.ZstdError) as e:
+            raise CorruptFileError(f"unreadable block ({type(e).__name__}: {e})", path=path) from None
+        if len(raw) != nbytes:
+            raise CorruptFileError(f"holds {len(raw)} bytes, expected {nbytes}", path=path)
+        self.a = np.frombuffer(raw, self.dtype).reshape(n, *self.shape)  # read-only
+        self.n = n
+
+    def close(self) -> None:
+        data = self._zstd.ZstdCompressor(level=self.level).compress(np.ascontiguousarray(self.a).tobytes())
+        with open(self.path, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
         del self.a
 
 
@@ -232,7 +277,7 @@ class ZstdRows:
         np.save(self.offsets_path, np.asarray(self.offsets, np.int64), allow_pickle=False)
 
 
-def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
+def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | BlockRows | ZstdRows:
     """The row store a manifest record describes (reading)."""
     try:
         dtype = np.dtype("uint8" if rec["encoding"] == "uint8" else rec["dtype"])
@@ -245,4 +290,8 @@ def open_rows(root: Path, rec: dict[str, Any], n: int) -> NpyRows | ZstdRows:
         return NpyRows(root / name, n, dtype, shape)
     if storage == "zstd":
         return ZstdRows(root / name, n, dtype, shape, keyframe_every=keyframe_every)
-    raise CorruptFileError(f"unknown storage {storage!r}; expected npy or zstd", path=root / "manifest.json")
+    if storage == "zstd_block":
+        return BlockRows(root / name, n, dtype, shape)
+    raise CorruptFileError(
+        f"unknown storage {storage!r}; expected npy, zstd_block or zstd", path=root / "manifest.json"
+    )
