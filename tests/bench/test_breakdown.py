@@ -42,3 +42,13 @@ def test_tiny_breakdown_writes_every_part(tmp_path, capsys):
     assert len(meta["samples_ms"]["plan"]) == 2
     assert "plan / cnn" in (tmp_path / "breakdown.md").read_text()
     assert str(tmp_path / "breakdown.csv") in capsys.readouterr().out
+
+
+def test_backbone_and_cross_are_chosen_like_in_train():
+    """`breakdown cross=softmax backbone=gla` selects the config groups (a plain key named like a group
+    could not be overridden from the command line)."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("breakdown", overrides=["cross=softmax", "backbone=gla"])
+    GlobalHydra.instance().clear()
+    assert (cfg.backbone.name, cfg.cross.name) == ("gla", "softmax")

@@ -137,7 +137,10 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
         size = str(cfg.model.net.size)
         torch.manual_seed(int(cfg.seed))
         model = build_lady(
-            size, backbone=str(cfg.backbone), cross=str(cfg.cross), history_frames=int(cfg.history_frames)
+            size,
+            backbone=str(cfg.backbone.name),
+            cross=str(cfg.cross.name),
+            history_frames=int(cfg.history_frames),
         )
         model = model.to(device=device, dtype=DTYPES[cfg.dtype]).eval()
         parts = breakdown_parts(model, seed=int(cfg.seed))
@@ -150,8 +153,8 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     out = Path(out_dir)
     meta = {
         "size": size,
-        "backbone": str(cfg.backbone),
-        "cross": str(cfg.cross),
+        "backbone": str(cfg.backbone.name),
+        "cross": str(cfg.cross.name),
         "environment": env,
         "config": OmegaConf.to_container(cfg, resolve=False),
         "plan_over_cnn": ratio,
@@ -165,7 +168,7 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     atomic_write_text(out / "breakdown.md", table + f"\nplan / cnn = {ratio:.2f}\n")
     print(table)
     threads = env["torch_threads"]
-    print(f"plan / cnn = {ratio:.2f}  ({size}, {cfg.backbone} x {cfg.cross}, {threads} thread(s))")
+    print(f"plan / cnn = {ratio:.2f}  ({size}, {cfg.backbone.name} x {cfg.cross.name}, {threads} thread(s))")
     print(f"breakdown: wrote {out / 'breakdown.csv'}, breakdown.json and breakdown.md")
     return rows
 

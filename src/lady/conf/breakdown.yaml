@@ -8,12 +8,12 @@ defaults:
   - hydra: default
   # Only model.net.size is read: the registry entry lady.model.MODEL_CONFIGS[size] is timed.
   - model: tiny
+  # rwkv7 | gla | mamba2 | deltanet | transformer, and lica | softmax (the config groups, as in train).
+  - backbone: rwkv7
+  - cross: lica
 
 task_name: breakdown
 seed: 0
-# rwkv7 | gla | mamba2 | deltanet | transformer, and lica | softmax.
-backbone: rwkv7
-cross: lica
 device: cpu
 dtype: float32
 # torch.set_num_threads for the run; null keeps torch's default.
