@@ -69,7 +69,7 @@ def test_interpolation_matrix_cached_in_inference_mode_serves_autograd():
 
 def test_lqr_tracks_a_curve_and_keeps_speed():
     """tracker="lqr" on a constant turn at the measured speed: stays on the arc, holds the speed."""
-    from lady.metrics.tracker import lqr_rollout
+    from lady.metrics.lqr import lqr_rollout
 
     plan = _arc(8.0, 0.2)
     # the steering angle of the measured yaw rate: a_y = v * yaw rate
@@ -83,7 +83,7 @@ def test_lqr_tracks_a_curve_and_keeps_speed():
 
 
 def test_lqr_stops_for_a_standstill_plan_and_batches_independently():
-    from lady.metrics.tracker import lqr_rollout
+    from lady.metrics.lqr import lqr_rollout
 
     plan = torch.cat([torch.zeros(1, 1, 8, 3), _arc(8.0, 0.2)], dim=1)  # (1, 2, 8, 3)
     dyn = torch.tensor([[0.0, 0.0, 0.0, 0.0]])

@@ -13,10 +13,10 @@ pytestmark = pytest.mark.navsim
 
 def test_lqr_matches_pdm_simulator(navsim_any):
     """Every candidate family (expert, lateral offsets, speed scalings, hard brakes, anchors) simulated by
-    lady.metrics.tracker.lqr_rollout stays within 0.05 m and 0.01 rad (and 0.05 m/s) of the devkit's
+    lady.metrics.lqr.lqr_rollout stays within 0.05 m and 0.01 rad (and 0.05 m/s) of the devkit's
     PDMSimulator over the 4 s."""
     from lady.metrics.agreement import candidates, default_anchors
-    from lady.metrics.tracker import lqr_rollout
+    from lady.metrics.lqr import lqr_rollout
     from lady.navsim.scene import build_scene, record_log
     from lady.navsim.score import OfficialScorer
     from lady.synth.geometry import poses_to_local

@@ -27,6 +27,7 @@ import torch
 from tqdm import tqdm
 
 from lady.bench.timing import MB, compact, measure_latency, peak_memory_bytes, percentile, state_bytes
+from lady.utils.tensors import to_device
 
 MODES = ("streaming", "kv_cache", "recompute")
 CSV_COLUMNS = ("model", "mode", "frames", "latency_ms_median", "latency_ms_p90", "peak_mem_mb", "state_mb")
@@ -46,10 +47,6 @@ class Case:
             raise ValueError(
                 f"benchmark mode {self.mode!r} of model {self.model!r} is unknown; expected one of {MODES}"
             )
-
-
-def _to(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
-    return {k: v.to(device) for k, v in batch.items()}
 
 
 def slice_frames(batch: Mapping[str, torch.Tensor], start: int, stop: int) -> dict[str, torch.Tensor]:
@@ -91,7 +88,7 @@ def prepare_case(
     if frames < 1:
         raise ValueError(f"history length {frames} must be >= 1")
     if case.mode == "recompute":
-        inputs = _to(make_batch(frames), device)  # (1, N, ...) each
+        inputs = to_device(make_batch(frames), device)  # (1, N, ...) each
         state_in = None
         # The frame buffer a recomputing planner keeps between frames: the last N - 1 inputs.
         kept_bytes = sum(v[:, 1:].numel() * v.element_size() for v in inputs.values())
@@ -103,12 +100,12 @@ def prepare_case(
         # A deployed planner starts every log from its warm initial state (Contract 1), if it has one.
         state_in = model.init_state(1) if hasattr(model, "init_state") else None
         if frames > 1:
-            state_in = absorb(model, _to(make_batch(frames - 1), device), absorb_chunk, state=state_in)
+            state_in = absorb(model, to_device(make_batch(frames - 1), device), absorb_chunk, state=state_in)
             # A state built from a multi-frame chunk may hold views into that chunk's activations
             # (e.g. a token-shift cache); a planner streaming one frame per call never does, so keep
             # compact copies only.
             state_in = compact(state_in)
-        inputs = _to(make_batch(1), device)  # (1, 1, ...) each
+        inputs = to_device(make_batch(1), device)  # (1, 1, ...) each
 
         def call() -> Any:
             return model(inputs, state=state_in)

@@ -45,15 +45,14 @@ from lady.metrics.geometry import (
     raster_lookup,
     relative_angle,
 )
+from lady.metrics.lqr import LQRConfig, lqr_rollout
 from lady.metrics.tracker import (
     NUM_STATES,
     STATE_DT,
     BicycleConfig,
     EgoStates,
-    LQRConfig,
     bicycle_rollout,
     interpolate_states,
-    lqr_rollout,
 )
 
 SCORE_KEYS = ("nc", "dac", "ttc", "ep", "c", "pdms", "progress", "on_route", "on_road")
