@@ -141,6 +141,10 @@ def factorizable(ref: torch.Tensor, g_end: torch.Tensor) -> bool:
     <= 0, so Γ (inclusive or exclusive) runs monotonically from 0 down to Γ_end and its distance to
     ref is at most max(ref − Γ_end, −ref): a bound read off two rows instead of the whole chunk.
     """
+    if torch.compiler.is_exporting():
+        # An exported graph cannot branch on data (ONNX / torch.export): it takes the form that is
+        # exact for every decay, the one the eager code falls back to.
+        return False
     return bool(torch.maximum(ref - g_end, -ref).amax() < _FACTOR_SPREAD)
 
 
