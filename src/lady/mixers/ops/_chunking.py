@@ -9,6 +9,7 @@ for the state scan and every (…, C, ·) matrix is contiguous for the batched m
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
 import torch.nn.functional as F
@@ -116,7 +117,23 @@ def solve_unit_lower(L: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     Solved as the transposed right-sided system Xᵀ Lᵀ = Rᵀ: LAPACK hands back column-major results,
     so this is the layout in which both the solve and the matmuls that read X run fastest.
     """
+    if torch.compiler.is_exporting():
+        return unit_lower_inverse(L) @ R  # ONNX has no triangular solve
     return torch.linalg.solve_triangular(L.mT, R.mT, upper=True, left=False, unitriangular=True).mT
+
+
+def unit_lower_inverse(L: torch.Tensor) -> torch.Tensor:
+    """L⁻¹ for unit lower-triangular L (..., C, C) in matmuls only: with N = I − L strictly lower
+    (nilpotent, N^C = 0), L⁻¹ = I + N + ... + N^{C−1} = Π_k (I + N^{2^k}), ceil(log2 C) factors.
+    The exported form of :func:`solve_unit_lower` (an exported graph cannot call LAPACK)."""
+    C = L.shape[-1]
+    eye = torch.eye(C, dtype=L.dtype, device=L.device)
+    power = eye - L  # N
+    inv = eye + power  # (..., C, C)
+    for _ in range(max(math.ceil(math.log2(C)) - 1, 0)):
+        power = power @ power  # N^{2^k}
+        inv = inv + inv @ power  # Σ_{j < 2^{k+1}} N^j
+    return inv
 
 
 @functools.cache
