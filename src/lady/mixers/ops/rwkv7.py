@@ -145,7 +145,12 @@ def _chunk_rwkv7_torch(q, w, k, v, a, b, scale, S, chunk=CHUNK):
     kb_end = per_half(kb, torch.exp(G_end - G))  # (N, B, H, 2C, K), factors <= 1
     kT_end, bT_end = kb_end[..., :C, :].mT, kb_end[..., C:, :].mT  # (N, B, H, K, C)
     M = bT_end @ W  # B̃ᵀ W, (N, B, H, K, K)
-    M.diagonal(dim1=-2, dim2=-1).add_(torch.exp(G_end).squeeze(-2))  # + diag(e^{Γ_end}): one matmul per step
+    # + diag(e^{Γ_end}), so that the scan is one matmul per step. Exported graphs add it out of place:
+    # the ONNX decomposition refuses an in-place add into a view.
+    if torch.compiler.is_exporting():
+        M = M + torch.diag_embed(torch.exp(G_end).squeeze(-2))
+    else:
+        M.diagonal(dim1=-2, dim2=-1).add_(torch.exp(G_end).squeeze(-2))
     c = _baddmm(kT_end, bT_end, P) @ v  # (K̃ᵀ + B̃ᵀ P) V, (N, B, H, K, V)
     # o_n = q_in S_n + A_qk V + A_qb (W S_n + P V) = (q_in + A_qb W) S_n + (A_qk + A_qb P) V
     Q = _baddmm(qa_in[..., :C, :], A_qb, W)
