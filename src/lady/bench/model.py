@@ -209,8 +209,13 @@ def _run(cfg: DictConfig, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
         repeats=int(cfg.repeats),
         absorb_chunk=int(cfg.absorb_chunk),
     )
+    ort_summary = None
+    if cfg.get("onnxruntime") is not None and cfg.onnxruntime.get("enabled"):
+        ort_rows, ort_summary = _onnxruntime(cfg, models, factories, frames)
+        rows += ort_rows
     meta = {
         "size": size,
+        "onnxruntime": ort_summary,
         "environment": environment(device, str(cfg.dtype), cfg.get("threads")),
         "parameters": {name: sum(p.numel() for p in m.parameters()) for name, m in models.items()},
         "config": OmegaConf.to_container(
@@ -238,6 +243,25 @@ def _run(cfg: DictConfig, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     names = ", ".join(paths[k].name for k in ("json", "md", "png"))
     print(f"benchmark: wrote {paths['csv']} and {names}")
     return rows
+
+
+def _onnxruntime(cfg: DictConfig, models, factories, frames) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The ``onnxruntime`` rows of ``cfg.onnxruntime.variant`` (lady.bench.onnx_runtime)."""
+    from lady.bench.onnx_runtime import onnxruntime_rows
+
+    variant = str(cfg.onnxruntime.variant)
+    if variant not in models:
+        raise ValueError(f"onnxruntime.variant={variant!r} is not a benchmark variant ({sorted(models)})")
+    rows, summary = onnxruntime_rows(
+        models[variant], variant, frames, factories[variant], warmup=int(cfg.warmup),
+        repeats=int(cfg.repeats), threads=cfg.get("threads"), absorb_chunk=int(cfg.absorb_chunk),
+    )  # fmt: skip
+    for n, r in summary["per_frames"].items():
+        print(
+            f"benchmark: N = {n}: {variant} onnxruntime {r['onnxruntime_ms']:.1f} ms, the same step in "
+            f"torch {r['torch_plan_ms']:.1f} ms ({r['onnxruntime_over_torch']:.2f}x)"
+        )
+    return rows, summary
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="benchmark")

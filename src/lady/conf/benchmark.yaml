@@ -35,6 +35,13 @@ absorb_chunk: 10
 # Training window of the benchmarked planners; sets the warm init_state (T_train - 1 zero frames).
 history_frames: 10
 
+# LADY's streaming step exported to ONNX (lady.export) and run by onnxruntime: rows (variant,
+# onnxruntime) timed interleaved with the same step in PyTorch. Needs the 'export' extra; the export
+# itself takes minutes on a CPU. CPU and float32 only.
+onnxruntime:
+  enabled: false
+  variant: lady
+
 # name -> planner and the modes it is timed in (streaming / kv_cache: one frame with a carried state;
 # recompute: the whole N-frame window in one parallel call).
 variants:
