@@ -66,6 +66,7 @@ class StreamingStep(nn.Module):
         self.model = model.eval()
         # The warm state fixes the tree the flat inputs are put back into (and their shapes).
         self.template = model.init_state(batch_size).fusion
+        self.eval()
 
     @property
     def num_state(self) -> int:
