@@ -118,7 +118,11 @@ def solve_unit_lower(L: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     so this is the layout in which both the solve and the matmuls that read X run fastest.
     """
     if torch.compiler.is_exporting():
-        return unit_lower_inverse(L) @ R  # ONNX has no triangular solve
+        # ONNX has no triangular solve: the inverse in matmuls, then one step of iterative refinement
+        # (the doubling's products lose digits when L is far from I, e.g. for correlated keys).
+        inv = unit_lower_inverse(L)
+        X = inv @ R
+        return X + inv @ (R - L @ X)
     return torch.linalg.solve_triangular(L.mT, R.mT, upper=True, left=False, unitriangular=True).mT
 
 
