@@ -128,6 +128,26 @@ def test_unit_lower_inverse_equals_the_solve():
         torch.testing.assert_close(unit_lower_inverse(L) @ R, solve_unit_lower(L, R), rtol=1e-5, atol=1e-5)
 
 
+def test_exported_solve_is_as_accurate_as_lapack(monkeypatch):
+    """The delta rule's L = I + strict_tril(β K Kᵀ) with correlated unit keys: the matmul-only inverse
+    alone is off by ~1e-2 there; with its refinement step the exported solve matches LAPACK's."""
+    import torch.nn.functional as F
+
+    from lady.mixers.ops._chunking import solve_unit_lower
+
+    g = torch.Generator().manual_seed(0)
+    C, K = 32, 32
+    k = F.normalize(torch.randn(64, C, K, generator=g) + 1.5 * torch.randn(64, 1, K, generator=g), dim=-1)
+    beta = torch.sigmoid(torch.randn(64, C, 1, generator=g) + 1)
+    L = torch.eye(C) + ((k * beta) @ k.mT).tril(-1)
+    R = torch.randn(64, C, 40, generator=g)
+    exact = solve_unit_lower(L.double(), R.double())
+    lapack_err = (solve_unit_lower(L, R).double() - exact).abs().max()
+    monkeypatch.setattr(torch.compiler, "is_exporting", lambda: True)
+    export_err = (solve_unit_lower(L, R).double() - exact).abs().max()
+    assert export_err < max(2 * lapack_err, 1e-6), (export_err, lapack_err)
+
+
 def onnx_stream(path, inputs):
     from lady.export import OnnxStreamer
 
