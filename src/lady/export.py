@@ -116,7 +116,7 @@ def check_constant_state(step: StreamingStep, args: Sequence[torch.Tensor]) -> N
 
 def _atomic(path: Path, write) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")  # torch.export.save wants .pt2
     try:
         write(tmp)
         os.replace(tmp, path)
