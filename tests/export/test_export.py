@@ -191,8 +191,9 @@ def test_torch_export_program_equals_plan(tmp_path):
     program = torch.export.load(str(paths["model"])).module()
     state = torch.load(paths["init_state"], weights_only=True)
     inputs, got = frames(model, 5), []
-    for args in inputs:
-        outs = program(*args, *state)
-        got.append(dict(zip(OUTPUTS, outs[: len(OUTPUTS)])))
-        state = list(outs[len(OUTPUTS) :])
+    with torch.no_grad():  # the program holds the weights as parameters: run it without autograd
+        for args in inputs:
+            outs = program(*args, *state)
+            got.append(dict(zip(OUTPUTS, outs[: len(OUTPUTS)])))
+            state = list(outs[len(OUTPUTS) :])
     assert_stream_close(got, plan_stream(model, inputs))
