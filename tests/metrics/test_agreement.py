@@ -38,15 +38,17 @@ def test_agreement_stats_counts_and_worst():
 
 
 def test_options_are_checked():
-    with pytest.raises(SystemExit, match="out=DIR"):
+    with pytest.raises(SystemExit, match="missing out="):
         _parse(["tokens=4"])
-    with pytest.raises(SystemExit, match="unknown option 'token'"):
+    with pytest.raises(SystemExit, match="bad argument 'token=4'"):
         _parse(["out=x", "token=4"])
     with pytest.raises(SystemExit, match="version"):
         _parse(["out=x", "version=v3"])
     with pytest.raises(SystemExit, match="EPDMS"):
         _parse(["out=x", "version=v2"])
     assert _parse(["out=x", "tokens=7"])["tokens"] == 7
+    with pytest.raises(SystemExit, match="tokens takes an integer"):
+        _parse(["out=x", "tokens=many"])
 
 
 def _tiny_checkpoint(path):

@@ -59,20 +59,9 @@ DEFAULTS = {
 
 # ---------------------------------------------------------------------- the run
 def _parse(argv: list[str]) -> dict:
-    cfg = dict(DEFAULTS)
-    for arg in argv:
-        if "=" not in arg:
-            raise SystemExit(
-                f"agreement: expected key=value arguments, got {arg!r}; keys: {', '.join(DEFAULTS)}"
-            )
-        k, v = arg.split("=", 1)
-        if k not in DEFAULTS:
-            raise SystemExit(f"agreement: unknown option {k!r}; expected one of {', '.join(DEFAULTS)}")
-        cfg[k] = v
-    if cfg["out"] is None:
-        raise SystemExit("agreement: out=DIR is required")
-    for k in ("tokens", "seed", "frames", "worst", "workers"):
-        cfg[k] = int(cfg[k])
+    from lady.utils.cli import parse_key_values
+
+    cfg = parse_key_values(argv, DEFAULTS, "agreement", required=("out",))
     if cfg["version"] not in ("v1", "v2"):
         raise SystemExit(f"agreement: version={cfg['version']!r}; expected v1 or v2")
     if cfg["version"] == "v2":

@@ -15,8 +15,10 @@ from __future__ import annotations
 import sys
 
 from lady.synth.generate import generate
+from lady.utils.cli import parse_key_values
 
 DEFAULTS = {
+    "out": None,
     "logs": 80,
     "profile": "tiny",
     "seed": 0,
@@ -24,29 +26,14 @@ DEFAULTS = {
     "frames_per_log": 30,
     "routes": 0,
     "frames_per_route": 240,
-    "metric": 1,
+    "metric": True,
     "format": "gzip",
 }
 
 
 def parse(argv: list[str]) -> dict:
-    """``key=value`` arguments into generate()'s keyword arguments (ints where the default is one)."""
-    args: dict = dict(DEFAULTS)
-    for a in argv:
-        key, sep, value = a.partition("=")
-        key = key.lstrip("-")
-        if not sep or key not in {*DEFAULTS, "out"}:
-            raise SystemExit(
-                f"bad argument {a!r}: expected key=value with key in {sorted({*DEFAULTS, 'out'})}"
-            )
-        try:
-            args[key] = int(value) if isinstance(DEFAULTS.get(key), int) else value
-        except ValueError:
-            raise SystemExit(f"bad argument {a!r}: {key} takes an integer") from None
-    if "out" not in args:
-        raise SystemExit("missing out=DIR: where to write the cache (e.g. out=data/synth)")
-    args["metric"] = bool(args["metric"])
-    return args
+    """``key=value`` arguments into generate()'s keyword arguments."""
+    return parse_key_values(argv, DEFAULTS, "lady.synth", required=("out",))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-__all__ = ["USER_ERRORS", "debug_requested", "one_line_errors", "report_error"]
+__all__ = ["USER_ERRORS", "debug_requested", "one_line_errors", "parse_key_values", "report_error"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -56,3 +56,36 @@ def one_line_errors(fn: F) -> F:
             sys.exit(1)
 
     return wrapped  # type: ignore[return-value]
+
+
+def parse_key_values(
+    argv: list[str], defaults: dict[str, Any], prog: str, required: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """``key=value`` arguments (the syntax of the Hydra commands) of a command without a Hydra config.
+
+    Keys must be in ``defaults``; a value takes the type of its default (int, float or bool: ``1/0``,
+    ``true/false``; a ``None`` default keeps the string). A bad argument exits with one line naming it.
+    """
+    args = dict(defaults)
+    for a in argv:
+        key, sep, value = a.partition("=")
+        key = key.lstrip("-")
+        if not sep or key not in defaults:
+            raise SystemExit(f"{prog}: bad argument {a!r}: expected key=value with key in {sorted(defaults)}")
+        kind = type(defaults[key])
+        try:
+            if kind is bool:
+                if value.lower() not in ("1", "0", "true", "false"):
+                    raise ValueError
+                args[key] = value.lower() in ("1", "true")
+            elif kind in (int, float):
+                args[key] = kind(value)
+            else:
+                args[key] = value
+        except ValueError:
+            what = {int: "an integer", float: "a number", bool: "true / false (1 / 0)"}[kind]
+            raise SystemExit(f"{prog}: bad argument {a!r}: {key} takes {what}") from None
+    missing = [k for k in required if args.get(k) is None]
+    if missing:
+        raise SystemExit(f"{prog}: missing {', '.join(f'{k}=...' for k in missing)}")
+    return args
