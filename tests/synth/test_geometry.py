@@ -1,4 +1,4 @@
-"""Geometry and rendering conventions of the synthetic world (reference/navsim.md §1-3)."""
+"""Geometry and rendering conventions of the synthetic world."""
 
 import numpy as np
 import pytest

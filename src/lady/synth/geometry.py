@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-COMMAND_LOOKAHEAD_M = 20.0  # OpenScene's driving-command rule (reference/navsim.md §1)
+COMMAND_LOOKAHEAD_M = 20.0  # OpenScene's driving-command rule
 COMMAND_LATERAL_M = 2.0
 
 

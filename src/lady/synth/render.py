@@ -1,6 +1,6 @@
 """Sensors and targets of one frame, rendered from a world :class:`~lady.synth.world.Snapshot`.
 
-- Camera: NAVSIM's stitched ``[l0 | f0 | r0]`` strip (reference/navsim.md §2). Each pixel has a fixed
+- Camera: NAVSIM's stitched ``[l0 | f0 | r0]`` strip. Each pixel has a fixed
   ray in the ego frame; below the horizon it meets the ground, whose colour is looked up in the ground
   raster; boxes are ray-cast per image column (a pinhole camera without roll has one azimuth per
   column) and z-buffered, so nearer objects hide farther ones.
