@@ -89,6 +89,11 @@ def test_round_trip_scores_like_the_direct_record(round_trip, tiny_cache):
             direct = load_token(tiny_cache, lg, tok, (METRIC_BUILDER, TARGET_BUILDER))
             trip = load_token(back, lg, tok, (METRIC_BUILDER,))
             cands = _candidates(direct["trajectory"].float())[None]
+            # the devkit's observation horizon (v1.1: 4.9 s, v2: 4 s) bounds the round trip's tracks;
+            # the direct record is compared over the same horizon
+            covered = int(trip["objects_valid"].any(0).nonzero().max()) + 1
+            direct = dict(direct, objects_valid=direct["objects_valid"].clone())
+            direct["objects_valid"][:, covered:] = False
             d = scorer(cands, {k: direct[k][None] for k in trip})
             full = scorer(cands, {k: v[None] for k, v in trip.items()})
             now = dict(trip)
