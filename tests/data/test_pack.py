@@ -102,15 +102,12 @@ def test_synth_writes_the_packed_store_directly(tiny_cache: Path, packed_tiny: P
     from tests.conftest import TINY_FRAMES, TINY_LOGS
 
     out = tmp_path / "direct"
-    generate(
-        out,
-        logs=TINY_LOGS,
-        frames_per_log=TINY_FRAMES,
-        profile="tiny",
-        seed=0,
-        progress=False,
-        format="packed",
-    )
+
+    def write() -> None:
+        generate(out, logs=TINY_LOGS, frames_per_log=TINY_FRAMES, profile="tiny", seed=0, progress=False,
+                 format="packed")  # fmt: skip
+
+    write()
     assert is_packed(out)
     assert (out / "index.json").read_bytes() == (tiny_cache / "index.json").read_bytes()
     for log in json.loads((out / "index.json").read_text())["logs"]:
@@ -122,15 +119,7 @@ def test_synth_writes_the_packed_store_directly(tiny_cache: Path, packed_tiny: P
             assert (out / log / f).read_bytes() == (packed_tiny / log / f).read_bytes(), f
     # a rerun finds every log finished and rewrites nothing
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.suffix != ".json"}
-    generate(
-        out,
-        logs=TINY_LOGS,
-        frames_per_log=TINY_FRAMES,
-        profile="tiny",
-        seed=0,
-        progress=False,
-        format="packed",
-    )
+    write()
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.suffix != ".json"} == before
     assert_same_loaders(tiny_cache, out, history_frames=2, batch_size=4)
 

@@ -64,6 +64,11 @@ def zstandard_module():
     return zstandard
 
 
+def _check_plain_dtype(dtype: np.dtype, path: Path) -> None:
+    if dtype.kind not in _PLAIN_KINDS:
+        raise CorruptFileError(f"dtype {dtype} is not a plain number type", path=path)
+
+
 def plain_name(root: Path, name: Any, manifest: str = "manifest.json") -> str:
     """A file name from a manifest must name a file inside the log's directory."""
     if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):
@@ -134,8 +139,7 @@ class BlockRows(NpyRows):
     ):
         self._zstd = zstandard_module()
         self.path, self.dtype, self.shape, self.level = path, np.dtype(dtype), tuple(shape), level
-        if self.dtype.kind not in _PLAIN_KINDS:
-            raise CorruptFileError(f"dtype {self.dtype} is not a plain number type", path=path)
+        _check_plain_dtype(self.dtype, path)
         if write:
             self.a, self.n = np.zeros((n, *self.shape), self.dtype), 0
             return
@@ -179,12 +183,13 @@ class ZstdRows:
         self.path, self.dtype, self.shape = path, np.dtype(dtype), tuple(shape)
         self.offsets_path = path.with_suffix(".offsets.npy")
         self.nbytes = self.dtype.itemsize * int(np.prod(self.shape, dtype=np.int64))
-        if self.dtype.kind not in _PLAIN_KINDS:
-            raise CorruptFileError(f"dtype {self.dtype} is not a plain number type", path=path)
+        _check_plain_dtype(self.dtype, path)
         if not isinstance(keyframe_every, int) or isinstance(keyframe_every, bool) or keyframe_every < 1:
             raise CorruptFileError(f"keyframe_every {keyframe_every!r} is not a positive integer", path=path)
         self.keyframe_every, self.level = keyframe_every, level
-        self._key: tuple[int, Any] | None = None  # (keyframe row, its dictionary), the last one used
+        self._d = zstd.ZstdDecompressor()
+        # (keyframe row, its dictionary's compressor or None when reading, decompressor), the last one used
+        self._key: tuple[int, Any, Any] | None = None
         if write:
             self._c = zstd.ZstdCompressor(level=level)
             self._f = open(path, "w+b")  # noqa: SIM115 (closed in close())
@@ -215,12 +220,15 @@ class ZstdRows:
             rec["keyframe_every"] = self.keyframe_every
         return rec
 
-    def _dictionary(self, k: int, raw: bytes | None = None):
-        """The raw-content dictionary of keyframe row ``k`` (``raw``: its bytes, when known)."""
+    def _dictionary(self, k: int, raw: bytes | None = None) -> tuple[int, Any, Any]:
+        """Keyframe row ``k``'s raw-content dictionary as (k, compressor when writing, decompressor);
+        ``raw``: the row's bytes, when known."""
         if self._key is None or self._key[0] != k:
             raw = raw if raw is not None else self._decompress(k, None)
-            self._key = (k, self._zstd.ZstdCompressionDict(raw, dict_type=self._zstd.DICT_TYPE_RAWCONTENT))
-        return self._key[1]
+            d = self._zstd.ZstdCompressionDict(raw, dict_type=self._zstd.DICT_TYPE_RAWCONTENT)
+            c = self._zstd.ZstdCompressor(level=self.level, dict_data=d) if hasattr(self, "_f") else None
+            self._key = (k, c, self._zstd.ZstdDecompressor(dict_data=d))
+        return self._key
 
     def _keyframe(self, i: int) -> int | None:
         """The keyframe row that row ``i`` is compressed against, or None for a keyframe."""
@@ -236,7 +244,7 @@ class ZstdRows:
             if self.keyframe_every > 1:
                 self._dictionary(i, raw)
         else:
-            data = self._zstd.ZstdCompressor(level=self.level, dict_data=self._dictionary(k)).compress(raw)
+            data = self._dictionary(k)[1].compress(raw)
         self._f.write(data)
         self.offsets.append(self.offsets[-1] + len(data))
 
@@ -246,12 +254,9 @@ class ZstdRows:
             return os.pread(self._f.fileno(), self.offsets[i + 1] - self.offsets[i], self.offsets[i])
         return self.blob[self.offsets[i] : self.offsets[i + 1]]
 
-    def _decompress(self, i: int, dictionary) -> bytes:
-        d = (
-            self._zstd.ZstdDecompressor(dict_data=dictionary)
-            if dictionary is not None
-            else self._zstd.ZstdDecompressor()
-        )
+    def _decompress(self, i: int, d) -> bytes:
+        """Row i's bytes, with decompressor ``d`` (None: a row compressed on its own)."""
+        d = d if d is not None else self._d
         try:
             raw = d.decompress(self._frame(i), max_output_size=self.nbytes)
         except self._zstd.ZstdError as e:
@@ -263,7 +268,7 @@ class ZstdRows:
     def row(self, i: int) -> np.ndarray:
         """Row i, (...): a read-only array over the decompressed bytes."""
         k = self._keyframe(i)
-        raw = self._decompress(i, None if k is None else self._dictionary(k))
+        raw = self._decompress(i, None if k is None else self._dictionary(k)[2])
         if k is None and self.keyframe_every > 1:
             self._dictionary(i, raw)  # the rows after it in a window need it next
         return np.frombuffer(raw, self.dtype).reshape(self.shape)
