@@ -133,6 +133,15 @@ def _str_list(values: Any, what: str, path: Path) -> list[str]:
     return values
 
 
+def _read_json(path: Path) -> Any:
+    """The JSON document in ``path``; a file that is not JSON is a :class:`CorruptFileError` naming it."""
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        what = f"{path.name} is not valid JSON ({type(e).__name__}: {e})"
+        raise CorruptFileError(what, path=path) from None
+
+
 def read_index(
     cache_dir: str | os.PathLike,
     *,
@@ -161,10 +170,7 @@ def read_index(
             "or write the cache with lady.synth",
             path=path,
         )
-    try:
-        raw = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
-        raise CorruptFileError(f"index.json is not valid JSON ({type(e).__name__}: {e})", path=path) from None
+    raw = _read_json(path)
     if not isinstance(raw, dict) or not isinstance(raw.get("logs"), dict):
         raise _invalid('expected {"version": 1, "frame_interval_s": float, "logs": {log: {...}}}', path)
     interval = raw.get("frame_interval_s", FRAME_INTERVAL_S)
@@ -251,10 +257,7 @@ def read_meta(cache_dir: str | os.PathLike) -> dict[str, Any]:
             "`python -m lady.data.index --profile ...`",
             path=path,
         )
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
-        raise CorruptFileError(f"meta.json is not valid JSON ({type(e).__name__}: {e})", path=path) from None
+    meta = _read_json(path)
     if not isinstance(meta, dict) or not isinstance(meta.get("profile"), str):
         raise IndexInvalidError('meta.json needs at least {"profile": name, ...}', path=path)
     return meta
