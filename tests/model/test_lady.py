@@ -57,14 +57,17 @@ def test_output_shapes(backbone, cross):
         assert ((out["predicted_pdms"] >= 0) & (out["predicted_pdms"] <= 1)).all()
 
 
-@pytest.mark.parametrize("backbone", BACKBONES)
-def test_parallel_equals_streaming(backbone):
+@pytest.mark.parametrize(
+    ("backbone", "frame_shift"), [*((b, False) for b in BACKBONES), ("rwkv7", True), ("transformer", True)]
+)
+def test_parallel_equals_streaming(backbone, frame_shift):
     """Contract 1 for the whole model: one call over T = 6 frames == 6 one-frame calls with the state.
 
     The cross-attention is per frame (no state), so softmax keeps this test about the temporal part.
+    With ``frame_shift`` the state also carries the last frame's tokens.
     """
     torch.manual_seed(0)
-    model = wake_zero_inits(build_micro(backbone, "softmax")).eval()
+    model = wake_zero_inits(build_micro(backbone, "softmax", frame_shift=frame_shift)).eval()
     batch = make_batch(b=2, t=6, seed=1)
     with torch.no_grad():
         parallel, p_state = model(batch, generator=torch.Generator().manual_seed(3))
@@ -85,10 +88,11 @@ def test_parallel_equals_streaming(backbone):
         assert len(set(sizes)) == 1
 
 
-def test_warm_state_equals_zero_filled_window():
+@pytest.mark.parametrize("frame_shift", [False, True])
+def test_warm_state_equals_zero_filled_window(frame_shift):
     """init_state + one frame == the parallel call on a window whose history is zero-filled."""
     torch.manual_seed(0)
-    model = wake_zero_inits(build_micro("rwkv7")).eval()
+    model = wake_zero_inits(build_micro("rwkv7", frame_shift=frame_shift)).eval()
     h = model.history_frames
     batch = make_batch(b=2, t=1, seed=2)
     window = {
@@ -103,6 +107,38 @@ def test_warm_state_equals_zero_filled_window():
     assert_close(parallel, planned)
     assert torch.equal(traj, planned["trajectory"])
     assert state.frames == h
+
+
+def test_frame_shift_starts_as_the_plain_model_and_reads_the_previous_frame():
+    """frame_shift adds one zero-initialised projection per stage: at initialisation the model plans as
+    the one without it (same weights otherwise); the projection adds each token's same-position token of
+    the previous frame, and its state holds the last frame's tokens."""
+    torch.manual_seed(0)
+    plain = wake_zero_inits(build_micro("rwkv7", "softmax")).eval()
+    torch.manual_seed(0)
+    shifted = build_micro("rwkv7", "softmax", frame_shift=True).eval()
+    missing, unexpected = shifted.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(".frame_shift." in k for k in missing)
+    batch = make_batch(b=2, t=3, seed=4)
+    gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    with torch.no_grad():
+        a, _ = plain(batch, generator=gen())
+        b, state = shifted(batch, generator=gen())
+        assert_close(a, b, rtol=1e-6)
+        assert tuple(state.fusion[0].tokens.shape[1:]) == (
+            shifted.encoder.fusions[0].tokens_per_frame,
+            MICRO["d_model"],
+        )
+        fusion = shifted.encoder.fusions[0]
+        fusion.frame_shift.weight.normal_(0, 0.1)
+        x = torch.randn(2, 3, fusion.tokens_per_frame, MICRO["d_model"])
+        out, st = fusion._shift(x, None)
+        # Each frame reads its own position one frame back; the first frame reads zeros (= no state).
+        assert torch.equal(out[:, 0], x[:, 0])
+        assert torch.allclose(out[:, 1:], x[:, 1:] + fusion.frame_shift(x[:, :-1]), atol=1e-6)
+        assert torch.equal(st.tokens, x[:, -1]) and st.mixer is None
+        b1, _ = shifted(batch, generator=gen())
+    assert (b1["candidates"] - a["candidates"]).abs().max() > 1e-4
 
 
 def test_plan_skips_the_auxiliary_heads_unless_asked():

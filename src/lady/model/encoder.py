@@ -51,6 +51,7 @@ class MultiFrameEncoder(nn.Module):
         bev_channels: int = 64,
         bev_feature_hw: tuple[int, int] = (64, 64),
         mixer_kwargs: dict[str, Any] | None = None,
+        frame_shift: bool = False,
     ):
         super().__init__()
         self.camera_branch = build_backbone(image_backbone, 3, cnn_widths, camera_weights)
@@ -68,6 +69,7 @@ class MultiFrameEncoder(nn.Module):
                 lidar_tokens,
                 mixer_kwargs,
                 update_camera=i < 3,
+                frame_shift=frame_shift,
             )
             for i in range(4)
         )

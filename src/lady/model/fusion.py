@@ -5,17 +5,32 @@ Per frame the camera map is pooled to ``camera_tokens`` (8x32 in the paper) and 
 embeddings; the frame's [camera; LiDAR] tokens are concatenated, and the frames are laid end to end so
 that the mixer sees T * n_tokens tokens in one parallel call. With a state the same call absorbs only
 the new frames: the state is the whole history.
+
+``frame_shift``: each token also reads the token at its own position in the previous frame through a
+zero-initialised projection (RWKV's token shift, one frame apart instead of one token), so the difference
+between frames — the motion of what a token sees — is one linear map away. The previous frame's tokens
+then join the state (:class:`FusionState`; zeros before the first frame, as a zero state must equal none).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lady.mixers.state import MixerState
 from lady.model.cross_attention import mixer_stack
+
+
+@dataclasses.dataclass
+class FusionState(MixerState):
+    """A fusion stage's state with ``frame_shift``: the mixer's state and the last frame's input tokens."""
+
+    mixer: Any
+    tokens: torch.Tensor  # (B, n_tokens, D): the last absorbed frame's tokens before the shift
 
 
 class TemporalFusion(nn.Module):
@@ -31,6 +46,7 @@ class TemporalFusion(nn.Module):
         lidar_tokens: tuple[int, int] = (8, 8),
         mixer_kwargs: dict[str, Any] | None = None,
         update_camera: bool = True,
+        frame_shift: bool = False,
     ):
         super().__init__()
         self.camera_tokens = tuple(camera_tokens)
@@ -49,6 +65,11 @@ class TemporalFusion(nn.Module):
         # that stage adds back to LiDAR only and has no dead parameters.
         self.camera_out = nn.Linear(d_model, camera_channels) if update_camera else None
         self.lidar_out = nn.Linear(d_model, lidar_channels)
+        self.frame_shift = None
+        if frame_shift:
+            # Zero at initialisation: the stage starts as the one without the shift.
+            self.frame_shift = nn.Linear(d_model, d_model, bias=False)
+            nn.init.zeros_(self.frame_shift.weight)
 
     @property
     def tokens_per_frame(self) -> int:
@@ -86,7 +107,32 @@ class TemporalFusion(nn.Module):
         b, t = bt // n_frames, n_frames
         cam = self._tokens(camera, self.camera_tokens, self.camera_in) + self.camera_pos + self.modality[0]
         lid = self._tokens(lidar, self.lidar_tokens, self.lidar_in) + self.lidar_pos + self.modality[1]
-        x = torch.cat([cam, lid], dim=1).reshape(b, t * self.tokens_per_frame, -1)  # (B, T*n, D)
+        x = torch.cat([cam, lid], dim=1)  # (BT, n, D)
+        if self.frame_shift is not None:
+            x, state = self._shift(x.reshape(b, t, self.tokens_per_frame, -1), state)
+        x = x.reshape(b, t * self.tokens_per_frame, -1)  # (B, T*n, D)
+        if self.frame_shift is not None:
+            camera, lidar, mixer_state = self._fuse(camera, lidar, x, t, state.mixer)
+            return camera, lidar, dataclasses.replace(state, mixer=mixer_state)
+        return self._fuse(camera, lidar, x, t, state)
+
+    def _shift(self, x: torch.Tensor, state: Any) -> tuple[torch.Tensor, FusionState]:
+        """x (B, T, n, D) -> x plus the projected same-position tokens of each previous frame, and the
+        state whose ``tokens`` are the last frame's (its ``mixer`` still the incoming one)."""
+        if state is not None and not isinstance(state, FusionState):
+            raise TypeError(
+                f"TemporalFusion(frame_shift=True): expected a FusionState or None; got {type(state).__name__}"
+                " (a state from a model without frame_shift)."
+            )
+        prev = x.new_zeros(x[:, :1].shape) if state is None else state.tokens.unsqueeze(1)
+        shifted = torch.cat([prev, x[:, :-1]], dim=1) if x.shape[1] > 1 else prev
+        out = x + self.frame_shift(shifted)
+        return out, FusionState(None if state is None else state.mixer, x[:, -1])
+
+    def _fuse(
+        self, camera: torch.Tensor, lidar: torch.Tensor, x: torch.Tensor, t: int, state: Any
+    ) -> tuple[torch.Tensor, torch.Tensor, Any]:
+        bt = camera.shape[0]
         if self.camera_out is None and t == 1:
             # One frame into a stage that adds back to LiDAR only: the LiDAR tokens come last, so the
             # mixer's last layer forms only their outputs (the state is the same).

@@ -92,6 +92,7 @@ class LADY(nn.Module):
         score_version: str = "v1",
         loss_weights: Mapping[str, float] | None = None,
         mixer_kwargs: dict[str, Any] | None = None,
+        frame_shift: bool = False,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -110,6 +111,7 @@ class LADY(nn.Module):
         self.encoder = MultiFrameEncoder(
             backbone, image_backbone, d_model, n_heads, fusion_layers, camera_tokens, lidar_tokens,
             cnn_widths, camera_weights, lidar_weights, bev_channels, bev_feature_hw, mixer_kwargs,
+            frame_shift,
         )  # fmt: skip
         self.context = ContextEncoder(
             self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout
