@@ -121,8 +121,8 @@ class TemporalFusion(nn.Module):
         state whose ``tokens`` are the last frame's (its ``mixer`` still the incoming one)."""
         if state is not None and not isinstance(state, FusionState):
             raise TypeError(
-                f"TemporalFusion(frame_shift=True): expected a FusionState or None; got {type(state).__name__}"
-                " (a state from a model without frame_shift)."
+                "TemporalFusion(frame_shift=True): expected a FusionState or None; got "
+                f"{type(state).__name__} (a state from a model without frame_shift)."
             )
         prev = x.new_zeros(x[:, :1].shape) if state is None else state.tokens.unsqueeze(1)
         shifted = torch.cat([prev, x[:, :-1]], dim=1) if x.shape[1] > 1 else prev

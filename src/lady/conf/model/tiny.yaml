@@ -18,6 +18,9 @@ net:
   # The score head's terms and the ranking it selects by follow the teacher's NAVSIM version
   # (v1: NC DAC TTC EP C -> PDMS; v2: NC DAC DDC TLC TTC EP LK HC -> EPDMS without EC).
   score_version: ${model.scorer.version}
+  # Each fusion token also reads its own position in the previous frame (TemporalFusion.frame_shift);
+  # the streaming state then carries the last frame's tokens too.
+  frame_shift: false
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
