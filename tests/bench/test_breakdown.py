@@ -52,3 +52,17 @@ def test_backbone_and_cross_are_chosen_like_in_train():
         cfg = compose("breakdown", overrides=["cross=softmax", "backbone=gla"])
     GlobalHydra.instance().clear()
     assert (cfg.backbone.name, cfg.cross.name) == ("gla", "softmax")
+
+
+@pytest.mark.slow
+def test_compiled_breakdown_checks_the_plan_and_names_its_rows(tmp_path):
+    """compile=true times Inductor graphs of every part (minutes of C++ compile on CPU): the compiled
+    plan's trajectory equals the eager one within 1e-5 and the rows say they are compiled."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("breakdown", overrides=["warmup=0", "repeats=2", "history_frames=2", "compile=true"])
+    GlobalHydra.instance().clear()
+    rows = run_breakdown(cfg, tmp_path)
+    assert {r["model"] for r in rows} == {"tiny+compile"}
+    meta = json.loads((tmp_path / "breakdown.json").read_text())
+    assert meta["compiled"] is True and 0 <= meta["compiled_plan_max_abs_diff"] <= 1e-5

@@ -39,11 +39,11 @@ def plan_stream(model, inputs) -> list[dict[str, torch.Tensor]]:
     return out
 
 
-def tiny(backbone: str, cross: str = "lica"):
+def tiny(backbone: str, cross: str = "lica", **overrides):
     """The tiny planner with every weight perturbed: several mixer projections are zero at init
     (RWKV-7's output and channel-mix value), which would make the carried state invisible."""
     torch.manual_seed(0)
-    model = build_lady("tiny", backbone=backbone, cross=cross).eval()
+    model = build_lady("tiny", backbone=backbone, cross=cross, **overrides).eval()
     with torch.no_grad():
         for p in model.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -64,9 +64,11 @@ def test_state_names_are_stable():
     assert init_state_path("out/step.pt2", "torch_export").name == "step.init_state.pt"
 
 
-def test_streaming_step_equals_plan_eager():
-    """The flat-tensor wrapper that is exported is plan(): 4 frames, state fed back by position."""
-    model = tiny("rwkv7")
+@pytest.mark.parametrize("frame_shift", [False, True])
+def test_streaming_step_equals_plan_eager(frame_shift):
+    """The flat-tensor wrapper that is exported is plan(): 4 frames, state fed back by position (with
+    frame_shift the previous frame's tokens are state tensors too)."""
+    model = tiny("rwkv7", frame_shift=frame_shift)
     step = StreamingStep(model)
     inputs = frames(model, 4)
     state, got = step.warm_state(), []
@@ -156,15 +158,18 @@ def onnx_stream(path, inputs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backbone", ["rwkv7", "gla", "mamba2", "deltanet"])
-def test_onnx_streaming_equals_plan(backbone, tmp_path):
+@pytest.mark.parametrize(
+    ("backbone", "frame_shift"),
+    [("rwkv7", False), ("gla", False), ("mamba2", False), ("deltanet", False), ("rwkv7", True)],
+)
+def test_onnx_streaming_equals_plan(backbone, frame_shift, tmp_path):
     """20 frames through onnxruntime, next_state.i fed back as state.i == plan() streaming (1e-4)."""
     pytest.importorskip("onnx", reason="the 'export' extra (onnx) is not installed")
     pytest.importorskip("onnxscript", reason="the 'export' extra (onnxscript) is not installed")
     pytest.importorskip("onnxruntime", reason="the 'export' extra (onnxruntime) is not installed")
     import onnx
 
-    model = tiny(backbone)
+    model = tiny(backbone, frame_shift=frame_shift)
     paths = export_onnx(model, tmp_path / "step.onnx", optimize=False)
     graph = onnx.load(str(paths["model"])).graph
     n = StreamingStep(model).num_state

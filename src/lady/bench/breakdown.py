@@ -15,6 +15,11 @@ Parts (batch 1, eval mode, ``torch.inference_mode``, random weights, a warm stat
 * ``plan`` -- the whole streaming step.
 
 Each round times one call of every part, so a change of machine load shifts all parts alike.
+
+``compile=true`` times every part, the CNN floor included, as ``torch.compile`` (Inductor) graphs of
+the same calls (``compile_options``, e.g. ``freezing``: constant-folded, prepacked weights). A whole
+``plan`` is one graph without breaks; its trajectory is checked against the eager one before timing.
+On CPU the first call compiles C++ kernels (minutes); the model row is then named ``<size>+compile``.
 Writes ``breakdown.csv`` (``model,part,latency_ms_median,latency_ms_p90,ratio_to_cnn``; ``ratio_to_cnn``
 is the part's median over the CNN's), ``breakdown.json`` (environment, config, the rows and
 ``plan_over_cnn``) and ``breakdown.md`` into the Hydra run dir.
@@ -104,6 +109,25 @@ def time_parts(
     return samples
 
 
+def compile_parts(
+    parts: dict[str, Callable[[], Any]], options: dict[str, Any] | None = None
+) -> dict[str, Callable[[], Any]]:
+    """Every part as a ``torch.compile`` graph (static shapes), compiled by its first call here."""
+    compiled = {}
+    with torch.inference_mode():
+        for name, fn in parts.items():
+            compiled[name] = torch.compile(fn, dynamic=False, options=dict(options or {}))
+            compiled[name]()
+    return compiled
+
+
+def first_tensor(out: Any) -> torch.Tensor:
+    """A part's first output tensor (the trajectory of ``plan``, the first map of the others)."""
+    while not isinstance(out, torch.Tensor):
+        out = out[0]
+    return out
+
+
 def breakdown_rows(name: str, samples: dict[str, Sequence[float]]) -> list[dict[str, Any]]:
     """One CSV row per part; ``ratio_to_cnn`` divides the part's median by the CNN's."""
     cnn = statistics.median(samples["cnn"])
@@ -148,8 +172,20 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
         )
         model = model.to(device=device, dtype=DTYPES[cfg.dtype]).eval()
         parts = breakdown_parts(model, seed=int(cfg.seed))
+        name, max_diff = size, None
+        if cfg.get("compile"):
+            compiled = compile_parts(parts, cfg.get("compile_options"))
+            with torch.inference_mode():
+                max_diff = float(
+                    (first_tensor(compiled["plan"]()) - first_tensor(parts["plan"]())).abs().max()
+                )
+            if max_diff > 1e-5:
+                raise RuntimeError(
+                    f"breakdown compile=true: the compiled plan's trajectory differs by {max_diff:.2e}"
+                )
+            parts, name = compiled, f"{size}+compile"
         samples = time_parts(parts, warmup=int(cfg.warmup), repeats=int(cfg.repeats), device=device)
-        rows = breakdown_rows(size, samples)
+        rows = breakdown_rows(name, samples)
         env = environment(device, str(cfg.dtype), cfg.get("threads"))
     finally:
         torch.set_num_threads(threads_before)
@@ -162,6 +198,8 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
         "environment": env,
         "config": OmegaConf.to_container(cfg, resolve=False),
         "plan_over_cnn": ratio,
+        "compiled": bool(cfg.get("compile")),
+        "compiled_plan_max_abs_diff": max_diff,
         "samples_ms": samples,
         "columns": list(CSV_COLUMNS),
         "rows": rows,

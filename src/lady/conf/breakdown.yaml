@@ -18,6 +18,12 @@ device: cpu
 dtype: float32
 # torch.set_num_threads for the run; null keeps torch's default.
 threads: 1
+# torch.compile (Inductor) every part, the CNN floor too; the compiled plan is checked against the eager
+# one (1e-5). On CPU this needs a C++ compiler and takes minutes before the first round.
+compile: false
+# Inductor options, e.g. {freezing: true} (weights constant-folded and prepacked for inference).
+compile_options:
+  freezing: true
 # Untimed rounds, then timed rounds (one call of every part per round).
 warmup: 3
 repeats: 15
