@@ -9,7 +9,9 @@ better than the N = 1 features, the fusion carries history and the decoder does 
 the fusion does not carry it. Also prints how much the planned trajectory moves between N = 1 and N = T,
 and, per fusion stage, how much of the current frame's mixer output comes from other tokens at all
 (``context_share``: output with the whole sequence against each token alone) and from the earlier frames
-(``history_share``: against the current frame's tokens alone), as relative norms.
+(``history_share``: against the current frame's tokens alone), as relative norms; with ``frame_shift``
+also the shift term's norm against the current frame's mixer input (``shift_share``: the previous frame's
+path that goes around the mixer).
 
     python tools/probe_history.py CKPT [CKPT ...] --cache data/synthetic_tiny_200x30_seed0_w5_rec0.3_gzip \
         --split 0.7 0.1 0.2 --history 4 [--out probe.json]
@@ -76,11 +78,18 @@ def mixing_shares(net, batch: dict, n: int) -> list[dict[str, float]]:
     """Per fusion stage: relative change of the current frame's mixer output when the other tokens
     (context_share) or the earlier frames (history_share) are taken away."""
     seen: list[torch.Tensor] = []
+    shifted: list[torch.Tensor] = []
     hooks = [
         f.mixer.register_forward_hook(
             lambda m, args, kw, out: seen.append(kw.get("x", args[0] if args else None)), with_kwargs=True
         )
         for f in net.encoder.fusions
+    ]
+    # With frame_shift the previous frame also enters through the shift, before the mixer.
+    hooks += [
+        f.frame_shift.register_forward_hook(lambda m, args, out: shifted.append(out))
+        for f in net.encoder.fusions
+        if getattr(f, "frame_shift", None) is not None
     ]
     try:
         sub = {k: batch[k][:, -n:] for k in ("camera", "lidar", "status")}
@@ -89,7 +98,7 @@ def mixing_shares(net, batch: dict, n: int) -> list[dict[str, float]]:
         for h in hooks:
             h.remove()
     shares = []
-    for fusion, x in zip(net.encoder.fusions, seen, strict=True):
+    for i, (fusion, x) in enumerate(zip(net.encoder.fusions, seen, strict=True)):
         k = fusion.tokens_per_frame
         b, length, d = x.shape
         full = fusion.mixer(x)[0][:, -k:]
@@ -102,6 +111,9 @@ def mixing_shares(net, batch: dict, n: int) -> list[dict[str, float]]:
                 "history_share": float((full - current).norm() / norm),
             }
         )
+        if shifted:  # the current frame's shift term against the mixer input it is part of
+            k_shift = shifted[i][:, -1]
+            shares[-1]["shift_share"] = float(k_shift.norm() / x[:, -k:].norm())
     return shares
 
 
