@@ -98,15 +98,19 @@ def test_a_v2_scorer_distils_epdms_end_to_end(cfg_train, tmp_path):
     assert net.score_version == "v2" and net.decoder.layers[-1].scores[-1].out_features == 8
 
 
-def test_outputs_checkpoints_and_tensorboard(cfg_train, tmp_path):
+def test_outputs_checkpoints_and_tensorboard(cfg_train, tmp_path, monkeypatch):
     with open_dict(cfg_train):
         cfg_train.baseline = True
+    # The checkout moves on during the run: metrics.json keeps the commit the run started from.
+    commits = iter(["a" * 40, "b" * 40])
+    monkeypatch.setattr("lady.train.source_commit", lambda: next(commits))
     metrics, _ = _run(cfg_train)
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file()
     assert (tmp_path / "checkpoints" / "best.ckpt").is_file()
     payload = json.loads((tmp_path / "metrics.json").read_text())
     assert payload["metrics"]["val/pdms"] == pytest.approx(metrics["val/pdms"])
     assert payload["backbone"] == "rwkv7" and payload["history_frames"] == 2
+    assert payload["commit"] == "a" * 40 and payload["commit_at_end"] == "b" * 40
     # The constant-velocity baseline is scored on the same val / test logs.
     assert 0.0 <= metrics["baseline/val/pdms"] <= 1.0 and "baseline/test/pdms" in metrics
     acc = _scalars(tmp_path / "tensorboard")

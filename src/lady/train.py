@@ -127,6 +127,9 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
+    # The code that runs is the code at start: a checkout that moves on during a long run must not
+    # relabel it (metrics.json keeps this commit and notes the one at the end when it differs).
+    commit = source_commit()
 
     log.info(f"instantiating datamodule <{cfg.data._target_}>")
     datamodule = hydra.utils.instantiate(cfg.data)
@@ -167,7 +170,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, float], dict[str, Any]]:
     metrics["time/total_s"] = time.monotonic() - start
 
     if trainer.is_global_zero:
-        _finish(cfg, trainer, metrics, output_dir)
+        _finish(cfg, trainer, metrics, output_dir, commit)
     return metrics, objects
 
 
@@ -194,18 +197,25 @@ def _floats(metrics: dict) -> dict[str, float]:
     return out
 
 
-def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict[str, float], output_dir: Path) -> None:
-    """metrics.json, TensorBoard hparams with the final metrics, and the printed results table."""
+def _finish(
+    cfg: DictConfig, trainer: L.Trainer, metrics: dict[str, float], output_dir: Path, commit: str | None
+) -> None:
+    """metrics.json, TensorBoard hparams with the final metrics, and the printed results table.
+    ``commit``: the checkout's commit when the run started."""
     payload = {
         "metrics": metrics,
         "backbone": cfg.backbone.name,
         "cross": cfg.cross.name,
         "history_frames": int(cfg.data.history_frames),
         "seed": int(cfg.seed),
-        "commit": source_commit(),
+        "commit": commit,
         "overrides": list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else [],
         "output_dir": str(output_dir),
     }
+    end = source_commit()
+    if end != commit:
+        log.warning(f"the checkout moved from {commit} to {end} during the run; metrics.json keeps the first")
+        payload["commit_at_end"] = end
     output_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(output_dir / "metrics.json", payload, indent=2)
     log_hparams(trainer.loggers, _flat_hparams(cfg), metrics)
