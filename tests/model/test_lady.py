@@ -141,6 +141,25 @@ def test_frame_shift_starts_as_the_plain_model_and_reads_the_previous_frame():
     assert (b1["candidates"] - a["candidates"]).abs().max() > 1e-4
 
 
+def test_status_kinematics_off_reads_only_the_driving_command():
+    """status_kinematics=False: the plan does not change with the status's velocity and acceleration
+    (entries 4-7) and still changes with the driving command (0-3)."""
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_micro("rwkv7", "softmax", status_kinematics=False)).eval()
+    batch = make_batch(b=2, t=2, seed=5)
+    moved = dict(batch, status=batch["status"].clone())
+    moved["status"][..., 4:] += 5.0
+    turned = dict(batch, status=batch["status"].clone())
+    turned["status"][..., :4] = torch.tensor([1.0, 0.0, 0.0, 0.0]) - turned["status"][..., :4]
+    gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    with torch.no_grad():
+        a, _ = model(batch, generator=gen())
+        b, _ = model(moved, generator=gen())
+        c, _ = model(turned, generator=gen())
+    assert torch.equal(a["candidates"], b["candidates"])
+    assert (a["candidates"] - c["candidates"]).abs().max() > 1e-5
+
+
 def test_plan_skips_the_auxiliary_heads_unless_asked():
     """plan() runs no agent / prediction / BEV-semantic head (nor the FPN) by default; the planning
     outputs equal those of a call that runs them, and aux=True gives them."""

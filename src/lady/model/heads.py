@@ -21,6 +21,10 @@ class ContextEncoder(nn.Module):
     Feature state dropout (DRAMA): dropout after the positional embedding, with a low rate on the
     fused BEV tokens and a high one on the ego-status token, so the planner cannot lean on the ego
     status alone. (N, C4, h, w), (N, 8) -> (N, h*w + 1, D).
+
+    ``status_kinematics=False`` zeroes the status's velocity and acceleration (entries 4-7) in training
+    and inference alike, so only the driving command enters: the ego's motion is then visible only
+    across frames (a diagnostic of whether the temporal fusion can learn it).
     """
 
     def __init__(
@@ -30,8 +34,10 @@ class ContextEncoder(nn.Module):
         bev_tokens: tuple[int, int],
         fused_dropout: float = 0.1,
         status_dropout: float = 0.5,
+        status_kinematics: bool = True,
     ):
         super().__init__()
+        self.status_kinematics = status_kinematics
         self.bev_tokens = tuple(bev_tokens)
         self.n_tokens = bev_tokens[0] * bev_tokens[1] + 1
         self.bev_proj = nn.Conv2d(in_channels, d_model, 1)
@@ -43,6 +49,8 @@ class ContextEncoder(nn.Module):
     def forward(self, lidar_map: torch.Tensor, status: torch.Tensor) -> torch.Tensor:
         bev = F.adaptive_avg_pool2d(self.bev_proj(lidar_map), self.bev_tokens)  # (N, D, h, w)
         bev = bev.flatten(2).transpose(1, 2) + self.pos[:, :-1]  # (N, h*w, D)
+        if not self.status_kinematics:
+            status = torch.cat([status[:, :4], torch.zeros_like(status[:, 4:])], dim=1)  # command only
         ego = self.status_proj(status)[:, None] + self.pos[:, -1:]  # (N, 1, D)
         return torch.cat([self.fused_dropout(bev), self.status_dropout(ego)], dim=1)
 

@@ -93,6 +93,7 @@ class LADY(nn.Module):
         loss_weights: Mapping[str, float] | None = None,
         mixer_kwargs: dict[str, Any] | None = None,
         frame_shift: bool = False,
+        status_kinematics: bool = True,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -114,7 +115,7 @@ class LADY(nn.Module):
             frame_shift,
         )  # fmt: skip
         self.context = ContextEncoder(
-            self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout
+            self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout, status_kinematics
         )
         self.queries = QueryDecoder(d_model, n_heads, query_layers, cross, backbone, mixer_kwargs)
         self.agent_head = AgentHead(d_model, agent_hidden)

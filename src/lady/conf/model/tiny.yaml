@@ -21,6 +21,9 @@ net:
   # Each fusion token also reads its own position in the previous frame (TemporalFusion.frame_shift);
   # the streaming state then carries the last frame's tokens too.
   frame_shift: false
+  # false: the ego status keeps only the driving command (velocity and acceleration zeroed, in training
+  # and inference), so the ego's motion is visible only across frames (a history diagnostic).
+  status_kinematics: true
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
