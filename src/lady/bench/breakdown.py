@@ -113,8 +113,13 @@ def compile_parts(
     parts: dict[str, Callable[[], Any]], options: dict[str, Any] | None = None
 ) -> dict[str, Callable[[], Any]]:
     """Every part as a ``torch.compile`` graph (static shapes), compiled by its first call here."""
+    import warnings
+
     compiled = {}
-    with torch.inference_mode():
+    with torch.inference_mode(), warnings.catch_warnings():
+        # The lru_cache-wrapped helpers build constant masks and tables from shapes only; Dynamo traces
+        # through them (correct for pure functions) and would warn once per call site.
+        warnings.filterwarnings("ignore", message="Dynamo detected a call to a `functools.lru_cache`")
         for name, fn in parts.items():
             compiled[name] = torch.compile(fn, dynamic=False, options=dict(options or {}))
             compiled[name]()
