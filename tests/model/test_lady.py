@@ -197,9 +197,10 @@ def test_init_state_cache_follows_weights():
     assert any(not torch.equal(x, y) for x, y in zip(_leaves(a), _leaves(c), strict=True))
 
 
-def test_reset_state_rows_restores_warm_rows():
+@pytest.mark.parametrize(("backbone", "frame_shift"), [("deltanet", False), ("rwkv7", True)])
+def test_reset_state_rows_restores_warm_rows(backbone, frame_shift):
     torch.manual_seed(0)
-    model = build_micro("deltanet").eval()
+    model = build_micro(backbone, frame_shift=frame_shift).eval()
     batch = make_batch(b=3, t=2)
     with torch.no_grad():
         _, state = model(frames(batch, 0, 2), model.init_state(3))
