@@ -2,7 +2,8 @@
 
 For each window of the test logs the planner encodes the current frame alone (N = 1) and with its
 history (N = T); a ridge regression, fitted on some logs and scored on the others (grouped K-fold),
-reads from each the lead vehicle's speed and acceleration (from the 10 Hz object boxes of the metric
+reads from each the ego's own speed (from the fused BEV tokens without the status token) and the lead
+vehicle's speed and acceleration (from the 10 Hz object boxes of the metric
 record: speed over the first 0.5 s, acceleration over the first 1 s; visible only across frames) and,
 as a control, its distance (visible in one frame). If the N = T features predict the speed clearly
 better than the N = 1 features, the fusion carries history and the decoder does not use it; if not,
@@ -11,7 +12,8 @@ and, per fusion stage, how much of the current frame's mixer output comes from o
 (``context_share``: output with the whole sequence against each token alone) and from the earlier frames
 (``history_share``: against the current frame's tokens alone), as relative norms; with ``frame_shift``
 also the shift term's norm against the current frame's mixer input (``shift_share``: the previous frame's
-path that goes around the mixer).
+path that goes around the mixer); and the ego's speed read from each stage's mixer input tokens of the
+current frame alone against the current and previous frames (is the motion in what the fusion is given?).
 
     python tools/probe_history.py CKPT [CKPT ...] --cache data/synthetic_tiny_200x30_seed0_w5_rec0.3_gzip \
         --split 0.7 0.1 0.2 --history 4 [--out probe.json]
@@ -56,9 +58,10 @@ def lead_labels(metric: dict) -> np.ndarray:
 
 
 @torch.no_grad()
-def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """Pooled fused features (B, F), the planned trajectory (B, 8, 3) and the agent prediction head's
-    ADE (m, over the batch's matched agents) from the last n frames."""
+def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Pooled fused features (B, F), the planned trajectory (B, 8, 3), the agent prediction head's
+    ADE (m, over the batch's matched agents) and the fused BEV tokens alone, without the ego-status
+    token (B, n_bev * D), from the last n frames."""
     sub = {k: batch[k][:, -n:] for k in ("camera", "lidar", "status")}
     lidar_map, _, _ = net.encoder(sub["camera"], sub["lidar"], None, keep="last")
     context = net.context(lidar_map, sub["status"][:, -1])
@@ -70,7 +73,31 @@ def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float]:
     _, _, perm = agent_loss(out["agent_states"], out["agent_logits"], gt_states, gt_valid, net.loss_weights)
     future, valid = prediction_targets(gt_states, gt_valid, batch["metric"])
     ade = float(prediction_loss(out["agent_future"], perm, future, valid)[1])
-    return feat.numpy(), out["trajectory"].numpy(), ade
+    return feat.numpy(), out["trajectory"].numpy(), ade, context[:, :-1].flatten(1).numpy()
+
+
+@torch.no_grad()
+def stage_tokens(net, batch: dict, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per fusion stage, the mixer's input tokens of the current and of the previous frame, flattened:
+    [(cur (B, n_tokens * D), prev (B, n_tokens * D))] from the last n >= 2 frames."""
+    seen: list[torch.Tensor] = []
+    hooks = [
+        f.mixer.register_forward_hook(
+            lambda m, args, kw, out: seen.append(kw.get("x", args[0] if args else None)), with_kwargs=True
+        )
+        for f in net.encoder.fusions
+    ]
+    try:
+        sub = {k: batch[k][:, -n:] for k in ("camera", "lidar")}
+        net.encoder(sub["camera"], sub["lidar"], None, keep="last", bev=False)
+    finally:
+        for h in hooks:
+            h.remove()
+    out = []
+    for fusion, x in zip(net.encoder.fusions, seen, strict=True):
+        k = fusion.tokens_per_frame
+        out.append((x[:, -k:].flatten(1).numpy(), x[:, -2 * k : -k].flatten(1).numpy()))
+    return out
 
 
 @torch.no_grad()
@@ -132,6 +159,9 @@ def ridge_r2(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5) -
             mu, sd = x[tr].mean(0), x[tr].std(0) + 1e-6
             a, b = (x[tr] - mu) / sd, (x[te] - mu) / sd
             ym = y[tr].mean()
+            if a.shape[1] > a.shape[0]:  # more features than samples: the same ridge in its dual form
+                pred[te] = b @ (a.T @ np.linalg.solve(a @ a.T + alpha * np.eye(a.shape[0]), y[tr] - ym)) + ym
+                continue
             w = np.linalg.solve(a.T @ a + alpha * np.eye(a.shape[1]), a.T @ (y[tr] - ym))
             pred[te] = b @ w + ym
         best = max(best, float(1 - ((pred - y) ** 2).sum() / ((y - y.mean()) ** 2).sum()))
@@ -145,14 +175,19 @@ def probe(ckpt: str, args) -> dict:
         args.cache, history_frames=args.history, batch_size=32, split=tuple(args.split), seed=args.seed
     )
     dm.setup("test")
-    rows: dict[str, list] = {"f1": [], "fT": [], "t1": [], "tT": [], "y": [], "log": [], "fam": []}
+    rows: dict[str, list] = {
+        k: [] for k in ("f1", "fT", "t1", "tT", "y", "log", "fam", "b1", "bT", "ego_speed", "tokens")
+    }
     ades: dict[str, list[float]] = {"N1": [], f"N{args.history}": []}
     shares = None
     for batch in map(decode_batch, dm.test_dataloader()):  # a packed cache's 8-bit codes as floats
         if shares is None:
             shares = mixing_shares(net, batch, args.history)
-        f1, t1, ade1 = features(net, batch, 1)
-        fT, tT, adeT = features(net, batch, args.history)
+        f1, t1, ade1, b1 = features(net, batch, 1)
+        fT, tT, adeT, bT = features(net, batch, args.history)
+        rows["b1"].append(b1), rows["bT"].append(bT)
+        rows["tokens"].append(stage_tokens(net, batch, args.history))
+        rows["ego_speed"].append(batch["status"][:, -1, 4].float().numpy())
         ades["N1"].append(ade1), ades[f"N{args.history}"].append(adeT)
         rows["f1"].append(f1), rows["fT"].append(fT), rows["t1"].append(t1), rows["tT"].append(tT)
         rows["y"].append(lead_labels(batch["metric"]))
@@ -170,6 +205,25 @@ def probe(ckpt: str, args) -> dict:
         # Other agents move visibly only across frames: the prediction ADE should fall with history.
         "agent_ade_m": {k: float(np.mean(v)) for k, v in ades.items()},
     }
+    # The ego's own speed, from the fused BEV tokens only (the status token excluded): with
+    # status_kinematics=false this is visible only across frames.
+    b1, bT, ego_v = (np.concatenate(rows[k]) for k in ("b1", "bT", "ego_speed"))
+    result["ego_speed"] = {
+        "r2_N1": ridge_r2(b1, ego_v, logs),
+        f"r2_N{args.history}": ridge_r2(bT, ego_v, logs),
+    }
+    # Is the ego's motion in what the fusion is given? Its speed from each stage's input tokens of the
+    # current frame alone and of the current and previous frames together (and their difference).
+    result["ego_speed_from_stage_tokens"] = []
+    for i in range(len(rows["tokens"][0])):
+        cur = np.concatenate([t[i][0] for t in rows["tokens"]])
+        prev = np.concatenate([t[i][1] for t in rows["tokens"]])
+        result["ego_speed_from_stage_tokens"].append(
+            {
+                "r2_current": ridge_r2(cur, ego_v, logs),
+                "r2_current_and_previous": ridge_r2(np.concatenate([cur, cur - prev], 1), ego_v, logs),
+            }
+        )
     for j, name in enumerate(("distance", "speed", "acceleration")):
         result[name] = {
             "r2_N1": ridge_r2(f1[has], y[has, j], logs[has]),
