@@ -124,3 +124,16 @@ def test_driving_command_rule():
         a = np.linspace(0, 1.0, 400)
         arc = np.stack([radius * np.sin(a), sign * radius * (1 - np.cos(a))], 1)
         assert driving_command(Polyline(arc, ds=0.25), np.array([0.0, 0.0])) == cmd
+
+
+@pytest.mark.parametrize("s_hint", [-80.0, -31.0, 500.0, 10_000.0])
+def test_project_with_a_hint_past_either_end(s_hint):
+    """A hint beyond the route's ends (an ego that turned round behind the start, or drove on past the
+    end, in closed loop) still projects, onto the nearest end, as without a hint."""
+    line = Polyline(np.stack([np.linspace(0, 100, 201), np.zeros(201)], 1))
+    for xy in (np.array([-50.0, 3.0]), np.array([150.0, -2.0])):
+        near_end = (xy[0] < 0) == (s_hint < 0)
+        s, d = line.project(xy, s_hint)
+        assert np.isfinite(s) and np.isfinite(d)
+        if near_end:
+            assert (s, d) == pytest.approx(line.project(xy))

@@ -178,8 +178,10 @@ class Polyline:
         if s_hint is None:
             lo, hi = 0, len(self.s)
         else:
-            lo = max(int((s_hint - window) / self.ds), 0)
-            hi = min(int((s_hint + window) / self.ds) + 2, len(self.s))
+            # A hint past either end (an ego that turned round behind the start, or drove on past the
+            # end) still searches the nearest end's last segment.
+            lo = min(max(int((s_hint - window) / self.ds), 0), len(self.s) - 2)
+            hi = max(min(int((s_hint + window) / self.ds) + 2, len(self.s)), lo + 2)
         pts = self.points[lo:hi]
         seg = pts[1:] - pts[:-1]  # (M, 2)
         rel = xy[None] - pts[:-1]

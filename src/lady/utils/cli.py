@@ -34,12 +34,39 @@ def debug_requested() -> bool:
     return any(os.environ.get(v, "") not in ("", "0") for v in ("HYDRA_FULL_ERROR", "LADY_DEBUG"))
 
 
+def _library_origin(err: BaseException) -> str:
+    """`` (raised in <module>, called from lady/<file>:<line>; ...)`` when ``err`` was raised inside a
+    library rather than by lady's own checks (a bug more often than a user's mistake), else ``""``."""
+    import traceback
+    from pathlib import Path
+
+    frames = traceback.extract_tb(err.__traceback__) if err.__traceback__ is not None else []
+    if not frames:
+        return ""
+    root = Path(__file__).resolve().parents[1]  # the lady package
+
+    def ours(frame: traceback.FrameSummary) -> bool:
+        return Path(frame.filename).resolve().is_relative_to(root)
+
+    if ours(frames[-1]):
+        return ""
+    parts = Path(frames[-1].filename).parts
+    # The library's top-level package (the part after site-packages) or else the file's name.
+    lib = parts[parts.index("site-packages") + 1] if "site-packages" in parts[:-1] else Path(parts[-1]).stem
+    here = next((f for f in reversed(frames) if ours(f)), None)
+    where = ""
+    if here is not None:
+        where = f", called from lady/{Path(here.filename).resolve().relative_to(root)}:{here.lineno}"
+    return f" (raised in {lib}{where}; LADY_DEBUG=1 shows the traceback)"
+
+
 def report_error(err: BaseException, prog: str | None = None) -> None:
-    """Print ``err`` as one ``error:`` line on stderr (its message's lines joined)."""
+    """Print ``err`` as one ``error:`` line on stderr (its message's lines joined); an error raised inside
+    a library names the lady line that called it."""
     text = " ".join(line.strip() for line in str(err).splitlines() if line.strip()) or type(err).__name__
     if isinstance(err, KeyError) and text.startswith("'"):
         text = text.strip("'")
-    print(f"{prog + ': ' if prog else ''}error: {text}", file=sys.stderr)
+    print(f"{prog + ': ' if prog else ''}error: {text}{_library_origin(err)}", file=sys.stderr)
 
 
 def one_line_errors(fn: F) -> F:
