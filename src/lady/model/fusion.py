@@ -108,13 +108,11 @@ class TemporalFusion(nn.Module):
         cam = self._tokens(camera, self.camera_tokens, self.camera_in) + self.camera_pos + self.modality[0]
         lid = self._tokens(lidar, self.lidar_tokens, self.lidar_in) + self.lidar_pos + self.modality[1]
         x = torch.cat([cam, lid], dim=1)  # (BT, n, D)
-        if self.frame_shift is not None:
-            x, state = self._shift(x.reshape(b, t, self.tokens_per_frame, -1), state)
-        x = x.reshape(b, t * self.tokens_per_frame, -1)  # (B, T*n, D)
-        if self.frame_shift is not None:
-            camera, lidar, mixer_state = self._fuse(camera, lidar, x, t, state.mixer)
-            return camera, lidar, dataclasses.replace(state, mixer=mixer_state)
-        return self._fuse(camera, lidar, x, t, state)
+        if self.frame_shift is None:
+            return self._fuse(camera, lidar, x.reshape(b, t * self.tokens_per_frame, -1), t, state)
+        x, state = self._shift(x.reshape(b, t, self.tokens_per_frame, -1), state)
+        camera, lidar, mixer_state = self._fuse(camera, lidar, x.flatten(1, 2), t, state.mixer)
+        return camera, lidar, dataclasses.replace(state, mixer=mixer_state)
 
     def _shift(self, x: torch.Tensor, state: Any) -> tuple[torch.Tensor, FusionState]:
         """x (B, T, n, D) -> x plus the projected same-position tokens of each previous frame, and the
@@ -125,8 +123,7 @@ class TemporalFusion(nn.Module):
                 f"{type(state).__name__} (a state from a model without frame_shift)."
             )
         prev = x.new_zeros(x[:, :1].shape) if state is None else state.tokens.unsqueeze(1)
-        shifted = torch.cat([prev, x[:, :-1]], dim=1) if x.shape[1] > 1 else prev
-        out = x + self.frame_shift(shifted)
+        out = x + self.frame_shift(torch.cat([prev, x[:, :-1]], dim=1))
         return out, FusionState(None if state is None else state.mixer, x[:, -1])
 
     def _fuse(
