@@ -58,52 +58,9 @@ def lead_labels(metric: dict) -> np.ndarray:
 
 
 @torch.no_grad()
-def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """Pooled fused features (B, F), the planned trajectory (B, 8, 3), the agent prediction head's
-    ADE (m, over the batch's matched agents) and the fused BEV tokens alone, without the ego-status
-    token (B, n_bev * D), from the last n frames."""
-    sub = {k: batch[k][:, -n:] for k in ("camera", "lidar", "status")}
-    lidar_map, _, _ = net.encoder(sub["camera"], sub["lidar"], None, keep="last")
-    context = net.context(lidar_map, sub["status"][:, -1])
-    ego, agents = net.queries(context)
-    feat = torch.cat([context.mean(1), ego[:, 0], agents.mean(1)], dim=-1)
-    noise = torch.zeros((sub["camera"].shape[0], *net.noise_shape), dtype=torch.float32)
-    out, _ = net(sub, noise=noise, judge="last")
-    gt_states, gt_valid = batch["agent_states"].float(), batch["agent_labels"].bool()
-    _, _, perm = agent_loss(out["agent_states"], out["agent_logits"], gt_states, gt_valid, net.loss_weights)
-    future, valid = prediction_targets(gt_states, gt_valid, batch["metric"])
-    ade = float(prediction_loss(out["agent_future"], perm, future, valid)[1])
-    return feat.numpy(), out["trajectory"].numpy(), ade, context[:, :-1].flatten(1).numpy()
-
-
-@torch.no_grad()
-def stage_tokens(net, batch: dict, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per fusion stage, the mixer's input tokens of the current and of the previous frame, flattened:
-    [(cur (B, n_tokens * D), prev (B, n_tokens * D))] from the last n >= 2 frames."""
-    seen: list[torch.Tensor] = []
-    hooks = [
-        f.mixer.register_forward_hook(
-            lambda m, args, kw, out: seen.append(kw.get("x", args[0] if args else None)), with_kwargs=True
-        )
-        for f in net.encoder.fusions
-    ]
-    try:
-        sub = {k: batch[k][:, -n:] for k in ("camera", "lidar")}
-        net.encoder(sub["camera"], sub["lidar"], None, keep="last", bev=False)
-    finally:
-        for h in hooks:
-            h.remove()
-    out = []
-    for fusion, x in zip(net.encoder.fusions, seen, strict=True):
-        k = fusion.tokens_per_frame
-        out.append((x[:, -k:].flatten(1).numpy(), x[:, -2 * k : -k].flatten(1).numpy()))
-    return out
-
-
-@torch.no_grad()
-def mixing_shares(net, batch: dict, n: int) -> list[dict[str, float]]:
-    """Per fusion stage: relative change of the current frame's mixer output when the other tokens
-    (context_share) or the earlier frames (history_share) are taken away."""
+def encode(net, camera: torch.Tensor, lidar: torch.Tensor):
+    """``net.encoder`` over the frames (state None, current frame kept) and, per fusion stage, the
+    mixer's input tokens (B, T * n_tokens, D) and, with frame_shift, the shift term (B, T, n_tokens, D)."""
     seen: list[torch.Tensor] = []
     shifted: list[torch.Tensor] = []
     hooks = [
@@ -119,11 +76,44 @@ def mixing_shares(net, batch: dict, n: int) -> list[dict[str, float]]:
         if getattr(f, "frame_shift", None) is not None
     ]
     try:
-        sub = {k: batch[k][:, -n:] for k in ("camera", "lidar", "status")}
-        net.encoder(sub["camera"], sub["lidar"], None, keep="last")
+        lidar_map, _, _ = net.encoder(camera, lidar, None, keep="last")
     finally:
         for h in hooks:
             h.remove()
+    return lidar_map, seen, shifted
+
+
+@torch.no_grad()
+def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, list]:
+    """Pooled fused features (B, F), the planned trajectory (B, 8, 3), the agent prediction head's
+    ADE (m, over the batch's matched agents), the fused BEV tokens alone, without the ego-status
+    token (B, n_bev * D), and per fusion stage the mixer's input tokens of the current and of the
+    previous frame, flattened ([(cur, prev)], each (B, n_tokens * D); empty for n = 1), from the last
+    n frames."""
+    sub = {k: batch[k][:, -n:] for k in ("camera", "lidar", "status")}
+    lidar_map, seen, _ = encode(net, sub["camera"], sub["lidar"])
+    context = net.context(lidar_map, sub["status"][:, -1])
+    ego, agents = net.queries(context)
+    feat = torch.cat([context.mean(1), ego[:, 0], agents.mean(1)], dim=-1)
+    noise = torch.zeros((sub["camera"].shape[0], *net.noise_shape), dtype=torch.float32)
+    out, _ = net(sub, noise=noise, judge="last")
+    gt_states, gt_valid = batch["agent_states"].float(), batch["agent_labels"].bool()
+    _, _, perm = agent_loss(out["agent_states"], out["agent_logits"], gt_states, gt_valid, net.loss_weights)
+    future, valid = prediction_targets(gt_states, gt_valid, batch["metric"])
+    ade = float(prediction_loss(out["agent_future"], perm, future, valid)[1])
+    tokens = []
+    if n > 1:
+        for fusion, x in zip(net.encoder.fusions, seen, strict=True):
+            k = fusion.tokens_per_frame
+            tokens.append((x[:, -k:].flatten(1).numpy(), x[:, -2 * k : -k].flatten(1).numpy()))
+    return feat.numpy(), out["trajectory"].numpy(), ade, context[:, :-1].flatten(1).numpy(), tokens
+
+
+@torch.no_grad()
+def mixing_shares(net, batch: dict, n: int) -> list[dict[str, float]]:
+    """Per fusion stage: relative change of the current frame's mixer output when the other tokens
+    (context_share) or the earlier frames (history_share) are taken away."""
+    _, seen, shifted = encode(net, batch["camera"][:, -n:], batch["lidar"][:, -n:])
     shares = []
     for i, (fusion, x) in enumerate(zip(net.encoder.fusions, seen, strict=True)):
         k = fusion.tokens_per_frame
@@ -183,10 +173,9 @@ def probe(ckpt: str, args) -> dict:
     for batch in map(decode_batch, dm.test_dataloader()):  # a packed cache's 8-bit codes as floats
         if shares is None:
             shares = mixing_shares(net, batch, args.history)
-        f1, t1, ade1, b1 = features(net, batch, 1)
-        fT, tT, adeT, bT = features(net, batch, args.history)
-        rows["b1"].append(b1), rows["bT"].append(bT)
-        rows["tokens"].append(stage_tokens(net, batch, args.history))
+        f1, t1, ade1, b1, _ = features(net, batch, 1)
+        fT, tT, adeT, bT, tokens = features(net, batch, args.history)
+        rows["b1"].append(b1), rows["bT"].append(bT), rows["tokens"].append(tokens)
         rows["ego_speed"].append(batch["status"][:, -1, 4].float().numpy())
         ades["N1"].append(ade1), ades[f"N{args.history}"].append(adeT)
         rows["f1"].append(f1), rows["fT"].append(fT), rows["t1"].append(t1), rows["tT"].append(tT)
