@@ -64,11 +64,12 @@ def test_state_names_are_stable():
     assert init_state_path("out/step.pt2", "torch_export").name == "step.init_state.pt"
 
 
-@pytest.mark.parametrize("frame_shift", [False, True])
-def test_streaming_step_equals_plan_eager(frame_shift):
+@pytest.mark.parametrize(("frame_shift", "sweeps"), [(False, 1), (True, 1), (False, 2)])
+def test_streaming_step_equals_plan_eager(frame_shift, sweeps):
     """The flat-tensor wrapper that is exported is plan(): 4 frames, state fed back by position (with
-    frame_shift the previous frame's tokens are state tensors too)."""
-    model = tiny("rwkv7", frame_shift=frame_shift)
+    frame_shift the previous frame's tokens are state tensors too, with lidar_sweeps the last LiDAR
+    frames)."""
+    model = tiny("rwkv7", frame_shift=frame_shift, lidar_sweeps=sweeps)
     step = StreamingStep(model)
     inputs = frames(model, 4)
     state, got = step.warm_state(), []

@@ -58,16 +58,25 @@ def test_output_shapes(backbone, cross):
 
 
 @pytest.mark.parametrize(
-    ("backbone", "frame_shift"), [*((b, False) for b in BACKBONES), ("rwkv7", True), ("transformer", True)]
+    ("backbone", "frame_shift", "sweeps"),
+    [
+        *((b, False, 1) for b in BACKBONES),
+        ("rwkv7", True, 1),
+        ("transformer", True, 1),
+        ("rwkv7", False, 3),
+        ("transformer", False, 2),
+    ],
 )
-def test_parallel_equals_streaming(backbone, frame_shift):
+def test_parallel_equals_streaming(backbone, frame_shift, sweeps):
     """Contract 1 for the whole model: one call over T = 6 frames == 6 one-frame calls with the state.
 
     The cross-attention is per frame (no state), so softmax keeps this test about the temporal part.
-    With ``frame_shift`` the state also carries the last frame's tokens.
+    With ``frame_shift`` the state also carries the last frame's tokens, with ``lidar_sweeps`` the last
+    LiDAR frames.
     """
     torch.manual_seed(0)
-    model = wake_zero_inits(build_micro(backbone, "softmax", frame_shift=frame_shift)).eval()
+    model = build_micro(backbone, "softmax", frame_shift=frame_shift, lidar_sweeps=sweeps)
+    model = wake_zero_inits(model).eval()
     batch = make_batch(b=2, t=6, seed=1)
     with torch.no_grad():
         parallel, p_state = model(batch, generator=torch.Generator().manual_seed(3))
@@ -88,11 +97,11 @@ def test_parallel_equals_streaming(backbone, frame_shift):
         assert len(set(sizes)) == 1
 
 
-@pytest.mark.parametrize("frame_shift", [False, True])
-def test_warm_state_equals_zero_filled_window(frame_shift):
+@pytest.mark.parametrize(("frame_shift", "sweeps"), [(False, 1), (True, 1), (False, 2)])
+def test_warm_state_equals_zero_filled_window(frame_shift, sweeps):
     """init_state + one frame == the parallel call on a window whose history is zero-filled."""
     torch.manual_seed(0)
-    model = wake_zero_inits(build_micro("rwkv7", frame_shift=frame_shift)).eval()
+    model = wake_zero_inits(build_micro("rwkv7", frame_shift=frame_shift, lidar_sweeps=sweeps)).eval()
     h = model.history_frames
     batch = make_batch(b=2, t=1, seed=2)
     window = {
@@ -139,6 +148,36 @@ def test_frame_shift_starts_as_the_plain_model_and_reads_the_previous_frame():
         assert torch.equal(st.tokens, x[:, -1]) and st.mixer is None
         b1, _ = shifted(batch, generator=gen())
     assert (b1["candidates"] - a["candidates"]).abs().max() > 1e-4
+
+
+def test_lidar_sweeps_stack_the_previous_frames_newest_first():
+    """lidar_sweeps=3: each frame's LiDAR input is [frame, frame - 1, frame - 2] (zeros before the
+    first), the state keeps the last two frames, and a state of the wrong shape is refused."""
+    torch.manual_seed(0)
+    model = build_micro("rwkv7", "softmax", lidar_sweeps=3).eval()
+    enc = model.encoder
+    assert enc.lidar_branch.stem[0].in_channels == 3
+    lidar = torch.randn(2, 4, 1, 5, 6)
+    stacked, past = enc._stack_sweeps(lidar, None)
+    assert stacked.shape == (2, 4, 3, 5, 6)
+    assert torch.equal(stacked[:, :, 0], lidar[:, :, 0])
+    assert torch.equal(stacked[:, 1:, 1], lidar[:, :-1, 0]) and not stacked[:, 0, 1].any()
+    assert torch.equal(stacked[:, 2:, 2], lidar[:, :-2, 0]) and not stacked[:, :2, 2].any()
+    assert torch.equal(past, lidar[:, -2:])
+    again, _ = enc._stack_sweeps(lidar[:, :1], past)  # the next frame continues from the state
+    assert torch.equal(again[:, 0, 1:], past.flip(1)[:, :, 0])
+    with pytest.raises(ValueError, match="lidar_sweeps=3: expected a sweep state"):
+        enc._stack_sweeps(lidar, past[:, :1])
+    # The previous frame changes the plan of the current one, through the LiDAR input alone.
+    batch = make_batch(b=2, t=2, seed=6)
+    other = dict(batch, lidar=batch["lidar"].clone())
+    other["lidar"][:, 0] = torch.rand_like(other["lidar"][:, 0])
+    gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    with torch.no_grad():
+        a, state = model(batch, generator=gen())
+        b, _ = model(other, generator=gen())
+    assert len(state.fusion) == 5 and torch.equal(state.fusion[4][:, 1], batch["lidar"][:, 1])
+    assert (a["candidates"] - b["candidates"]).abs().max() > 1e-5
 
 
 def test_status_kinematics_off_reads_only_the_driving_command():

@@ -52,10 +52,14 @@ class MultiFrameEncoder(nn.Module):
         bev_feature_hw: tuple[int, int] = (64, 64),
         mixer_kwargs: dict[str, Any] | None = None,
         frame_shift: bool = False,
+        lidar_sweeps: int = 1,
     ):
         super().__init__()
+        if lidar_sweeps < 1:
+            raise ValueError(f"lidar_sweeps must be >= 1, got {lidar_sweeps}")
+        self.lidar_sweeps = lidar_sweeps
         self.camera_branch = build_backbone(image_backbone, 3, cnn_widths, camera_weights)
-        self.lidar_branch = build_backbone(image_backbone, 1, cnn_widths, lidar_weights)
+        self.lidar_branch = build_backbone(image_backbone, lidar_sweeps, cnn_widths, lidar_weights)
         cc, lc = self.camera_branch.channels, self.lidar_branch.channels
         self.fusions = nn.ModuleList(
             TemporalFusion(
@@ -84,15 +88,20 @@ class MultiFrameEncoder(nn.Module):
         keep: str = "last",
         bev: bool = True,
     ) -> tuple[torch.Tensor, torch.Tensor | None, list]:
-        """camera (B, T, 3, Hc, Wc), lidar (B, T, 1, Hl, Wl); ``state`` one mixer state per stage.
+        """camera (B, T, 3, Hc, Wc), lidar (B, T, 1, Hl, Wl); ``state`` one mixer state per stage, and with
+        ``lidar_sweeps`` > 1 a fifth entry: the last ``lidar_sweeps - 1`` LiDAR frames (B, S-1, 1, Hl, Wl).
 
         Returns the LiDAR branch's last map (N, C4, h, w), the BEV feature (N, bev_channels, *bev_hw)
-        and the new per-stage states; N = B for ``keep="last"`` (current frame) or B*T for ``"all"``.
+        and the new states; N = B for ``keep="last"`` (current frame) or B*T for ``"all"``.
         ``bev=False`` skips the FPN (its BEV feature is read by the BEV semantic head only) and returns
         None in its place.
         """
         b, t = camera.shape[:2]
-        states = list(state) if state is not None else [None] * 4
+        states = list(state) if state is not None else []
+        states += [None] * (4 - len(states))
+        if self.lidar_sweeps > 1:
+            lidar, sweeps = self._stack_sweeps(lidar, states[4] if len(states) > 4 else None)
+            states = states[:4] + [sweeps]
         camera, lidar = camera.flatten(0, 1), lidar.flatten(0, 1)  # (B*T, C, H, W)
         if self.training and camera.device.type == "cpu":
             # Channels-last images: oneDNN keeps every feature map NHWC instead of reordering around each
@@ -111,3 +120,23 @@ class MultiFrameEncoder(nn.Module):
         elif keep != "all":
             raise ValueError(f"keep must be 'last' or 'all', got {keep!r}")
         return lid, (self.fpn(lid) if bev else None), states
+
+    def _stack_sweeps(
+        self, lidar: torch.Tensor, past: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Multi-sweep LiDAR input (as LiDAR detectors stack sweeps): each frame's histogram with the
+        ``lidar_sweeps - 1`` frames before it as extra channels, newest first, so the first convolution
+        sees the scene's motion at full resolution. lidar (B, T, 1, H, W) -> (B, T, S, H, W) and the
+        last S - 1 frames for the state (zeros before the first frame, as a zero state equals none)."""
+        k = self.lidar_sweeps - 1
+        if past is None:
+            past = lidar.new_zeros(lidar.shape[0], k, *lidar.shape[2:])
+        elif past.shape[1] != k or past.shape[2:] != lidar.shape[2:]:
+            raise ValueError(
+                f"lidar_sweeps={self.lidar_sweeps}: expected a sweep state of shape (B, {k}, "
+                f"{', '.join(map(str, lidar.shape[2:]))}), got {tuple(past.shape)}"
+            )
+        seq = torch.cat([past, lidar], dim=1)  # (B, k + T, 1, H, W)
+        t = lidar.shape[1]
+        stacked = torch.cat([seq[:, k - j : k - j + t] for j in range(k + 1)], dim=2)  # (B, T, S, H, W)
+        return stacked, seq[:, t:]

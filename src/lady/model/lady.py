@@ -94,6 +94,7 @@ class LADY(nn.Module):
         mixer_kwargs: dict[str, Any] | None = None,
         frame_shift: bool = False,
         status_kinematics: bool = True,
+        lidar_sweeps: int = 1,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -112,7 +113,7 @@ class LADY(nn.Module):
         self.encoder = MultiFrameEncoder(
             backbone, image_backbone, d_model, n_heads, fusion_layers, camera_tokens, lidar_tokens,
             cnn_widths, camera_weights, lidar_weights, bev_channels, bev_feature_hw, mixer_kwargs,
-            frame_shift,
+            frame_shift, lidar_sweeps,
         )  # fmt: skip
         self.context = ContextEncoder(
             self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout, status_kinematics
@@ -236,6 +237,10 @@ class LADY(nn.Module):
                     _, _, fusion = self.encoder(zeros["camera"], zeros["lidar"], None, keep="last", bev=False)
                 self.train(was_training)
                 warm = LADYState(fusion=fusion, frames=t)
+            elif self.encoder.lidar_sweeps > 1:
+                # One frame of history: only the sweep buffer (zeros) is state.
+                sweeps = torch.zeros(1, self.encoder.lidar_sweeps - 1, 1, *self.lidar_hw, device=device)
+                warm = LADYState(fusion=[None] * 4 + [sweeps])
             cached = (self._param_version(), warm)
             self._warm_cache[key] = cached
         return map_state(lambda x: x.expand(batch_size, *x.shape[1:]).clone(), cached[1])

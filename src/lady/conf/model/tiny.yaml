@@ -24,6 +24,10 @@ net:
   # false: the ego status keeps only the driving command (velocity and acceleration zeroed, in training
   # and inference), so the ego's motion is visible only across frames (a history diagnostic).
   status_kinematics: true
+  # LiDAR frames stacked as input channels (multi-sweep LiDAR): 2 = the current histogram and the one
+  # before it, so the LiDAR branch's first convolution sees the motion at full resolution; the streaming
+  # state then carries the last lidar_sweeps - 1 histograms. 1 = the paper's single-frame input.
+  lidar_sweeps: 1
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
