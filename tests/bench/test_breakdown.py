@@ -4,6 +4,7 @@ import csv
 import json
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
@@ -66,3 +67,17 @@ def test_compiled_breakdown_checks_the_plan_and_names_its_rows(tmp_path):
     assert {r["model"] for r in rows} == {"tiny+compile"}
     meta = json.loads((tmp_path / "breakdown.json").read_text())
     assert meta["compiled"] is True and 0 <= meta["compiled_plan_max_abs_diff"] <= 1e-5
+
+
+def test_parts_run_a_multi_sweep_model():
+    """With lidar_sweeps the bare LiDAR branch is fed that many stacked frames (its stem reads them)."""
+    from lady.bench.breakdown import breakdown_parts
+    from lady.model import build_lady
+
+    model = build_lady("tiny", lidar_sweeps=2, history_frames=2).eval()
+    parts = breakdown_parts(model)
+    with torch.inference_mode():  # as time_parts calls them
+        cam, lid = parts["cnn"]()
+        traj = parts["plan"]()[0]
+    assert lid.shape[0] == cam.shape[0] == 1
+    assert traj.shape == (1, 8, 3)

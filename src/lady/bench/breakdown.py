@@ -68,12 +68,14 @@ def breakdown_parts(model: torch.nn.Module, seed: int = 0) -> dict[str, Callable
     noise = torch.randn(1, *model.decoder.anchors.shape, generator=g).to(device=device, dtype=dtype)
     state = model.init_state(1, device)
     cam, lid = frame["camera"][:, None], frame["lidar"][:, None]
+    # With multi-sweep LiDAR (lidar_sweeps) the bare LiDAR branch reads that many stacked frames.
+    sweeps = frame["lidar"].repeat(1, model.encoder.lidar_sweeps, 1, 1)
     lidar_map, _, _ = model.encoder(cam, lid, state.fusion, keep="last", bev=False)
     context = model.context(lidar_map, frame["status"])
     ego, agents = model.queries(context)
     tokens = torch.cat([context, agents, ego], dim=1)
     return {
-        "cnn": lambda: cnn_forward(model, frame["camera"], frame["lidar"]),
+        "cnn": lambda: cnn_forward(model, frame["camera"], sweeps),
         "encoder": lambda: model.encoder(cam, lid, state.fusion, keep="last", bev=False),
         "queries": lambda: model.queries(model.context(lidar_map, frame["status"])),
         "decoder": lambda: model.decoder(tokens, ego=ego, noise=noise, judge="last"),
