@@ -35,6 +35,10 @@ def test_tiny_breakdown_writes_every_part(tmp_path, capsys):
     assert [r["part"] for r in got] == list(PARTS) and len(rows) == len(PARTS)
     med = {r["part"]: float(r["latency_ms_median"]) for r in got}
     assert all(v > 0 for v in med.values())
+    meta = json.loads((tmp_path / "breakdown.json").read_text())
+    # The plan does all the CNN's arithmetic and more: its FLOP floor is above 1.
+    assert meta["gflop"]["plan"] > meta["gflop"]["encoder"] > meta["gflop"]["cnn"] > 0
+    assert meta["flop_floor"] == pytest.approx(meta["gflop"]["plan"] / meta["gflop"]["cnn"])
     # The whole step contains the CNN branches and the encoder contains them too.
     assert med["plan"] > med["cnn"] and med["encoder"] > med["cnn"]
     meta = json.loads((tmp_path / "breakdown.json").read_text())
@@ -43,6 +47,19 @@ def test_tiny_breakdown_writes_every_part(tmp_path, capsys):
     assert len(meta["samples_ms"]["plan"]) == 2
     assert "plan / cnn" in (tmp_path / "breakdown.md").read_text()
     assert str(tmp_path / "breakdown.csv") in capsys.readouterr().out
+
+
+def test_profile_files_every_part_by_kind_of_op(tmp_path):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("breakdown", overrides=["warmup=0", "repeats=1", "history_frames=2", "profile=true"])
+    GlobalHydra.instance().clear()
+    run_breakdown(cfg, tmp_path)
+    prof = json.loads((tmp_path / "breakdown.json").read_text())["profile_self_ms"]
+    assert set(prof) == set(PARTS)
+    assert prof["cnn"]["conv"] > 0 and prof["cnn"]["matmul"] == 0  # the bare branches multiply no matrices
+    assert prof["decoder"]["conv"] == 0 and prof["decoder"]["matmul"] > 0
+    assert "by kind of op" in (tmp_path / "breakdown.md").read_text()
 
 
 def test_backbone_and_cross_are_chosen_like_in_train():

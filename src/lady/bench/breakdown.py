@@ -21,8 +21,10 @@ the same calls (``compile_options``, e.g. ``freezing``: constant-folded, prepack
 ``plan`` is one graph without breaks; its trajectory is checked against the eager one before timing.
 On CPU the first call compiles C++ kernels (minutes); the model row is then named ``<size>+compile``.
 Writes ``breakdown.csv`` (``model,part,latency_ms_median,latency_ms_p90,ratio_to_cnn``; ``ratio_to_cnn``
-is the part's median over the CNN's), ``breakdown.json`` (environment, config, the rows and
-``plan_over_cnn``) and ``breakdown.md`` into the Hydra run dir.
+is the part's median over the CNN's), ``breakdown.json`` (environment, config, the rows,
+``plan_over_cnn``, each part's counted GFLOP and GFLOP/s, and ``flop_floor``: the plan / cnn ratio the
+arithmetic alone allows) and ``breakdown.md`` into the Hydra run dir. ``profile=true`` adds each part's
+profiler self time by kind of op (convolution, pooling + batch norm, matrix products, the rest).
 """
 
 from __future__ import annotations
@@ -128,6 +130,49 @@ def compile_parts(
     return compiled
 
 
+# What the profiler's self time is filed under: the CNN's own kernels, dense products (the mixers'
+# and heads' projections and the chunked WKV), and everything else (element-wise, norms, copies, views).
+OP_KINDS = {
+    "conv": ("aten::mkldnn_convolution", "aten::_slow_conv2d_forward", "aten::thnn_conv2d", "aten::convolution"),
+    "pool_norm": ("aten::max_pool2d_with_indices", "aten::native_batch_norm", "aten::max_pool2d"),
+    "matmul": ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm", "aten::_addmm_activation"),
+}
+
+
+@torch.inference_mode()
+def count_flops(parts: dict[str, Callable[[], Any]]) -> dict[str, float]:
+    """FLOPs of one call of every part (``torch.utils.flop_counter``: convolutions and matrix products,
+    2 per multiply-add; element-wise work is not counted)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    flops = {}
+    for name, fn in parts.items():
+        counter = FlopCounterMode(display=False)
+        with counter:
+            fn()
+        flops[name] = float(counter.get_total_flops())
+    return flops
+
+
+@torch.inference_mode()
+def profile_parts(parts: dict[str, Callable[[], Any]], calls: int = 3) -> dict[str, dict[str, float]]:
+    """Milliseconds of profiler self time per call of every part, by kind of op (``OP_KINDS``, the rest
+    ``other``): where a part's time goes beyond the arithmetic it has to do."""
+    from torch.profiler import ProfilerActivity, profile
+
+    kind_of = {op: kind for kind, ops in OP_KINDS.items() for op in ops}
+    out = {}
+    for name, fn in parts.items():
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(calls):
+                fn()
+        kinds = dict.fromkeys((*OP_KINDS, "other"), 0.0)
+        for event in prof.key_averages():
+            kinds[kind_of.get(event.key, "other")] += event.self_cpu_time_total / 1e3 / calls
+        out[name] = kinds
+    return out
+
+
 def first_tensor(out: Any) -> torch.Tensor:
     """A part's first output tensor (the trajectory of ``plan``, the first map of the others)."""
     while not isinstance(out, torch.Tensor):
@@ -193,10 +238,17 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
             parts, name = compiled, f"{size}+compile"
         samples = time_parts(parts, warmup=int(cfg.warmup), repeats=int(cfg.repeats), device=device)
         rows = breakdown_rows(name, samples)
+        flops = count_flops(breakdown_parts(model, seed=int(cfg.seed)))
+        profiled = profile_parts(parts) if cfg.get("profile") else None
         env = environment(device, str(cfg.dtype), cfg.get("threads"))
     finally:
         torch.set_num_threads(threads_before)
     ratio = next(r["ratio_to_cnn"] for r in rows if r["part"] == "plan")
+    # The plan / cnn ratio the arithmetic alone allows: every other part run at the CNN's FLOP rate.
+    flop_floor = flops["plan"] / flops["cnn"]
+    medians = {r["part"]: r["latency_ms_median"] for r in rows}
+    gflops = {p: flops[p] / 1e9 for p in flops}
+    rates = {p: gflops[p] / (medians[p] / 1e3) for p in flops}  # GFLOP/s at the median
     out = Path(out_dir)
     meta = {
         "size": size,
@@ -207,17 +259,34 @@ def run_breakdown(cfg: Any, out_dir: str | os.PathLike) -> list[dict[str, Any]]:
         "plan_over_cnn": ratio,
         "compiled": bool(cfg.get("compile")),
         "compiled_plan_max_abs_diff": max_diff,
+        "gflop": gflops,
+        "gflop_per_s": rates,
+        "flop_floor": flop_floor,
+        "profile_self_ms": profiled,
         "samples_ms": samples,
         "columns": list(CSV_COLUMNS),
         "rows": rows,
     }
     write_csv(out / "breakdown.csv", rows, CSV_COLUMNS)
     write_json(out / "breakdown.json", meta)
-    table = markdown_table(rows, CSV_COLUMNS, digits=2)
-    atomic_write_text(out / "breakdown.md", table + f"\nplan / cnn = {ratio:.2f}\n")
-    print(table)
+    table = markdown_table(
+        [{**r, "gflop": gflops[r["part"]], "gflop_per_s": rates[r["part"]]} for r in rows],
+        (*CSV_COLUMNS, "gflop", "gflop_per_s"),
+        digits=2,
+    )
+    lines = [table, "", f"plan / cnn = {ratio:.2f}; FLOP floor (plan / cnn FLOPs) = {flop_floor:.2f}"]
+    if profiled is not None:
+        kinds = (*OP_KINDS, "other")
+        prof_rows = [{"part": p, **{k: v[k] for k in kinds}} for p, v in profiled.items()]
+        lines += ["", "Profiler self time per call (ms), by kind of op:", ""]
+        lines += [markdown_table(prof_rows, ("part", *kinds), digits=1)]
+    atomic_write_text(out / "breakdown.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
     threads = env["torch_threads"]
-    print(f"plan / cnn = {ratio:.2f}  ({size}, {cfg.backbone.name} x {cfg.cross.name}, {threads} thread(s))")
+    print(
+        f"plan / cnn = {ratio:.2f}, FLOP floor {flop_floor:.2f}  ({size}, {cfg.backbone.name} x "
+        f"{cfg.cross.name}, {threads} thread(s))"
+    )
     print(f"breakdown: wrote {out / 'breakdown.csv'}, breakdown.json and breakdown.md")
     return rows
 

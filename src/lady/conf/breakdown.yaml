@@ -24,6 +24,9 @@ compile: false
 # Inductor options, e.g. {freezing: true} (weights constant-folded and prepacked for inference).
 compile_options:
   freezing: true
+# Profile every part after timing (three calls each) and report its self time by kind of op
+# (convolution, pooling + batch norm, matrix products, the rest) in breakdown.md and breakdown.json.
+profile: false
 # Untimed rounds, then timed rounds (one call of every part per round).
 warmup: 3
 repeats: 15
