@@ -133,9 +133,21 @@ def compile_parts(
 # What the profiler's self time is filed under: the CNN's own kernels, dense products (the mixers'
 # and heads' projections and the chunked WKV), and everything else (element-wise, norms, copies, views).
 OP_KINDS = {
-    "conv": ("aten::mkldnn_convolution", "aten::_slow_conv2d_forward", "aten::thnn_conv2d", "aten::convolution"),
+    "conv": (
+        "aten::mkldnn_convolution",
+        "aten::_slow_conv2d_forward",
+        "aten::thnn_conv2d",
+        "aten::convolution",
+    ),
     "pool_norm": ("aten::max_pool2d_with_indices", "aten::native_batch_norm", "aten::max_pool2d"),
-    "matmul": ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm", "aten::_addmm_activation"),
+    "matmul": (
+        "aten::mm",
+        "aten::addmm",
+        "aten::bmm",
+        "aten::baddbmm",
+        "aten::addbmm",
+        "aten::_addmm_activation",
+    ),
 }
 
 
