@@ -160,17 +160,24 @@ def onnx_stream(path, inputs):
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("backbone", "frame_shift"),
-    [("rwkv7", False), ("gla", False), ("mamba2", False), ("deltanet", False), ("rwkv7", True)],
+    ("backbone", "frame_shift", "sweeps"),
+    [
+        ("rwkv7", False, 1),
+        ("gla", False, 1),
+        ("mamba2", False, 1),
+        ("deltanet", False, 1),
+        ("rwkv7", True, 1),
+        ("rwkv7", False, 2),
+    ],
 )
-def test_onnx_streaming_equals_plan(backbone, frame_shift, tmp_path):
+def test_onnx_streaming_equals_plan(backbone, frame_shift, sweeps, tmp_path):
     """20 frames through onnxruntime, next_state.i fed back as state.i == plan() streaming (1e-4)."""
     pytest.importorskip("onnx", reason="the 'export' extra (onnx) is not installed")
     pytest.importorskip("onnxscript", reason="the 'export' extra (onnxscript) is not installed")
     pytest.importorskip("onnxruntime", reason="the 'export' extra (onnxruntime) is not installed")
     import onnx
 
-    model = tiny(backbone, frame_shift=frame_shift)
+    model = tiny(backbone, frame_shift=frame_shift, lidar_sweeps=sweeps)
     paths = export_onnx(model, tmp_path / "step.onnx", optimize=False)
     graph = onnx.load(str(paths["model"])).graph
     n = StreamingStep(model).num_state
