@@ -319,3 +319,35 @@ def _leaves(state):
     from lady.model.state import state_tensors
 
     return state_tensors(state.fusion)
+
+
+def test_ego_motion_head_is_built_only_when_trained_and_reads_the_fused_tokens():
+    """loss_weights.ego_motion > 0 adds EgoMotionHead: its L1 to the current frame's status entries 4-7
+    joins the loss and its gradient reaches the temporal fusion; the status token is not its input, so
+    the status does not change its output. Weight 0 (the default) builds no head."""
+    torch.manual_seed(0)
+    plain = build_micro("rwkv7", "softmax")
+    assert plain.ego_motion_head is None
+    batch = make_batch(b=2, t=2, seed=7)
+    out, _ = plain(batch, generator=torch.Generator().manual_seed(0))
+    assert "ego_motion" not in out and "ego_motion" not in plain.loss(out, batch)
+    model = build_micro("rwkv7", "softmax", loss_weights={"ego_motion": 2.0}, fused_dropout=0.0)
+    out, _ = model(batch, generator=torch.Generator().manual_seed(0))
+    assert out["ego_motion"].shape == (2, 4)
+    losses = model.loss(out, batch)
+    want = (out["ego_motion"] - batch["status"][:, -1, 4:]).abs().mean()
+    assert torch.allclose(losses["ego_motion"], want)
+    without = {**model.loss_weights, "ego_motion": 0.0}
+    model.loss_weights, weights = without, model.loss_weights
+    rest = model.loss(out, batch)["loss"]
+    model.loss_weights = weights
+    assert torch.allclose(losses["loss"], rest + 2.0 * want)
+    losses["ego_motion"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.fusions[0].parameters())
+    moved = dict(batch, status=batch["status"].clone())
+    moved["status"][..., 4:] += 3.0
+    model.eval()
+    with torch.no_grad():
+        a, _ = model(batch, generator=torch.Generator().manual_seed(0))
+        b, _ = model(moved, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a["ego_motion"], b["ego_motion"])

@@ -55,6 +55,18 @@ class ContextEncoder(nn.Module):
         return torch.cat([self.fused_dropout(bev), self.status_dropout(ego)], dim=1)
 
 
+class EgoMotionHead(nn.Module):
+    """The ego's velocity and acceleration (status entries 4-7) from the mean of the fused BEV tokens: an
+    auxiliary target that asks the encoder to see the ego's motion in its frames. (N, n, D) -> (N, 4)."""
+
+    def __init__(self, d_model: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, NUM_STATUS - 4))
+
+    def forward(self, bev_tokens: torch.Tensor) -> torch.Tensor:
+        return self.mlp(bev_tokens.mean(dim=1))
+
+
 class QueryDecoder(nn.Module):
     """1 ego + 30 agent learned queries refined by ``n_layers`` cross-attention blocks to the context.
 

@@ -27,7 +27,7 @@ from torch import nn
 from lady.metrics.epdms import epdms
 from lady.model.diffusion import SCORE_NAMES, SCORE_TERMS, TruncatedDiffusionDecoder, load_anchors
 from lady.model.encoder import MultiFrameEncoder
-from lady.model.heads import AgentHead, BEVSemanticHead, ContextEncoder, QueryDecoder
+from lady.model.heads import AgentHead, BEVSemanticHead, ContextEncoder, EgoMotionHead, QueryDecoder
 from lady.model.losses import DEFAULT_LOSS_WEIGHTS, agent_loss, distillation_loss, trajectory_loss
 from lady.model.prediction import AgentPredictionHead, prediction_loss, prediction_targets
 from lady.model.state import LADYState, map_state, state_tensors, zip_state
@@ -122,6 +122,8 @@ class LADY(nn.Module):
         self.agent_head = AgentHead(d_model, agent_hidden)
         self.prediction_head = AgentPredictionHead(d_model, agent_hidden)
         self.bev_head = BEVSemanticHead(bev_channels, bev_hw)
+        # Only built when trained (a zero weight leaves the model and its checkpoints as before).
+        self.ego_motion_head = EgoMotionHead(d_model) if self.loss_weights["ego_motion"] > 0 else None
         self.decoder = TruncatedDiffusionDecoder(
             load_anchors(anchors), d_model, n_heads, decoder_layers, cross, backbone,
             train_t_max, infer_t, infer_steps, mixer_kwargs, score_terms,
@@ -201,6 +203,8 @@ class LADY(nn.Module):
             outputs["agent_states"], outputs["agent_logits"] = self.agent_head(agents)
             outputs["agent_future"] = self.prediction_head(agents)
             outputs["bev_semantic_map"] = self.bev_head(bev_feature)
+            if self.ego_motion_head is not None:
+                outputs["ego_motion"] = self.ego_motion_head(context[:, :-1])  # BEV tokens, not the status
         return outputs, LADYState(fusion=fusion, frames=prev.frames + t)
 
     @property
@@ -323,6 +327,10 @@ class LADY(nn.Module):
                 outputs["agent_future"], perm, future, valid
             )
             total = total + w["agent_prediction"] * terms["agent_prediction"]
+        if self.ego_motion_head is not None:
+            status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
+            terms["ego_motion"] = F.l1_loss(outputs["ego_motion"], status[:, 4:].float())
+            total = total + w["ego_motion"] * terms["ego_motion"]
         if scorer is not None and batch.get("metric") is not None:
             score, map_ = distillation_loss(
                 outputs["layers"], targets["metric"], scorer, self.decoder.score_terms, targets["trajectory"]
@@ -351,6 +359,7 @@ def _flatten_targets(batch: Mapping[str, Any], n: int) -> dict[str, Any]:
     if metric is not None and route:
         metric = {k: v.flatten(0, 1) if torch.is_tensor(v) else v for k, v in metric.items()}
     out["metric"] = metric
+    out["route"] = route
     return out
 
 
