@@ -322,9 +322,10 @@ def _leaves(state):
 
 
 def test_ego_motion_head_is_built_only_when_trained_and_reads_the_fused_tokens():
-    """loss_weights.ego_motion > 0 adds EgoMotionHead: its L1 to the current frame's status entries 4-7
-    joins the loss and its gradient reaches the temporal fusion; the status token is not its input, so
-    the status does not change its output. Weight 0 (the default) builds no head."""
+    """loss_weights.ego_motion > 0 adds EgoMotionHead: its scaled squared error to the current frame's
+    status entries 4-7 joins the loss (the speed's L1 is logged) and its gradient reaches the temporal
+    fusion; the status token is not its input, so the status does not change its output. Weight 0 (the
+    default) builds no head."""
     torch.manual_seed(0)
     plain = build_micro("rwkv7", "softmax")
     assert plain.ego_motion_head is None
@@ -335,8 +336,11 @@ def test_ego_motion_head_is_built_only_when_trained_and_reads_the_fused_tokens()
     out, _ = model(batch, generator=torch.Generator().manual_seed(0))
     assert out["ego_motion"].shape == (2, 4)
     losses = model.loss(out, batch)
-    want = (out["ego_motion"] - batch["status"][:, -1, 4:]).abs().mean()
+    scale = torch.tensor([5.0, 5.0, 1.0, 1.0])
+    want = (((out["ego_motion"] - batch["status"][:, -1, 4:]) / scale) ** 2).mean()
     assert torch.allclose(losses["ego_motion"], want)
+    speed_l1 = (out["ego_motion"][:, 0] - batch["status"][:, -1, 4]).abs().mean()
+    assert torch.allclose(losses["ego_speed_l1"], speed_l1)
     without = {**model.loss_weights, "ego_motion": 0.0}
     model.loss_weights, weights = without, model.loss_weights
     rest = model.loss(out, batch)["loss"]

@@ -57,14 +57,27 @@ class ContextEncoder(nn.Module):
 
 class EgoMotionHead(nn.Module):
     """The ego's velocity and acceleration (status entries 4-7) from the mean of the fused BEV tokens: an
-    auxiliary target that asks the encoder to see the ego's motion in its frames. (N, n, D) -> (N, 4)."""
+    auxiliary target that asks the encoder to see the ego's motion in its frames. (N, n, D) -> (N, 4), in
+    units of ``SCALE`` (5 m/s, 5 m/s, 1 m/s², 1 m/s²), so that the loss compares numbers of order one."""
+
+    SCALE = (5.0, 5.0, 1.0, 1.0)
 
     def __init__(self, d_model: int):
         super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, NUM_STATUS - 4))
+        self.mlp = nn.Sequential(
+            nn.LayerNorm(d_model), nn.Linear(d_model, d_model), nn.GELU(), nn.Linear(d_model, NUM_STATUS - 4)
+        )
+        self.register_buffer("scale", torch.tensor(self.SCALE), persistent=False)
 
     def forward(self, bev_tokens: torch.Tensor) -> torch.Tensor:
-        return self.mlp(bev_tokens.mean(dim=1))
+        """The prediction in metric units (m/s, m/s²)."""
+        return self.mlp(bev_tokens.mean(dim=1)) * self.scale
+
+    def loss(self, pred: torch.Tensor, status: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean squared error in ``SCALE`` units against status (N, 8), and the speed's L1 in m/s."""
+        target = status[:, 4:].float()
+        mse = (((pred - target) / self.scale) ** 2).mean()
+        return mse, (pred[:, 0] - target[:, 0]).abs().mean().detach()
 
 
 class QueryDecoder(nn.Module):

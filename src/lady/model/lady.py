@@ -329,7 +329,8 @@ class LADY(nn.Module):
             total = total + w["agent_prediction"] * terms["agent_prediction"]
         if self.ego_motion_head is not None:
             status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
-            terms["ego_motion"] = F.l1_loss(outputs["ego_motion"], status[:, 4:].float())
+            head = self.ego_motion_head
+            terms["ego_motion"], terms["ego_speed_l1"] = head.loss(outputs["ego_motion"], status)
             total = total + w["ego_motion"] * terms["ego_motion"]
         if scorer is not None and batch.get("metric") is not None:
             score, map_ = distillation_loss(

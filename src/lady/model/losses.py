@@ -20,9 +20,9 @@ DEFAULT_LOSS_WEIGHTS = {
     "bev_semantic": 14.0,
     "score": 1.0,
     "map": 1.0,
-    # L1 of the ego's own velocity and acceleration (status entries 4-7 of the current frame) read from the
-    # fused BEV tokens alone (EgoMotionHead). 0 = no head: with status_kinematics=false these are visible
-    # only across frames, so this supervises the temporal fusion directly.
+    # Squared error of the ego's own velocity and acceleration (status entries 4-7 of the current frame, in
+    # units of 5 m/s and 1 m/s²) read from the fused BEV tokens alone (EgoMotionHead). 0 = no head. With
+    # status_kinematics=false the planner has to see these in its frames.
     "ego_motion": 0.0,
 }
 
