@@ -96,8 +96,9 @@ def test_plan_fast_paths_equal_the_plain_forms(backbone, cross):
         with plain_forms():
             want_traj, want, plain = model.plan(frame, plain, noise=noise)
         torch.testing.assert_close(traj, want_traj, rtol=0, atol=1e-5)
-        for key in ("candidates", "scores", "confidence"):
-            torch.testing.assert_close(out[key], want[key], rtol=0, atol=1e-5)
+        torch.testing.assert_close(out["candidates"], want["candidates"], rtol=0, atol=1e-5, msg="candidates")
+        for key in ("scores", "confidence"):  # logits: float32 rounding of O(1) values, 1e-5 relative
+            torch.testing.assert_close(out[key], want[key], rtol=1e-5, atol=1e-5, msg=key)
         for a, b in zip(state_tensors(fast.fusion), state_tensors(plain.fusion), strict=True):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
 

@@ -19,7 +19,9 @@ REACH = {
     "trajectory_l1": (["decoder.layers.0.regression", "queries", "context.status_proj"], ["agent_head"]),
     "agent_box": (["agent_head.box", "queries", "encoder.lidar_branch"], ["decoder", "bev_head"]),
     "agent_class": (["agent_head.logit", "queries"], ["decoder", "agent_head.box"]),
-    "bev_semantic": (["bev_head", "encoder.fpn", "encoder.camera_branch"], ["decoder", "queries"]),
+    # The camera reaches the BEV through the fusions' add-back, zero at init (fusion_zero_init): only
+    # its projection gets a gradient before the first step.
+    "bev_semantic": (["bev_head", "encoder.fpn", "encoder.fusions.0.lidar_out"], ["decoder", "queries"]),
     "score": (
         ["decoder.layers.0.scores", "decoder.layers.1.scores"],
         ["decoder.layers.1.regression", "bev_head"],

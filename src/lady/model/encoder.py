@@ -53,6 +53,7 @@ class MultiFrameEncoder(nn.Module):
         mixer_kwargs: dict[str, Any] | None = None,
         frame_shift: bool = False,
         lidar_sweeps: int = 1,
+        fusion_zero_init: bool = True,
     ):
         super().__init__()
         if lidar_sweeps < 1:
@@ -74,6 +75,7 @@ class MultiFrameEncoder(nn.Module):
                 mixer_kwargs,
                 update_camera=i < 3,
                 frame_shift=frame_shift,
+                zero_init=fusion_zero_init,
             )
             for i in range(4)
         )

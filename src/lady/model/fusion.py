@@ -6,6 +6,10 @@ embeddings; the frame's [camera; LiDAR] tokens are concatenated, and the frames 
 that the mixer sees T * n_tokens tokens in one parallel call. With a state the same call absorbs only
 the new frames: the state is the whole history.
 
+``zero_init`` (the default): the projections that add the fused tokens back to the maps start at zero,
+so every stage starts as the identity on its branches (ReZero / zero-conv style) and the CNN's features
+reach the planner unchanged until the fusion has learned something worth adding.
+
 ``frame_shift``: each token also reads the token at its own position in the previous frame through a
 zero-initialised projection (RWKV's token shift, one frame apart instead of one token), so the difference
 between frames — the motion of what a token sees — is one linear map away. The previous frame's tokens
@@ -47,6 +51,7 @@ class TemporalFusion(nn.Module):
         mixer_kwargs: dict[str, Any] | None = None,
         update_camera: bool = True,
         frame_shift: bool = False,
+        zero_init: bool = True,
     ):
         super().__init__()
         self.camera_tokens = tuple(camera_tokens)
@@ -65,6 +70,15 @@ class TemporalFusion(nn.Module):
         # that stage adds back to LiDAR only and has no dead parameters.
         self.camera_out = nn.Linear(d_model, camera_channels) if update_camera else None
         self.lidar_out = nn.Linear(d_model, lidar_channels)
+        if zero_init:
+            # The fused features are added back to every pixel of the maps; a randomly initialised
+            # projection of layer-normed tokens adds an O(1) smooth field that buries the sparse LiDAR
+            # features (a planner trained on the ego's speed alone read it with R² 0.00 through the fusions
+            # and 0.50 without them, 0.43 with this init). Zero: each stage starts as the identity.
+            for out in (self.camera_out, self.lidar_out):
+                if out is not None:
+                    nn.init.zeros_(out.weight)
+                    nn.init.zeros_(out.bias)
         self.frame_shift = None
         if frame_shift:
             # Zero at initialisation: the stage starts as the one without the shift.

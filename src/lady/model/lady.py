@@ -95,6 +95,7 @@ class LADY(nn.Module):
         frame_shift: bool = False,
         status_kinematics: bool = True,
         lidar_sweeps: int = 1,
+        fusion_zero_init: bool = True,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -113,7 +114,7 @@ class LADY(nn.Module):
         self.encoder = MultiFrameEncoder(
             backbone, image_backbone, d_model, n_heads, fusion_layers, camera_tokens, lidar_tokens,
             cnn_widths, camera_weights, lidar_weights, bev_channels, bev_feature_hw, mixer_kwargs,
-            frame_shift, lidar_sweeps,
+            frame_shift, lidar_sweeps, fusion_zero_init,
         )  # fmt: skip
         self.context = ContextEncoder(
             self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout, status_kinematics
