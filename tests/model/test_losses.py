@@ -19,9 +19,7 @@ REACH = {
     "trajectory_l1": (["decoder.layers.0.regression", "queries", "context.status_proj"], ["agent_head"]),
     "agent_box": (["agent_head.box", "queries", "encoder.lidar_branch"], ["decoder", "bev_head"]),
     "agent_class": (["agent_head.logit", "queries"], ["decoder", "agent_head.box"]),
-    # The camera reaches the BEV through the fusions' add-back, zero at init (fusion_zero_init): only
-    # its projection gets a gradient before the first step.
-    "bev_semantic": (["bev_head", "encoder.fpn", "encoder.fusions.0.lidar_out"], ["decoder", "queries"]),
+    "bev_semantic": (["bev_head", "encoder.fpn", "encoder.camera_branch"], ["decoder", "queries"]),
     "score": (
         ["decoder.layers.0.scores", "decoder.layers.1.scores"],
         ["decoder.layers.1.regression", "bev_head"],
@@ -39,8 +37,9 @@ def grads_of(model, loss):
 
 
 def test_every_term_finite_and_reaches_its_parameters(scorer):
+    # The graph's reach, with the fusions' add-back not at zero (fusion_zero_init is the next test's).
     torch.manual_seed(0)
-    model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
+    model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0, fusion_zero_init=False)
     batch = make_batch(b=2, t=2)
     batch["metric"] = {
         "drivable_area": torch.zeros(2, 4, 4),
@@ -61,6 +60,30 @@ def test_every_term_finite_and_reaches_its_parameters(scorer):
     g = grads_of(model, losses["loss"])
     dead = [n for n, p in model.named_parameters() if p.grad is None]
     assert not dead, dead
+    assert sum(g.values()) > 0.9 * len(g)
+
+
+def test_zero_init_fusion_starts_as_identity_and_learns(scorer):
+    """fusion_zero_init: the add-back projections start at zero, so the encoder's maps equal the bare
+    branches' and only those projections get a gradient through the fusion; one step later the
+    whole fusion does."""
+    torch.manual_seed(0)
+    model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
+    for f in model.encoder.fusions:
+        assert f.lidar_out.weight.abs().sum() == 0 and f.lidar_out.bias.abs().sum() == 0
+    batch = make_batch(b=2, t=2)
+    batch["metric"] = {
+        "drivable_area": torch.zeros(2, 4, 4),
+        **moving_objects(batch["agent_states"], batch["agent_labels"]),
+    }
+    opt = torch.optim.SGD(model.parameters(), lr=1e-2)
+    for step in range(2):
+        out, _ = model(batch, generator=torch.Generator().manual_seed(0))
+        g = grads_of(model, model.loss(out, batch, scorer)["loss"])
+        mixer = [ok for n, ok in g.items() if n.startswith("encoder.fusions.0.") and "_out" not in n]
+        assert g["encoder.fusions.0.lidar_out.weight"], step
+        assert any(mixer) == (step == 1), step  # the mixer is cut off until its projection moves
+        opt.step()
     assert sum(g.values()) > 0.9 * len(g)
 
 
