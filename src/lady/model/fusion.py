@@ -71,10 +71,10 @@ class TemporalFusion(nn.Module):
         self.camera_out = nn.Linear(d_model, camera_channels) if update_camera else None
         self.lidar_out = nn.Linear(d_model, lidar_channels)
         if zero_init:
-            # The fused features are added back to every pixel of the maps; a randomly initialised
-            # projection of layer-normed tokens adds an O(1) smooth field that buries the sparse LiDAR
-            # features (a planner trained on the ego's speed alone read it with R² 0.00 through the fusions
-            # and 0.50 without them, 0.43 with this init). Zero: each stage starts as the identity.
+            # The fused features are added back to every pixel of the maps; zero projections make each
+            # stage the identity at initialisation, so the CNN's features reach the planner unchanged until
+            # the fusion has learned something to add (ReZero / zero-conv style). Measured: no change in
+            # the planner's scores against PyTorch's default init (docs/results.md, "The fusion's add-back").
             for out in (self.camera_out, self.lidar_out):
                 if out is not None:
                     nn.init.zeros_(out.weight)

@@ -29,8 +29,8 @@ net:
   # state then carries the last lidar_sweeps - 1 histograms. 1 = the paper's single-frame input.
   lidar_sweeps: 1
   # The fusions' add-back projections start at zero (each stage the identity at initialisation). false:
-  # PyTorch's default init, as every run before this switch (their fused add-back buried the LiDAR
-  # features: docs/results.md, "The fusion's add-back").
+  # PyTorch's default init, as every run before this switch (the same scores: docs/results.md,
+  # "The fusion's add-back").
   fusion_zero_init: true
 optimizer:
   _target_: torch.optim.AdamW
