@@ -3,18 +3,20 @@
 ``tools/motion_in_data.py`` shows that the bare LiDAR branch reads most of the ego's speed from a single
 frame. This trains the planner's whole ``tiny`` encoder (camera + LiDAR branches, the four fusions) from
 scratch on nothing but that target — the ego's speed, from the mean of the encoder's last LiDAR map
-through a linear read-out, the current frame only — and scores it on the test windows (R²), in three forms:
+through a linear read-out, of the current frame (with ``--history T`` the encoder gets the window's T
+frames, as a T-frame planner is trained, and still reads out the current one) — and scores it on the test
+windows (R²), in three forms:
 
 - ``fusion``: the encoder as built with ``fusion_zero_init=false`` (PyTorch's default init of the fusions'
   add-back projections, as every run before that switch);
 - ``zero_init``: the encoder as built by default (the add-back starts at zero);
-- ``bare``: the same branches with the fusions skipped (the ceiling for this path).
+- ``bare``: the same branches with the fusions skipped, current frame only (the ceiling for this path).
 
 If ``fusion`` scores far below ``bare``, the fusion's add-back hides from the planner what its own CNN
 sees. One thread; each form takes a few minutes.
 
     python tools/speed_through_encoder.py --cache data/synthetic_tiny_200x30_seed0_w5_rec0.3_gzip \
-        [--forms fusion zero_init bare --steps 400 --batch 16 --out speed.json]
+        [--forms fusion zero_init bare --history 1 --steps 400 --batch 16 --out speed.json]
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ class SpeedReader(nn.Module):
         if self.fused:
             lid, _, _ = enc(camera, lidar, bev=False)
         else:
-            lid = enc.lidar_branch.stem(lidar.flatten(0, 1))
+            lid = enc.lidar_branch.stem(lidar[:, -1])
             for stage in enc.lidar_branch.stages:
                 lid = stage(lid)
         return self.head(lid.mean(dim=(2, 3))).squeeze(1)
@@ -94,18 +96,31 @@ def main(argv=None) -> int:
     ap.add_argument("--split", type=float, nargs=3, default=[0.7, 0.1, 0.2])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--forms", nargs="+", choices=FORMS, default=list(FORMS))
+    ap.add_argument("--history", type=int, default=1, help="frames per window (the planner's T)")
     ap.add_argument("--steps", type=int, default=400, help="training steps per form")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--test", type=int, default=1200, help="test windows")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    if args.history < 1:
+        ap.error("--history must be at least 1")
     torch.set_num_threads(1)
     dm = DrivingDataModule(
-        args.cache, history_frames=1, batch_size=args.batch, split=tuple(args.split), seed=args.seed
+        args.cache,
+        history_frames=args.history,
+        batch_size=args.batch,
+        split=tuple(args.split),
+        seed=args.seed,
     )
     dm.setup("fit")
     dm.setup("test")
-    result = {"cache": args.cache, "steps": args.steps, "batch": args.batch, "r2_ego_speed": {}}
+    result = {
+        "cache": args.cache,
+        "history": args.history,
+        "steps": args.steps,
+        "batch": args.batch,
+        "r2_ego_speed": {},
+    }
     for form in args.forms:
         r2 = fit_r2(form, dm, args.steps, args.test, args.seed)
         result["r2_ego_speed"][form] = r2
