@@ -49,7 +49,7 @@ def test_tiny_breakdown_writes_every_part(tmp_path, capsys):
     assert str(tmp_path / "breakdown.csv") in capsys.readouterr().out
 
 
-def test_profile_files_every_part_by_kind_of_op(tmp_path):
+def test_profile_files_every_part_by_kind_of_op(tmp_path, capfd):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("breakdown", overrides=["warmup=0", "repeats=1", "history_frames=2", "profile=true"])
@@ -60,6 +60,7 @@ def test_profile_files_every_part_by_kind_of_op(tmp_path):
     assert prof["cnn"]["conv"] > 0 and prof["cnn"]["matmul"] == 0  # the bare branches multiply no matrices
     assert prof["decoder"]["conv"] == 0 and prof["decoder"]["matmul"] > 0
     assert "by kind of op" in (tmp_path / "breakdown.md").read_text()
+    assert "USDT" not in capfd.readouterr().err  # the profiler's per-call log lines stay quiet
 
 
 def test_backbone_and_cross_are_chosen_like_in_train():

@@ -37,7 +37,7 @@ from typing import Any
 
 import torch
 
-from lady.bench.timing import percentile
+from lady.bench.timing import percentile, quiet_profiler
 
 PARTS = ("cnn", "encoder", "queries", "decoder", "plan")
 CSV_COLUMNS = ("model", "part", "latency_ms_median", "latency_ms_p90", "ratio_to_cnn")
@@ -170,7 +170,8 @@ def count_flops(parts: dict[str, Callable[[], Any]]) -> dict[str, float]:
 def profile_parts(parts: dict[str, Callable[[], Any]], calls: int = 3) -> dict[str, dict[str, float]]:
     """Milliseconds of profiler self time per call of every part, by kind of op (``OP_KINDS``, the rest
     ``other``): where a part's time goes beyond the arithmetic it has to do."""
-    from torch.profiler import ProfilerActivity, profile
+    profiler = quiet_profiler()
+    ProfilerActivity, profile = profiler.ProfilerActivity, profiler.profile
 
     kind_of = {op: kind for kind, ops in OP_KINDS.items() for op in ops}
     out = {}

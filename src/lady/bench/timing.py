@@ -131,12 +131,20 @@ def state_bytes(state: Any) -> int:
     return state_nbytes(state)
 
 
+def quiet_profiler():
+    """``torch.profiler``, imported with Kineto's log level above ERROR. Every profiler use of the project
+    goes through this: Kineto logs two USDT lines per profiled call at its default level and reads the level
+    once, when the profiler first starts in the process (a user's setting wins)."""
+    os.environ.setdefault("KINETO_LOG_LEVEL", "6")
+    import torch.profiler
+
+    return torch.profiler
+
+
 def cpu_transient_peak_bytes(fn: Callable[[], Any]) -> int:
     """Peak of (bytes allocated - bytes freed) by torch's CPU allocator during one call of ``fn``."""
-    # Kineto logs two USDT lines per profiled call at its default level; above ERROR it is quiet. The
-    # level is read when the profiler first starts, so it must be set before then (a user's setting wins).
-    os.environ.setdefault("KINETO_LOG_LEVEL", "6")
-    from torch.profiler import ProfilerActivity, profile
+    profiler = quiet_profiler()
+    ProfilerActivity, profile = profiler.ProfilerActivity, profiler.profile
 
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
         fn()
