@@ -142,6 +142,26 @@ def metrics_for(cfg: DictConfig, has_metric: bool) -> tuple[Any, Any]:
     return DisplacementMetric, update
 
 
+def add_paired_differences(
+    metrics: dict[str, Any], results: dict[str, dict[str, float]], labels: list
+) -> None:
+    """Each history length's main score minus the first length's, with its paired bootstrap-over-logs
+    interval (``diff/<key>``, ``diff_lo/<key>``, ``diff_hi/<key>``; zero for the first length): whether N
+    changes the score, measured on the same frames. Nothing without per-log bootstrap metrics."""
+    from lady.eval.bootstrap import LogBootstrapMetrics, paired_difference
+
+    ref = metrics[labels[0]]
+    if len(labels) < 2 or not isinstance(ref, LogBootstrapMetrics):
+        return
+    key = ref.main
+    for label in labels:
+        m = metrics[label]
+        d, lo, hi = (0.0, 0.0, 0.0) if label == labels[0] else paired_difference(
+            m, ref, key, m.resamples, m.level, m.seed
+        )  # fmt: skip
+        results[label].update({f"diff/{key}": d, f"diff_lo/{key}": lo, f"diff_hi/{key}": hi})
+
+
 def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None = None) -> dict[str, Any]:
     """Score the planner at every ``eval.frames`` history length and write the result files."""
     start = time.monotonic()
@@ -185,6 +205,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path, overrides: list[str] | None =
         f"{split} logs of {datamodule.cache_dir} at N = {[h.label for h in lengths]}"
     )
     result = evaluator.run(iter_sequences(datamodule.reader, datamodule.index, logs), total=n_pieces)
+    add_paired_differences(evaluator.metrics, result.metrics, [h.label for h in lengths])
     info = {
         "planner": str(cfg.planner.name),
         **planner_info,

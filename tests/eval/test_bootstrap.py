@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from lady.eval.bootstrap import LogBootstrapMetrics, bootstrap_interval
+from lady.eval.bootstrap import LogBootstrapMetrics, bootstrap_interval, paired_difference
 
 
 def test_interval_holds_the_mean_and_narrows_with_more_logs():
@@ -52,3 +52,30 @@ def test_metric_adds_intervals_overall_and_per_family():
     assert out["ci_lo/pdms/b"] == out["ci_hi/pdms/b"] == pytest.approx(0.8)
     with pytest.raises(ValueError, match="set_logs"):
         m.update(torch.zeros(2, 8, 3), None, torch.zeros(2, 8, 3), {}, ["a", "a"])
+
+
+def _scored(shift: float, logs=("l1", "l2", "l3", "l4")) -> LogBootstrapMetrics:
+    """Each log's frames at PDMS (log index + 1) / 10 + ``shift`` (per log, not constant within it)."""
+    m = LogBootstrapMetrics(_Scorer(), tags=(), ci_keys=("pdms",), resamples=300)
+    for i, log in enumerate(logs):
+        traj = torch.zeros(2, 8, 3)
+        traj[..., 0] = torch.tensor([i + 1.0, i + 2.0])[:, None] + 10 * shift * (i % 2)
+        m.set_logs([log] * 2)
+        m.update(traj, None, traj, {}, None)
+    return m
+
+
+def test_paired_difference_is_the_difference_with_a_paired_interval():
+    """Both means from the same resampled logs: two scorings of the same frames differ by 0 with a
+    zero-width interval; a shift on some logs gives its mean, an interval inside the per-log shifts, and
+    narrower than the marginal intervals that overlap."""
+    a, b = _scored(0.0), _scored(0.0)
+    assert paired_difference(a, b, "pdms") == (0.0, 0.0, 0.0)
+    c = _scored(0.1)  # logs l2 and l4 score 0.1 higher
+    d, lo, hi = paired_difference(c, a, "pdms")
+    assert d == pytest.approx(c.compute()["pdms"] - a.compute()["pdms"]) and d == pytest.approx(0.05)
+    assert -1e-6 <= lo < d < hi <= 0.1 + 1e-6  # float32 scores
+    ca, cc = a.compute(), c.compute()
+    assert hi - lo < min(ca["ci_hi/pdms"] - ca["ci_lo/pdms"], cc["ci_hi/pdms"] - cc["ci_lo/pdms"])
+    with pytest.raises(ValueError, match="different logs"):
+        paired_difference(_scored(0.0, logs=("l1", "l2")), a, "pdms")

@@ -94,6 +94,15 @@ def test_lady_checkpoint_writes_every_file_with_a_row_per_history(trained_checkp
     assert meta["results"]["inf"]["pdms"] == pytest.approx(float(by["inf"]["pdms"]))
     assert (tmp_path / "pdms_vs_history.png").read_bytes()[:4] == b"\x89PNG"
     assert "| inf | log |" in (tmp_path / "metrics.md").read_text()
+    # Each length against the first, on the same frames: the difference and its paired interval.
+    first = float(rows[0]["pdms"])
+    assert (
+        float(rows[0]["diff/pdms"]) == float(rows[0]["diff_lo/pdms"]) == float(rows[0]["diff_hi/pdms"]) == 0
+    )
+    for r in rows[1:]:
+        assert float(r["diff/pdms"]) == pytest.approx(float(r["pdms"]) - first, abs=1e-9)
+        assert float(r["diff_lo/pdms"]) - 1e-12 <= float(r["diff/pdms"]) <= float(r["diff_hi/pdms"]) + 1e-12
+    assert f"minus N = {LABELS[0]} (paired" in (tmp_path / "metrics.md").read_text()
 
 
 @pytest.mark.parametrize("planner", ["constant_velocity", "ego_mlp"])

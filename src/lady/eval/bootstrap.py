@@ -10,7 +10,9 @@ is :class:`lady.metrics.DrivingMetrics` that also keeps each log's sums and coun
     metric.compute()  # {"pdms": ..., "ci_lo/pdms": ..., "ci_hi/pdms": ..., "ci_lo/pdms/merging": ...}
 
 A difference between two planners (or two history lengths) is an effect only when it exceeds both
-this interval and the spread over training seeds (docs/results.md).
+this interval and the spread over training seeds (docs/results.md). For two history lengths of one
+planner, scored on the same frames, :func:`paired_difference` gives the interval of the difference
+itself (both means from the same resampled logs), far narrower than the two marginal intervals.
 """
 
 from __future__ import annotations
@@ -52,6 +54,40 @@ def bootstrap_interval(
         means = s[pick].sum(1) / c[pick].sum(1)
         lo[j], hi[j] = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
     return lo, hi
+
+
+def paired_difference(
+    a: LogBootstrapMetrics,
+    b: LogBootstrapMetrics,
+    key: str,
+    resamples: int = 1000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """mean_a - mean_b of ``key`` over all frames, and its percentile interval when the logs are
+    resampled with replacement, the same draw for both (a paired bootstrap). ``a`` and ``b`` must have
+    scored the same logs."""
+    if set(a._per_log) != set(b._per_log) or not a._per_log:
+        raise ValueError(
+            f"paired_difference: the two metrics scored different logs ({len(a._per_log)} and "
+            f"{len(b._per_log)}); a paired interval needs the same logs"
+        )
+    logs = sorted(a._per_log)
+    j = a.keys.index(key)
+
+    def table(m: LogBootstrapMetrics) -> tuple[np.ndarray, np.ndarray]:  # (L,) sums and counts, all frames
+        return (
+            np.array([float(m._per_log[lg][0][0, j]) for lg in logs]),
+            np.array([float(m._per_log[lg][1][0, j]) for lg in logs]),
+        )
+
+    (sa, ca), (sb, cb) = table(a), table(b)
+    if ca.sum() == 0 or cb.sum() == 0:
+        raise ValueError(f"paired_difference: no frame has {key!r}")
+    pick = np.random.default_rng(seed).integers(0, len(logs), size=(resamples, len(logs)))
+    diffs = sa[pick].sum(1) / ca[pick].sum(1) - sb[pick].sum(1) / cb[pick].sum(1)
+    lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
+    return float(sa.sum() / ca.sum() - sb.sum() / cb.sum()), float(lo), float(hi)
 
 
 class LogBootstrapMetrics(DrivingMetrics):

@@ -112,6 +112,10 @@ def write_results(
     md += ["", markdown_table(rows, head)]
     if scen:
         md += [f"## {main.upper()} per scenario family", "", markdown_table(rows, ["frames", *scen])]
+    diff = [f"diff/{main}", f"diff_lo/{main}", f"diff_hi/{main}"]
+    if all(c in columns for c in diff):
+        title = f"## {main.upper()} minus N = {rows[0]['frames']} (paired bootstrap over logs, same frames)"
+        md += [title, "", markdown_table(rows, ["frames", *diff])]
     paths = {
         "json": write_json(
             out / "metrics.json",
