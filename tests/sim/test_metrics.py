@@ -81,6 +81,10 @@ def test_summarize_driving_score_success_and_abilities():
     ]
     s = summarize(routes)
     assert s["driving_score"] == pytest.approx((100 + 60 + 40 + 100) / 4)
+    # The interval over resampled routes holds the mean, within the routes' range; one route repeated: none.
+    assert 40.0 <= s["ci_lo/driving_score"] < s["driving_score"] < s["ci_hi/driving_score"] <= 100.0
+    same = summarize([routes[2]] * 3)
+    assert same["ci_lo/driving_score"] == same["ci_hi/driving_score"] == pytest.approx(40.0)
     assert s["success_rate"] == pytest.approx(50.0)
     assert s["efficiency"] == pytest.approx(60.0)
     assert s["comfort"] == pytest.approx(70.0)

@@ -29,7 +29,17 @@ ROUTE_COLUMNS = (
     "planner", "route", "seed", "tags", "status", "completion", "penalty", "driving_score", "success",
     "efficiency", "comfort", "outside_lane_pct", "frames", *PENALTIES,
 )  # fmt: skip
-TABLE_COLUMNS = ("planner", "DS", "SR", "RC", "efficiency", "comfort", *ABILITIES, "ability_mean")
+TABLE_COLUMNS = (
+    "planner",
+    "DS",
+    "DS interval",
+    "SR",
+    "RC",
+    "efficiency",
+    "comfort",
+    *ABILITIES,
+    "ability_mean",
+)
 
 
 def evaluate_planner(
@@ -73,6 +83,9 @@ def table_row(label: str, summary: dict) -> dict:
     row = {
         "planner": label,
         "DS": fmt(summary["driving_score"]),
+        "DS interval": "[{}, {}]".format(
+            fmt(summary.get("ci_lo/driving_score")), fmt(summary.get("ci_hi/driving_score"))
+        ),
         "SR": fmt(summary["success_rate"]),
         "RC": fmt(summary["route_completion"]),
         "efficiency": fmt(summary["efficiency"]),

@@ -271,7 +271,9 @@ class RouteOutcome:
 
 
 def summarize(outcomes: Sequence[RouteOutcome]) -> dict:
-    """Bench2Drive's aggregate numbers over a route set (percentages, abilities as success %)."""
+    """Bench2Drive's aggregate numbers over a route set (percentages, abilities as success %), with the
+    driving score's 95 % percentile interval over 1000 resamplings of the routes (``ci_lo/driving_score``,
+    ``ci_hi/driving_score``)."""
     if not outcomes:
         raise ValueError("summarize() needs at least one RouteOutcome; the route set was empty")
     eff = [o.efficiency for o in outcomes if o.efficiency is not None]
@@ -285,9 +287,15 @@ def summarize(outcomes: Sequence[RouteOutcome]) -> dict:
     for o in outcomes:
         for k, v in o.infraction_counts().items():
             counts[k] += v
+    from lady.eval.bootstrap import bootstrap_interval
+
+    ds = np.array([o.driving_score for o in outcomes], dtype=float)[:, None]
+    lo, hi = bootstrap_interval(ds, np.ones_like(ds))  # 95 %, 1000 resamplings of the routes
     return {
         "routes": len(outcomes),
-        "driving_score": float(np.mean([o.driving_score for o in outcomes])),
+        "driving_score": float(ds.mean()),
+        "ci_lo/driving_score": float(lo[0]),
+        "ci_hi/driving_score": float(hi[0]),
         "success_rate": 100.0 * float(np.mean([o.success for o in outcomes])),
         "route_completion": float(np.mean([o.completion for o in outcomes])),
         "infraction_penalty": float(np.mean([o.penalty for o in outcomes])),
