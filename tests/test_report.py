@@ -59,7 +59,8 @@ def _evaluated(job, pdms_inf):
     }  # fmt: skip
     (job / "evaluate" / "metrics.json").write_text(json.dumps({"results": results}))
     (job / "simulate").mkdir()
-    sim = {"results": {"lady/frames=inf": {"driving_score": 41.5, "abilities": {}}}}
+    ds = {"driving_score": 41.5, "ci_lo/driving_score": 30.0, "ci_hi/driving_score": 52.25, "abilities": {}}
+    sim = {"results": {"lady/frames=inf": ds}}
     (job / "simulate" / "closed_loop.json").write_text(json.dumps(sim))
 
 
@@ -69,7 +70,8 @@ def test_report_joins_evaluation_and_closed_loop(tmp_path):
     table, _ = report(tmp_path, evaluate=True, simulate=True)
     assert "| 1 | 4 | 0.7000 [0.680, 0.730] | 0.8100 [0.790, 0.840] | 0.9500 |" in table
     assert "| 0 | 1 | 0.7000 [0.600, 0.800] |" in table  # lead_braking at N = inf
-    assert "| 1 | 4 | 41.5000 |" in table and "DS lady/frames=inf" in table
+    assert "| 1 | 4 | 41.5000 [30.00, 52.25] |" in table and "DS lady/frames=inf" in table
+    assert "ci_lo" not in table  # the interval keys are not planners
 
 
 def test_report_evaluate_needs_a_checkpoint(tmp_path):

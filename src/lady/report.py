@@ -215,14 +215,26 @@ def evaluation_tables(runs: Sequence[dict[str, Any]], keys: Sequence[str]) -> st
                 cells += [_interval(r["metrics"], f"eval/inf/pdms/{f}") for f in fams]
                 rows.append(cells)
             out += markdown_lines(head, rows)
-    planners = sorted({k.split("/", 1)[1].rsplit("/", 1)[0] for k in names if k.startswith("sim/")})
+    # sim/<planner>/driving_score, the planner label itself holding "/" (lady/frames=inf); not its ci_ keys.
+    ds_keys = [k for k in names if k.startswith("sim/") and k.endswith("/driving_score")]
+    planners = sorted(
+        {
+            k[len("sim/") : -len("/driving_score")]
+            for k in ds_keys
+            if not k.rsplit("/", 2)[-2].startswith("ci_")
+        }
+    )
     if planners:
         head = ["job", *keys, *(f"DS {p}" for p in planners)]
-        out += ["", "## Closed loop: driving score", ""]
+        out += ["", "## Closed loop: driving score [95 % CI over routes]", ""]
         rows = []
         for r in runs:
             cells = [r["job"], *(str(r["overrides"].get(k, "-")) for k in keys)]
-            cells += [_fmt(r["metrics"].get(f"sim/{p}/driving_score")) for p in planners]
+            for p in planners:
+                m = r["metrics"]
+                lo, hi = m.get(f"sim/{p}/ci_lo/driving_score"), m.get(f"sim/{p}/ci_hi/driving_score")
+                ds = _fmt(m.get(f"sim/{p}/driving_score"))
+                cells.append(f"{ds} [{lo:.2f}, {hi:.2f}]" if lo is not None and hi is not None else ds)
             rows.append(cells)
         out += markdown_lines(head, rows)
     return "\n".join(out)
