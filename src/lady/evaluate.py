@@ -154,11 +154,9 @@ def add_paired_differences(
     if len(labels) < 2 or not isinstance(ref, LogBootstrapMetrics):
         return
     key = ref.main
-    for label in labels:
-        m = metrics[label]
-        d, lo, hi = (0.0, 0.0, 0.0) if label == labels[0] else paired_difference(
-            m, ref, key, m.resamples, m.level, m.seed
-        )  # fmt: skip
+    results[labels[0]].update({f"diff/{key}": 0.0, f"diff_lo/{key}": 0.0, f"diff_hi/{key}": 0.0})
+    for label in labels[1:]:
+        d, lo, hi = paired_difference(metrics[label], ref, key, ref.resamples, ref.level, ref.seed)
         results[label].update({f"diff/{key}": d, f"diff_lo/{key}": lo, f"diff_hi/{key}": hi})
 
 

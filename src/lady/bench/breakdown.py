@@ -171,12 +171,10 @@ def profile_parts(parts: dict[str, Callable[[], Any]], calls: int = 3) -> dict[s
     """Milliseconds of profiler self time per call of every part, by kind of op (``OP_KINDS``, the rest
     ``other``): where a part's time goes beyond the arithmetic it has to do."""
     profiler = quiet_profiler()
-    ProfilerActivity, profile = profiler.ProfilerActivity, profiler.profile
-
     kind_of = {op: kind for kind, ops in OP_KINDS.items() for op in ops}
     out = {}
     for name, fn in parts.items():
-        with profile(activities=[ProfilerActivity.CPU]) as prof:
+        with profiler.profile(activities=[profiler.ProfilerActivity.CPU]) as prof:
             for _ in range(calls):
                 fn()
         kinds = dict.fromkeys((*OP_KINDS, "other"), 0.0)

@@ -144,9 +144,7 @@ def quiet_profiler():
 def cpu_transient_peak_bytes(fn: Callable[[], Any]) -> int:
     """Peak of (bytes allocated - bytes freed) by torch's CPU allocator during one call of ``fn``."""
     profiler = quiet_profiler()
-    ProfilerActivity, profile = profiler.ProfilerActivity, profiler.profile
-
-    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+    with profiler.profile(activities=[profiler.ProfilerActivity.CPU], profile_memory=True) as prof:
         fn()
     # CPU memory events carry device index -1 (CUDA ones carry the GPU's index).
     events = [

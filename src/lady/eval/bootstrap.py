@@ -67,24 +67,16 @@ def paired_difference(
     """mean_a - mean_b of ``key`` over all frames, and its percentile interval when the logs are
     resampled with replacement, the same draw for both (a paired bootstrap). ``a`` and ``b`` must have
     scored the same logs."""
-    if set(a._per_log) != set(b._per_log) or not a._per_log:
+    logs_a, sa, ca = a.per_log(key)
+    logs_b, sb, cb = b.per_log(key)
+    if logs_a != logs_b or not logs_a:
         raise ValueError(
-            f"paired_difference: the two metrics scored different logs ({len(a._per_log)} and "
-            f"{len(b._per_log)}); a paired interval needs the same logs"
+            f"paired_difference: the two metrics scored different logs ({len(logs_a)} and "
+            f"{len(logs_b)}); a paired interval needs the same logs"
         )
-    logs = sorted(a._per_log)
-    j = a.keys.index(key)
-
-    def table(m: LogBootstrapMetrics) -> tuple[np.ndarray, np.ndarray]:  # (L,) sums and counts, all frames
-        return (
-            np.array([float(m._per_log[lg][0][0, j]) for lg in logs]),
-            np.array([float(m._per_log[lg][1][0, j]) for lg in logs]),
-        )
-
-    (sa, ca), (sb, cb) = table(a), table(b)
     if ca.sum() == 0 or cb.sum() == 0:
         raise ValueError(f"paired_difference: no frame has {key!r}")
-    pick = np.random.default_rng(seed).integers(0, len(logs), size=(resamples, len(logs)))
+    pick = np.random.default_rng(seed).integers(0, len(logs_a), size=(resamples, len(logs_a)))
     diffs = sa[pick].sum(1) / ca[pick].sum(1) - sb[pick].sum(1) / cb[pick].sum(1)
     lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
     return float(sa.sum() / ca.sum() - sb.sum() / cb.sum()), float(lo), float(hi)
@@ -147,6 +139,14 @@ class LogBootstrapMetrics(DrivingMetrics):
     def reset(self) -> None:
         super().reset()
         self._per_log = {}
+
+    def per_log(self, key: str) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """The scored logs (sorted) and each one's sum and count of ``key`` over all its frames (L,)."""
+        logs = sorted(self._per_log)
+        j = self.keys.index(key)
+        sums = np.array([float(self._per_log[lg][0][0, j]) for lg in logs])
+        counts = np.array([float(self._per_log[lg][1][0, j]) for lg in logs])
+        return logs, sums, counts
 
     def compute(self) -> dict[str, float]:
         out = super().compute()
