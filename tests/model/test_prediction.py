@@ -93,3 +93,77 @@ def test_a_few_steps_fit_the_future_and_reach_the_encoder():
             assert model.encoder.fusions[0].parameters().__next__().grad is not None
         opt.step()
     assert float(loss) < 0.3 * first
+
+
+def test_motion_targets_paint_each_box_with_its_velocity():
+    from lady.model.prediction import motion_targets
+
+    objects = torch.zeros(1, 64, 50, 5)
+    valid = torch.zeros(1, 64, 50, dtype=torch.bool)
+    t = torch.arange(50).float() * 0.1
+    # A 4 x 2 m car at x = 10, y = -4 heading +y (90 degrees) at 6 m/s, and a walker standing at x = 20, y = 5.
+    objects[0, 0, :, 0], objects[0, 0, :, 1] = 10.0, -4.0 + 6.0 * t
+    objects[0, 0, :, 2:] = torch.tensor([torch.pi / 2, 4.0, 2.0])
+    objects[0, 1, :, :2] = torch.tensor([20.0, 5.0])
+    objects[0, 1, :, 3:] = 1.0
+    valid[0, :2] = True
+    objects[0, 2] = objects[0, 0]  # a third box at the car's place that is gone 0.5 s later: not painted
+    valid[0, 2, :3] = True
+    target, occupied = motion_targets({"objects": objects, "objects_valid": valid}, (32, 64), 1.0)
+    assert target.shape == (1, 2, 32, 64) and occupied.shape == (1, 32, 64)
+    rows, cols = torch.nonzero(occupied[0], as_tuple=True)
+    car = rows < 15
+    # pixel centres (r + 0.5, c + 0.5 - 32): the car covers x 9..11 (rows 9, 10), y -6..-2 (cols 26..29)
+    assert set(rows[car].tolist()) == {9, 10} and set(cols[car].tolist()) == {26, 27, 28, 29}
+    assert set(rows[~car].tolist()) == {19, 20} and set(cols[~car].tolist()) == {36, 37}
+    assert torch.allclose(target[0, :, 9, 27], torch.tensor([0.0, 6.0]), atol=1e-4)
+    assert torch.equal(target[0, :, 20, 36], torch.zeros(2))
+    assert torch.equal(target[0][:, ~occupied[0]], torch.zeros(2, int((~occupied[0]).sum())))
+
+
+def test_motion_head_is_built_only_when_trained_and_starts_at_standing_agents():
+    from lady.model.prediction import motion_loss
+
+    plain = build_micro("gla", "lica")
+    assert plain.motion_head is None
+    batch = make_batch(b=2, t=2)
+    batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"], speed=5.0)
+    out, _ = plain(batch, generator=torch.Generator().manual_seed(0))
+    assert "bev_motion" not in out and "bev_motion" not in plain.loss(out, batch)
+    torch.manual_seed(0)
+    model = build_micro("gla", "lica", loss_weights={"bev_motion": 2.0}, fused_dropout=0.0, status_dropout=0.0)
+    out, _ = model(batch, generator=torch.Generator().manual_seed(0))
+    assert out["bev_motion"].shape == (2, 2, *model.bev_hw)
+    losses = model.loss(out, batch)
+    assert float(losses["bev_motion_standing"]) > 0
+    # zero-initialised: the head starts as the standing predictor, which the loss is read against
+    assert torch.allclose(losses["bev_motion"], losses["bev_motion_standing"])
+    without = {**model.loss_weights, "bev_motion": 0.0}
+    model.loss_weights, weighted = without, model.loss_weights
+    assert torch.allclose(losses["loss"] - model.loss(out, batch)["loss"], 2.0 * losses["bev_motion"])
+    model.loss_weights = weighted
+    pred = torch.zeros_like(out["bev_motion"])
+    target = torch.ones_like(pred)
+    occupied = torch.zeros(2, *model.bev_hw, dtype=torch.bool)
+    occupied[0, :2, :3] = True
+    l1, standing = motion_loss(pred + 0.5, target, occupied)
+    assert abs(float(l1) - 1.0) < 1e-6 and abs(float(standing) - 2.0) < 1e-6
+
+
+def test_a_few_motion_steps_reach_the_temporal_fusion():
+    torch.manual_seed(0)
+    model = build_micro("gla", "lica", loss_weights={"bev_motion": 1.0}, fused_dropout=0.0, status_dropout=0.0)
+    batch = make_batch(b=2, t=2)
+    batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"], speed=5.0)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for step in range(25):
+        out, _ = model(batch, generator=torch.Generator().manual_seed(step))
+        loss = model.loss(out, batch)["bev_motion"]
+        first = float(loss) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        if step == 1:
+            assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.fusions.parameters())
+        opt.step()
+    assert float(loss) < 0.5 * first

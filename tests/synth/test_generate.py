@@ -231,3 +231,23 @@ def test_route_manifest_records_the_goal(tmp_path):
     short = next(m for name, m in mans.items() if "route" not in name)
     assert route["route_length_m"] > 20 and route["completed_at_s"] <= 19 * 0.5
     assert "goal_s" not in short
+
+
+def test_motion_targets_cover_the_agents_of_the_bev_map(small_cache):
+    """lady.model.prediction.motion_targets paints the metric record's boxes on the BEV semantic grid: the
+    pixels it marks are the map's agent pixels (static objects, vehicles, pedestrians: classes 4-6)."""
+    from lady.model.prediction import motion_targets
+
+    index = json.loads((small_cache / "index.json").read_text())
+    prof = get_profile("tiny")
+    inter = union = 0
+    for log, entry in index["logs"].items():
+        for tok in entry["tokens"]:
+            tgt = cache.read_builder(cache.builder_path(small_cache, log, tok, "transfuser_target"))
+            met = cache.read_builder(cache.builder_path(small_cache, log, tok, METRIC_BUILDER))
+            metric = {k: met[k][None] for k in ("objects", "objects_valid")}
+            _, occupied = motion_targets(metric, prof.bev_hw, prof.bev_pixel_size_m)
+            agents = tgt["bev_semantic_map"].long() >= 4
+            inter += int((occupied[0] & agents).sum())
+            union += int((occupied[0] | agents).sum())
+    assert union > 100 and inter / union > 0.95

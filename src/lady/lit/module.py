@@ -153,8 +153,12 @@ class LadyModule(L.LightningModule):
             update_metrics(metrics, outputs, targets)
         if "agent_future" in outputs and targets.get("metric") is not None:
             # The prediction head's ADE (m) on held-out logs (a loss term; no scorer needed).
-            ade = self.net.loss(outputs, targets)["agent_ade"]
-            self.log(f"{loop}/agent_ade", ade, on_epoch=True, batch_size=batch_size_of(targets))
+            terms = self.net.loss(outputs, targets)
+            b = batch_size_of(targets)
+            self.log(f"{loop}/agent_ade", terms["agent_ade"], on_epoch=True, batch_size=b)
+            if "bev_motion" in terms:  # the agents' velocity error (m/s) and a standing predictor's
+                self.log(f"{loop}/bev_motion", terms["bev_motion"], on_epoch=True, batch_size=b)
+                self.log(f"{loop}/bev_motion_standing", terms["bev_motion_standing"], on_epoch=True, batch_size=b)
         return outputs
 
     def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:

@@ -132,14 +132,30 @@ class AgentHead(nn.Module):
 
 class BEVSemanticHead(nn.Module):
     """3x3 conv, ReLU, 1x1 conv to the 7 classes, bilinear resize of the whole map to ``out_hw``
-    (as Transfuser: the spatial correspondence is learned). (N, C, h, w) -> (N, 7, *out_hw)."""
+    (as Transfuser: the spatial correspondence is learned). (N, C, h, w) -> (N, 7, *out_hw).
+    ``out_channels`` other than 7 makes the same head for another dense target (BEVMotionHead)."""
 
-    def __init__(self, channels: int, out_hw: tuple[int, int]):
+    def __init__(self, channels: int, out_hw: tuple[int, int], out_channels: int = NUM_BEV_CLASSES):
         super().__init__()
         self.out_hw = tuple(out_hw)
         self.net = nn.Sequential(
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(), nn.Conv2d(channels, NUM_BEV_CLASSES, 1)
+            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(), nn.Conv2d(channels, out_channels, 1)
         )
 
     def forward(self, bev_feature: torch.Tensor) -> torch.Tensor:
         return F.interpolate(self.net(bev_feature), size=self.out_hw, mode="bilinear", align_corners=False)
+
+
+class BEVMotionHead(BEVSemanticHead):
+    """The agents' velocity (vx, vy) in m/s on the BEV semantic grid (``lady.model.prediction.
+    motion_targets``), from the same LiDAR FPN map. (N, C, h, w) -> (N, 2, *out_hw). The last layer starts
+    at zero (every agent standing); outputs are in units of ``scale`` m/s."""
+
+    def __init__(self, channels: int, out_hw: tuple[int, int], scale: float = 5.0):
+        super().__init__(channels, out_hw, out_channels=2)
+        self.scale = scale
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, bev_feature: torch.Tensor) -> torch.Tensor:
+        return super().forward(bev_feature) * self.scale

@@ -27,9 +27,22 @@ from torch import nn
 from lady.metrics.epdms import epdms
 from lady.model.diffusion import SCORE_NAMES, SCORE_TERMS, TruncatedDiffusionDecoder, load_anchors
 from lady.model.encoder import MultiFrameEncoder
-from lady.model.heads import AgentHead, BEVSemanticHead, ContextEncoder, EgoMotionHead, QueryDecoder
+from lady.model.heads import (
+    AgentHead,
+    BEVMotionHead,
+    BEVSemanticHead,
+    ContextEncoder,
+    EgoMotionHead,
+    QueryDecoder,
+)
 from lady.model.losses import DEFAULT_LOSS_WEIGHTS, agent_loss, distillation_loss, trajectory_loss
-from lady.model.prediction import AgentPredictionHead, prediction_loss, prediction_targets
+from lady.model.prediction import (
+    AgentPredictionHead,
+    motion_loss,
+    motion_targets,
+    prediction_loss,
+    prediction_targets,
+)
 from lady.model.state import LADYState, map_state, state_tensors, zip_state
 
 SELECTIONS = ("score", "confidence")
@@ -96,6 +109,7 @@ class LADY(nn.Module):
         status_kinematics: bool = True,
         lidar_sweeps: int = 1,
         fusion_zero_init: bool = True,
+        bev_range_m: float = 32.0,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -125,6 +139,8 @@ class LADY(nn.Module):
         self.bev_head = BEVSemanticHead(bev_channels, bev_hw)
         # Only built when trained (a zero weight leaves the model and its checkpoints as before).
         self.ego_motion_head = EgoMotionHead(d_model) if self.loss_weights["ego_motion"] > 0 else None
+        self.bev_pixel_m = bev_range_m / self.bev_hw[0]  # the BEV map spans bev_range_m ahead of the ego
+        self.motion_head = BEVMotionHead(bev_channels, bev_hw) if self.loss_weights["bev_motion"] > 0 else None
         self.decoder = TruncatedDiffusionDecoder(
             load_anchors(anchors), d_model, n_heads, decoder_layers, cross, backbone,
             train_t_max, infer_t, infer_steps, mixer_kwargs, score_terms,
@@ -206,6 +222,8 @@ class LADY(nn.Module):
             outputs["bev_semantic_map"] = self.bev_head(bev_feature)
             if self.ego_motion_head is not None:
                 outputs["ego_motion"] = self.ego_motion_head(context[:, :-1])  # BEV tokens, not the status
+            if self.motion_head is not None:
+                outputs["bev_motion"] = self.motion_head(bev_feature)
         return outputs, LADYState(fusion=fusion, frames=prev.frames + t)
 
     @property
@@ -328,6 +346,12 @@ class LADY(nn.Module):
                 outputs["agent_future"], perm, future, valid
             )
             total = total + w["agent_prediction"] * terms["agent_prediction"]
+            if self.motion_head is not None:
+                target, occupied = motion_targets(targets["metric"], self.bev_hw, self.bev_pixel_m)
+                terms["bev_motion"], terms["bev_motion_standing"] = motion_loss(
+                    outputs["bev_motion"], target, occupied
+                )
+                total = total + w["bev_motion"] * terms["bev_motion"]
         if self.ego_motion_head is not None:
             status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
             head = self.ego_motion_head

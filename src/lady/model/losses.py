@@ -24,6 +24,10 @@ DEFAULT_LOSS_WEIGHTS = {
     # units of 5 m/s and 1 m/s²) read from the fused BEV tokens alone (EgoMotionHead). 0 = no head. With
     # status_kinematics=false the planner has to see these in its frames.
     "ego_motion": 0.0,
+    # L1 (m/s) of the agents' velocity on the BEV grid (BEVMotionHead, lady.model.prediction.motion_targets),
+    # over the pixels their boxes cover. 0 = no head. A dense target that only history answers beyond the
+    # layout's prior; needs the metric record's object boxes.
+    "bev_motion": 0.0,
 }
 
 

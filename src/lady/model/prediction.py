@@ -100,3 +100,68 @@ def prediction_loss(
     with torch.no_grad():
         ade = ((paired - target).norm(dim=-1) * mask).sum() / count
     return l1, ade
+
+
+# ---------------------------------------------------------------------------------------------
+# Dense agent motion on the BEV grid
+# ---------------------------------------------------------------------------------------------
+# The agent queries learn boxes DETR-style, which at the reference recipe's 1,044 steps has not
+# converged (docs/results.md: box L1 ~8.5, future ADE ~9 m), so their futures give the temporal fusion
+# almost no signal. A dense target converges like the BEV semantics do: every BEV pixel covered by an
+# agent's box regresses that agent's velocity, which one frame shows only through the layout.
+
+MOTION_STEP = 5  # the velocity is the displacement from state 0 to state 5 (0.5 s) of the 10 Hz record
+MOTION_DT_S = 0.5
+
+
+@torch.no_grad()
+def motion_targets(
+    metric: Mapping[str, torch.Tensor], bev_hw: tuple[int, int], pixel_m: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Velocity (vx, vy) in m/s, ego frame, of the agent whose box covers each BEV pixel.
+
+    metric with ``objects`` (N, O, S, 5) boxes (x, y, heading, length, width) in the current ego frame and
+    ``objects_valid`` (N, O, S). The grid is the BEV semantic map's: pixel (r, c) has its centre at
+    x = (r + 0.5) * pixel_m, y = (c + 0.5 - W / 2) * pixel_m. Returns target (N, 2, H, W) and occupied
+    (N, H, W) bool: inside the t = 0 box of an object that still exists 0.5 s later (where boxes overlap,
+    the one listed last).
+    """
+    objects = metric["objects"].float()
+    exists = metric["objects_valid"].bool()
+    h, w = bev_hw
+    device = objects.device
+    x = (torch.arange(h, device=device, dtype=torch.float32) + 0.5) * pixel_m
+    y = (torch.arange(w, device=device, dtype=torch.float32) + 0.5 - w / 2) * pixel_m
+    now = objects[:, :, 0]  # (N, O, 5)
+    dx = x[None, None, :, None] - now[..., 0, None, None]  # (N, O, H, 1)
+    dy = y[None, None, None, :] - now[..., 1, None, None]  # (N, O, 1, W)
+    cos, sin = now[..., 2].cos()[..., None, None], now[..., 2].sin()[..., None, None]
+    along = dx * cos + dy * sin  # (N, O, H, W): the pixel in the box's frame
+    across = -dx * sin + dy * cos
+    moving = exists[:, :, 0] & exists[:, :, MOTION_STEP]  # (N, O)
+    inside = (
+        (along.abs() <= now[..., 3, None, None] / 2)
+        & (across.abs() <= now[..., 4, None, None] / 2)
+        & moving[..., None, None]
+    )  # (N, O, H, W)
+    occupied = inside.any(dim=1)
+    o = objects.shape[1]
+    order = torch.arange(1, o + 1, device=device).view(1, o, 1, 1)
+    which = (inside * order).argmax(dim=1)  # (N, H, W): the last covering object (0 where none)
+    velocity = (objects[:, :, MOTION_STEP, :2] - now[..., :2]) / MOTION_DT_S  # (N, O, 2)
+    target = torch.gather(velocity, 1, which.flatten(1)[..., None].expand(-1, -1, 2))  # (N, H*W, 2)
+    target = target.transpose(1, 2).reshape(-1, 2, h, w) * occupied[:, None]
+    return target, occupied
+
+
+def motion_loss(
+    pred: torch.Tensor, target: torch.Tensor, occupied: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """L1 (m/s, summed over vx, vy) over the occupied pixels, and the same for a predictor of standing
+    agents (no grad; the reference the first is read against). Both 0 when no pixel is occupied."""
+    mask = occupied[:, None].float()
+    count = occupied.sum().clamp(min=1)
+    l1 = ((pred - target).abs() * mask).sum() / count
+    with torch.no_grad():
+        standing = (target.abs() * mask).sum() / count
+    return l1, standing
