@@ -33,7 +33,7 @@ from lady.data import DrivingDataModule, decode_batch
 from lady.data.cache import atomic_write_json
 from lady.lit.checkpoint import load_planner
 from lady.model.losses import agent_loss
-from lady.model.prediction import prediction_loss, prediction_targets
+from lady.model.prediction import motion_targets, prediction_loss, prediction_targets
 
 LANE_HALF_WIDTH_M = 2.0
 DT = 0.1  # object boxes at 10 Hz
@@ -86,7 +86,9 @@ def encode(net, camera: torch.Tensor, lidar: torch.Tensor):
 @torch.no_grad()
 def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, list]:
     """Pooled fused features (B, F), the planned trajectory (B, 8, 3), the agent prediction head's
-    ADE (m, over the batch's matched agents), the fused BEV tokens alone, without the ego-status
+    ADE (m, over the batch's matched agents; with a BEV motion head the pair (ADE, [error sum over the
+    covered pixels, their count, error sum over the moving ones (> 1 m/s), their count, a standing
+    predictor's error sum there])), the fused BEV tokens alone, without the ego-status
     token (B, n_bev * D), and per fusion stage the mixer's input tokens of the current and of the
     previous frame, flattened ([(cur, prev)], each (B, n_tokens * D); empty for n = 1), from the last
     n frames."""
@@ -101,6 +103,18 @@ def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float, n
     _, _, perm = agent_loss(out["agent_states"], out["agent_logits"], gt_states, gt_valid, net.loss_weights)
     future, valid = prediction_targets(gt_states, gt_valid, batch["metric"])
     ade = float(prediction_loss(out["agent_future"], perm, future, valid)[1])
+    if "bev_motion" in out:  # the BEV motion head's error sums (m/s) over covered / moving pixels
+        target, occupied = motion_targets(batch["metric"], net.bev_hw, net.bev_pixel_m)
+        err = (out["bev_motion"] - target).abs().sum(1)  # (B, H, W)
+        moving = occupied & (target.norm(dim=1) > 1.0)
+        motion = [
+            float(err[occupied].sum()),
+            float(occupied.sum()),
+            float(err[moving].sum()),
+            float(moving.sum()),
+        ]
+        motion.append(float(target.abs().sum(1)[moving].sum()))  # a standing predictor on the moving pixels
+        ade = (ade, motion)
     tokens = []
     if n > 1:
         for fusion, x in zip(net.encoder.fusions, seen, strict=True):
@@ -169,6 +183,7 @@ def probe(ckpt: str, args) -> dict:
         k: [] for k in ("f1", "fT", "t1", "tT", "y", "log", "fam", "b1", "bT", "ego_speed", "tokens")
     }
     ades: dict[str, list[float]] = {"N1": [], f"N{args.history}": []}
+    motion: dict[str, list] = {"N1": [], f"N{args.history}": []}
     shares = None
     for batch in map(decode_batch, dm.test_dataloader()):  # a packed cache's 8-bit codes as floats
         if shares is None:
@@ -177,6 +192,9 @@ def probe(ckpt: str, args) -> dict:
         fT, tT, adeT, bT, tokens = features(net, batch, args.history)
         rows["b1"].append(b1), rows["bT"].append(bT), rows["tokens"].append(tokens)
         rows["ego_speed"].append(batch["status"][:, -1, 4].float().numpy())
+        if isinstance(ade1, tuple):
+            (ade1, m1), (adeT, mT) = ade1, adeT
+            motion["N1"].append(m1), motion[f"N{args.history}"].append(mT)
         ades["N1"].append(ade1), ades[f"N{args.history}"].append(adeT)
         rows["f1"].append(f1), rows["fT"].append(fT), rows["t1"].append(t1), rows["tT"].append(tT)
         rows["y"].append(lead_labels(batch["metric"]))
@@ -194,6 +212,11 @@ def probe(ckpt: str, args) -> dict:
         # Other agents move visibly only across frames: the prediction ADE should fall with history.
         "agent_ade_m": {k: float(np.mean(v)) for k, v in ades.items()},
     }
+    if motion["N1"]:  # the agents' velocity on the BEV grid (m/s): history should lower the error
+        sums = {k: np.asarray(v).sum(0) for k, v in motion.items()}
+        result["bev_motion_l1"] = {k: float(v[0] / max(v[1], 1)) for k, v in sums.items()}
+        result["bev_motion_l1_moving"] = {k: float(v[2] / max(v[3], 1)) for k, v in sums.items()}
+        result["bev_motion_l1_moving"]["standing"] = float(sums["N1"][4] / max(sums["N1"][3], 1))
     # The ego's own speed, from the fused BEV tokens only (the status token excluded): with
     # status_kinematics=false this is visible only across frames.
     b1, bT, ego_v = (np.concatenate(rows[k]) for k in ("b1", "bT", "ego_speed"))

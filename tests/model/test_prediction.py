@@ -101,7 +101,7 @@ def test_motion_targets_paint_each_box_with_its_velocity():
     objects = torch.zeros(1, 64, 50, 5)
     valid = torch.zeros(1, 64, 50, dtype=torch.bool)
     t = torch.arange(50).float() * 0.1
-    # A 4 x 2 m car at x = 10, y = -4 heading +y (90 degrees) at 6 m/s, and a walker standing at x = 20, y = 5.
+    # A 4 x 2 m car at x = 10, y = -4 heading +y at 6 m/s, and a walker standing at x = 20, y = 5.
     objects[0, 0, :, 0], objects[0, 0, :, 1] = 10.0, -4.0 + 6.0 * t
     objects[0, 0, :, 2:] = torch.tensor([torch.pi / 2, 4.0, 2.0])
     objects[0, 1, :, :2] = torch.tensor([20.0, 5.0])
@@ -131,7 +131,9 @@ def test_motion_head_is_built_only_when_trained_and_starts_at_standing_agents():
     out, _ = plain(batch, generator=torch.Generator().manual_seed(0))
     assert "bev_motion" not in out and "bev_motion" not in plain.loss(out, batch)
     torch.manual_seed(0)
-    model = build_micro("gla", "lica", loss_weights={"bev_motion": 2.0}, fused_dropout=0.0, status_dropout=0.0)
+    model = build_micro(
+        "gla", "lica", loss_weights={"bev_motion": 2.0}, fused_dropout=0.0, status_dropout=0.0
+    )
     out, _ = model(batch, generator=torch.Generator().manual_seed(0))
     assert out["bev_motion"].shape == (2, 2, *model.bev_hw)
     losses = model.loss(out, batch)
@@ -152,7 +154,9 @@ def test_motion_head_is_built_only_when_trained_and_starts_at_standing_agents():
 
 def test_a_few_motion_steps_reach_the_temporal_fusion():
     torch.manual_seed(0)
-    model = build_micro("gla", "lica", loss_weights={"bev_motion": 1.0}, fused_dropout=0.0, status_dropout=0.0)
+    model = build_micro(
+        "gla", "lica", loss_weights={"bev_motion": 1.0}, fused_dropout=0.0, status_dropout=0.0
+    )
     batch = make_batch(b=2, t=2)
     batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"], speed=5.0)
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
@@ -164,6 +168,8 @@ def test_a_few_motion_steps_reach_the_temporal_fusion():
         opt.zero_grad()
         loss.backward()
         if step == 1:
-            assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.fusions.parameters())
+            assert any(
+                p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.fusions.parameters()
+            )
         opt.step()
     assert float(loss) < 0.5 * first

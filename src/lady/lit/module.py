@@ -158,7 +158,9 @@ class LadyModule(L.LightningModule):
             self.log(f"{loop}/agent_ade", terms["agent_ade"], on_epoch=True, batch_size=b)
             if "bev_motion" in terms:  # the agents' velocity error (m/s) and a standing predictor's
                 self.log(f"{loop}/bev_motion", terms["bev_motion"], on_epoch=True, batch_size=b)
-                self.log(f"{loop}/bev_motion_standing", terms["bev_motion_standing"], on_epoch=True, batch_size=b)
+                self.log(
+                    f"{loop}/bev_motion_standing", terms["bev_motion_standing"], on_epoch=True, batch_size=b
+                )
         return outputs
 
     def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:

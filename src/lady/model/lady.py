@@ -140,7 +140,9 @@ class LADY(nn.Module):
         # Only built when trained (a zero weight leaves the model and its checkpoints as before).
         self.ego_motion_head = EgoMotionHead(d_model) if self.loss_weights["ego_motion"] > 0 else None
         self.bev_pixel_m = bev_range_m / self.bev_hw[0]  # the BEV map spans bev_range_m ahead of the ego
-        self.motion_head = BEVMotionHead(bev_channels, bev_hw) if self.loss_weights["bev_motion"] > 0 else None
+        self.motion_head = (
+            BEVMotionHead(bev_channels, bev_hw) if self.loss_weights["bev_motion"] > 0 else None
+        )
         self.decoder = TruncatedDiffusionDecoder(
             load_anchors(anchors), d_model, n_heads, decoder_layers, cross, backbone,
             train_t_max, infer_t, infer_steps, mixer_kwargs, score_terms,
@@ -189,7 +191,8 @@ class LADY(nn.Module):
         (NC, DAC, TTC, EP, C; v2: NC, DAC, DDC, TLC, TTC, EP, LK, HC), predicted_pdms (N, M) (the
         predicted PDMS, EPDMS for v2: the ranking of ``select="score"``), on_road / on_route (N, M)
         logits, agent_states (N, 30, 5), agent_logits (N, 30), agent_future (N, 30, 8, 2) displacements
-        at 0.5 ... 4 s, bev_semantic_map (N, 7, Hb, Wb) logits, layers (per-layer dicts of the candidate
+        at 0.5 ... 4 s, bev_semantic_map (N, 7, Hb, Wb) logits, bev_motion (N, 2, Hb, Wb) m/s (with the BEV
+        motion head: loss_weights.bev_motion > 0), layers (per-layer dicts of the candidate
         outputs), and the new state.
         """
         self._check_frames(batch)
