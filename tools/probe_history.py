@@ -104,7 +104,8 @@ def features(net, batch: dict, n: int) -> tuple[np.ndarray, np.ndarray, float, n
     future, valid = prediction_targets(gt_states, gt_valid, batch["metric"])
     ade = float(prediction_loss(out["agent_future"], perm, future, valid)[1])
     if "bev_motion" in out:  # the BEV motion head's error sums (m/s) over covered / moving pixels
-        target, occupied = motion_targets(batch["metric"], net.bev_hw, net.bev_pixel_m)
+        ego_v = batch["status"][:, -1, 4:6].float() if net.bev_motion_relative else None
+        target, occupied = motion_targets(batch["metric"], net.bev_hw, net.bev_pixel_m, ego_v)
         err = (out["bev_motion"] - target).abs().sum(1)  # (B, H, W)
         moving = occupied & (target.norm(dim=1) > 1.0)
         motion = [

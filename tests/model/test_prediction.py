@@ -119,6 +119,13 @@ def test_motion_targets_paint_each_box_with_its_velocity():
     assert torch.allclose(target[0, :, 9, 27], torch.tensor([0.0, 6.0]), atol=1e-4)
     assert torch.equal(target[0, :, 20, 36], torch.zeros(2))
     assert torch.equal(target[0][:, ~occupied[0]], torch.zeros(2, int((~occupied[0]).sum())))
+    # relative to an ego driving at 5 m/s along x: the car moves back and across, the walker back
+    ego = torch.tensor([[5.0, 0.0]])
+    rel, same = motion_targets({"objects": objects, "objects_valid": valid}, (32, 64), 1.0, ego)
+    assert torch.equal(same, occupied)
+    assert torch.allclose(rel[0, :, 9, 27], torch.tensor([-5.0, 6.0]), atol=1e-4)
+    assert torch.allclose(rel[0, :, 20, 36], torch.tensor([-5.0, 0.0]))
+    assert torch.equal(rel[0][:, ~occupied[0]], torch.zeros(2, int((~occupied[0]).sum())))
 
 
 def test_motion_head_is_built_only_when_trained_and_starts_at_standing_agents():
@@ -144,6 +151,10 @@ def test_motion_head_is_built_only_when_trained_and_starts_at_standing_agents():
     model.loss_weights, weighted = without, model.loss_weights
     assert torch.allclose(losses["loss"] - model.loss(out, batch)["loss"], 2.0 * losses["bev_motion"])
     model.loss_weights = weighted
+    model.bev_motion_relative = True  # the target then subtracts the current frame's status velocity
+    batch["status"][:, -1, 4:6] = torch.tensor([3.0, 0.0])
+    relative = model.loss(out, batch)
+    assert not torch.allclose(relative["bev_motion"], losses["bev_motion"])
     pred = torch.zeros_like(out["bev_motion"])
     target = torch.ones_like(pred)
     occupied = torch.zeros(2, *model.bev_hw, dtype=torch.bool)

@@ -110,6 +110,7 @@ class LADY(nn.Module):
         lidar_sweeps: int = 1,
         fusion_zero_init: bool = True,
         bev_range_m: float = 32.0,
+        bev_motion_relative: bool = False,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -140,6 +141,7 @@ class LADY(nn.Module):
         # Only built when trained (a zero weight leaves the model and its checkpoints as before).
         self.ego_motion_head = EgoMotionHead(d_model) if self.loss_weights["ego_motion"] > 0 else None
         self.bev_pixel_m = bev_range_m / self.bev_hw[0]  # the BEV map spans bev_range_m ahead of the ego
+        self.bev_motion_relative = bev_motion_relative  # the motion target relative to the ego's velocity
         self.motion_head = (
             BEVMotionHead(bev_channels, bev_hw) if self.loss_weights["bev_motion"] > 0 else None
         )
@@ -350,7 +352,9 @@ class LADY(nn.Module):
             )
             total = total + w["agent_prediction"] * terms["agent_prediction"]
             if self.motion_head is not None:
-                target, occupied = motion_targets(targets["metric"], self.bev_hw, self.bev_pixel_m)
+                status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
+                ego_v = status[:, 4:6].float() if self.bev_motion_relative else None
+                target, occupied = motion_targets(targets["metric"], self.bev_hw, self.bev_pixel_m, ego_v)
                 terms["bev_motion"], terms["bev_motion_standing"] = motion_loss(
                     outputs["bev_motion"], target, occupied
                 )

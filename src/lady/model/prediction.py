@@ -116,9 +116,16 @@ MOTION_DT_S = 0.5
 
 @torch.no_grad()
 def motion_targets(
-    metric: Mapping[str, torch.Tensor], bev_hw: tuple[int, int], pixel_m: float
+    metric: Mapping[str, torch.Tensor],
+    bev_hw: tuple[int, int],
+    pixel_m: float,
+    ego_velocity: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Velocity (vx, vy) in m/s, ego frame, of the agent whose box covers each BEV pixel.
+
+    With ``ego_velocity`` (N, 2) (the status's vx, vy) the velocity is relative to the ego's: how the agent
+    moves in the ego's frame, what consecutive frames show directly (a standing car moves at minus the
+    ego's speed, a car followed at the ego's speed stands still); without it, over the ground.
 
     metric with ``objects`` (N, O, S, 5) boxes (x, y, heading, length, width) in the current ego frame and
     ``objects_valid`` (N, O, S). The grid is the BEV semantic map's: pixel (r, c) has its centre at
@@ -149,6 +156,8 @@ def motion_targets(
     order = torch.arange(1, o + 1, device=device).view(1, o, 1, 1)
     which = (inside * order).argmax(dim=1)  # (N, H, W): the last covering object (0 where none)
     velocity = (objects[:, :, MOTION_STEP, :2] - now[..., :2]) / MOTION_DT_S  # (N, O, 2)
+    if ego_velocity is not None:
+        velocity = velocity - ego_velocity.to(velocity)[:, None, :2]
     target = torch.gather(velocity, 1, which.flatten(1)[..., None].expand(-1, -1, 2))  # (N, H*W, 2)
     target = target.transpose(1, 2).reshape(-1, 2, h, w) * occupied[:, None]
     return target, occupied
