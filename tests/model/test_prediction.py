@@ -81,18 +81,29 @@ def test_a_few_steps_fit_the_future_and_reach_the_encoder():
     model = build_micro("gla", "lica", fused_dropout=0.0, status_dropout=0.0)
     batch = make_batch(b=2, t=2)
     batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"])
+
+    def reached(m):
+        assert m.encoder.fusions[0].parameters().__next__().grad is not None
+
+    first, last = _fit(model, batch, "agent_prediction", 30, reached)
+    assert last < 0.3 * first
+
+
+def _fit(model, batch, term: str, steps: int, after_second_backward) -> tuple[float, float]:
+    """Adam steps on the loss term ``term`` alone; the first and the last loss. ``after_second_backward``
+    (model) runs once, after the second step's backward pass."""
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    first = None
-    for step in range(30):
+    losses = []
+    for step in range(steps):
         out, _ = model(batch, generator=torch.Generator().manual_seed(step))
-        loss = model.loss(out, batch)["agent_prediction"]
-        first = float(loss) if first is None else first
+        loss = model.loss(out, batch)[term]
+        losses.append(float(loss))
         opt.zero_grad()
         loss.backward()
         if step == 1:
-            assert model.encoder.fusions[0].parameters().__next__().grad is not None
+            after_second_backward(model)
         opt.step()
-    assert float(loss) < 0.3 * first
+    return losses[0], losses[-1]
 
 
 def test_motion_targets_paint_each_box_with_its_velocity():
@@ -170,17 +181,9 @@ def test_a_few_motion_steps_reach_the_temporal_fusion():
     )
     batch = make_batch(b=2, t=2)
     batch["metric"] = moving_objects(batch["agent_states"], batch["agent_labels"], speed=5.0)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    first = None
-    for step in range(25):
-        out, _ = model(batch, generator=torch.Generator().manual_seed(step))
-        loss = model.loss(out, batch)["bev_motion"]
-        first = float(loss) if first is None else first
-        opt.zero_grad()
-        loss.backward()
-        if step == 1:
-            assert any(
-                p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.fusions.parameters()
-            )
-        opt.step()
-    assert float(loss) < 0.5 * first
+
+    def reached(m):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.encoder.fusions.parameters())
+
+    first, last = _fit(model, batch, "bev_motion", 25, reached)
+    assert last < 0.5 * first

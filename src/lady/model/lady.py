@@ -343,6 +343,8 @@ class LADY(nn.Module):
         terms["bev_semantic"] = bev
         total = w["trajectory"] * traj + w["agent_class"] * agent_cls + w["agent_box"] * box
         total = total + w["bev_semantic"] * bev
+        # The current frame's status (N, 8): the ego-motion target and bev_motion_relative's ego velocity.
+        status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
         if targets["metric"] is not None and "objects" in targets["metric"]:
             future, valid = prediction_targets(
                 targets["agent_states"].float(), targets["agent_labels"].bool(), targets["metric"]
@@ -352,7 +354,6 @@ class LADY(nn.Module):
             )
             total = total + w["agent_prediction"] * terms["agent_prediction"]
             if self.motion_head is not None:
-                status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
                 ego_v = status[:, 4:6].float() if self.bev_motion_relative else None
                 target, occupied = motion_targets(targets["metric"], self.bev_hw, self.bev_pixel_m, ego_v)
                 terms["bev_motion"], terms["bev_motion_standing"] = motion_loss(
@@ -360,7 +361,6 @@ class LADY(nn.Module):
                 )
                 total = total + w["bev_motion"] * terms["bev_motion"]
         if self.ego_motion_head is not None:
-            status = batch["status"].flatten(0, 1) if targets["route"] else batch["status"][:, -1]
             head = self.ego_motion_head
             terms["ego_motion"], terms["ego_speed_l1"] = head.loss(outputs["ego_motion"], status)
             total = total + w["ego_motion"] * terms["ego_motion"]

@@ -110,8 +110,9 @@ def prediction_loss(
 # almost no signal. A dense target converges like the BEV semantics do: every BEV pixel covered by an
 # agent's box regresses that agent's velocity, which one frame shows only through the layout.
 
-MOTION_STEP = 5  # the velocity is the displacement from state 0 to state 5 (0.5 s) of the 10 Hz record
-MOTION_DT_S = 0.5
+# The velocity is the displacement from state 0 to the first predicted pose's state (5: 0.5 s at 10 Hz).
+MOTION_STEP = PREDICTION_STEPS[0]
+MOTION_DT_S = MOTION_STEP / 10
 
 
 @torch.no_grad()
