@@ -6,7 +6,8 @@
 
 Arguments are ``key=value``: out (required), logs, profile (tiny | navsim), seed, workers,
 frames_per_log, routes, frames_per_route, metric (1 | 0: write lady_metric.gz),
-format (gzip | packed: NAVSIM's token files, or the per-log shards of ``lady.data.pack``).
+format (gzip | packed: NAVSIM's token files, or the per-log shards of ``lady.data.pack``),
+recovery and mistakes (shares of the short logs with recovery samples / mistake episodes).
 A rerun with the same arguments skips finished logs and rewrites partial ones.
 """
 
@@ -28,6 +29,8 @@ DEFAULTS = {
     "frames_per_route": 240,
     "metric": True,
     "format": "gzip",
+    "recovery": 0.0,
+    "mistakes": 0.0,
 }
 
 

@@ -7,6 +7,7 @@ a rerun skips done logs and rewrites partial ones. ``index.json`` and ``meta.jso
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import multiprocessing as mp
@@ -27,7 +28,7 @@ from lady.data.schema import (
 from lady.synth.render import Renderer
 from lady.synth.scenarios import make_route, route_families, short_log_plan
 from lady.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, token_builders
-from lady.synth.world import World, goal_for_frames, size_route
+from lady.synth.world import EgoControl, World, goal_for_frames, size_route
 from lady.utils.io import atomic_write_json
 
 LOG_MANIFEST = "log.json"
@@ -51,6 +52,7 @@ class LogJob:
     families: tuple[str, ...]  # one: a short log placed before the family's event; several: a route
     frames: int
     recovery: bool = False  # the ego is knocked off the expert's path every few seconds (see recovery_steps)
+    mistakes: bool = False  # the ego drives with mistake episodes, labelled by the expert (see MistakeDriver)
 
 
 def log_seed(seed: int, index: int, kind: str) -> int:
@@ -64,24 +66,26 @@ def plan_jobs(
     routes: int = 0,
     frames_per_route: int = 240,
     recovery: float = 0.0,
+    mistakes: float = 0.0,
 ) -> list[LogJob]:
     """The logs of a cache: ``logs`` short logs (families in equal shares) and ``routes`` long ones.
 
-    ``recovery``: the share of short logs recorded with recovery perturbations. Which logs they are
+    ``recovery``: the share of short logs recorded with recovery perturbations; ``mistakes``: the share
+    of the other short logs driven with mistake episodes (:class:`MistakeDriver`). Which logs they are
     depends on (seed, log index) only, and every other log is the same as in a cache without them
     (same names, same content), so the train / val / test split of the logs is unchanged."""
-    if not 0.0 <= recovery <= 1.0:
-        raise ValueError(
-            f"prepare_cache.recovery={recovery} is a share of the logs; expected 0 <= share <= 1"
-        )
+    for key, share in (("recovery", recovery), ("mistakes", mistakes)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"prepare_cache.{key}={share} is a share of the logs; expected 0 <= share <= 1")
     jobs = []
     rng = np.random.default_rng(seed)
     offset = int(rng.integers(len(SCENARIO_FAMILIES)))
     for i in range(logs):
         fam = SCENARIO_FAMILIES[(i + offset) % len(SCENARIO_FAMILIES)]
         rec = recovery > 0 and np.random.default_rng([seed, i, 2]).random() < recovery
+        mis = not rec and mistakes > 0 and np.random.default_rng([seed, i, 3]).random() < mistakes
         name = f"synth-{seed:04d}-log{i:05d}"
-        jobs.append(LogJob(name, log_seed(seed, i, "log"), (fam,), frames_per_log, bool(rec)))
+        jobs.append(LogJob(name, log_seed(seed, i, "log"), (fam,), frames_per_log, bool(rec), bool(mis)))
     for i in range(routes):
         s = log_seed(seed, i, "route")
         fams = route_families(s, frames_per_route, FRAME_INTERVAL_S)
@@ -149,6 +153,97 @@ def simulate(world: World, frames: int, recovery_seed: int | None = None) -> lis
     return snaps
 
 
+# Mistake episodes (DAgger by forking): in a mistake log the ego is driven, every few seconds, by a
+# short episode of the errors a learned planner makes in closed loop (braking for nothing, stopping
+# and staying stopped, speeding up), and the expert drives between them.
+# Every token's target (trajectory, boxes, metric record) is not the recorded drive but the expert's
+# drive from that token's state, on a fork of the world (as ``World.expert_plan``), so a token inside
+# an episode teaches the way back (pull away after a stop, brake back to the flow),
+# while its history and status show the mistake: the ego-status feedback ("copycat") of
+# docs/results.md, "Why LADY stops", is exactly that a planner continues its own braking. The episodes
+# are longitudinal only: the expert's heading follows its route coordinates, so after a lateral drift
+# it would snap back in one step (lateral offsets are what the recovery samples cover).
+MISTAKE_KINDS = ("brake", "stop", "speed_up")
+MISTAKE_FIRST_S = (1.0, 2.5)  # the first episode starts after this much normal driving
+MISTAKE_GAP_S = (1.5, 3.5)  # expert driving between episodes
+MISTAKE_DURATION_S = (1.0, 2.5)  # brake, speed_up; a stop brakes until standing, then holds
+MISTAKE_HOLD_S = (0.5, 3.0)  # how long a stop stands still
+MISTAKE_BRAKE = (-4.0, -1.0)  # m/s^2
+MISTAKE_SPEED_UP = (1.0, 2.5)  # m/s^2
+MISTAKE_MAX_SPEED = 16.0  # m/s: a speed-up ends here
+
+
+class MistakeDriver:
+    """The ego's control in a mistake log, step by step: ``None`` (the expert drives) or an
+    :class:`EgoControl` of the current episode. Deterministic by ``seed``."""
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+        self.next_start = self._steps(MISTAKE_FIRST_S)
+        self.kind: str | None = None
+        self.log: list[tuple[int, str]] = []  # (start step, kind) of every episode
+
+    def _steps(self, span: tuple[float, float]) -> int:
+        return max(1, int(round(self.rng.uniform(*span) / 0.1)))
+
+    def control(self, k: int, world: World) -> EgoControl | None:
+        ex = world.expert
+        if self.kind is None and k >= self.next_start:
+            self.kind = str(self.rng.choice(MISTAKE_KINDS))
+            self.left = self._steps(MISTAKE_DURATION_S)
+            self.hold = self._steps(MISTAKE_HOLD_S)
+            lo, hi = MISTAKE_BRAKE if self.kind in ("brake", "stop") else MISTAKE_SPEED_UP
+            self.accel = float(self.rng.uniform(lo, hi))
+            self.log.append((k, self.kind))
+        if self.kind is None:
+            return None
+        standing = ex.v < 0.05
+        if self.kind == "stop":
+            done = standing and self.hold <= 0
+            if standing:
+                self.hold -= 1
+            control = EgoControl(0.0 if standing else self.accel, 0.0)
+        else:
+            self.left -= 1
+            done = self.left < 0
+            if self.kind == "brake":
+                control = EgoControl(0.0 if standing else self.accel, 0.0)
+            else:  # speed_up
+                done = done or ex.v > MISTAKE_MAX_SPEED
+                control = EgoControl(self.accel, 0.0)
+        if done:
+            self.kind = None
+            self.next_start = k + self._steps(MISTAKE_GAP_S)
+            return None
+        return control
+
+
+def simulate_mistakes(world: World, frames: int, seed: int) -> tuple[list, list[list], list]:
+    """The drive of a mistake log and, per token, the expert's future from that token's state.
+
+    Returns ``(drive, futures, episodes)``: ``drive`` the 10 Hz snapshots up to the last token,
+    ``futures[f]`` the ``FUTURE_STEPS`` snapshots of a fork of the world at token ``f`` driven by the
+    expert, so that ``drive[: k + 1] + futures[f]`` (``k = f * STEPS_PER_FRAME``) is the run
+    ``token_builders`` reads for token ``f``, and ``episodes`` the (start step, kind) of every episode."""
+    driver = MistakeDriver(seed)
+    drive = [world.snapshot()]
+    futures = []
+    last = (frames - 1) * STEPS_PER_FRAME
+    for k in range(last + 1):
+        if k % STEPS_PER_FRAME == 0:
+            fork = copy.deepcopy(world)
+            future = []
+            for _ in range(FUTURE_STEPS):
+                fork.step(events=False)
+                future.append(fork.snapshot())
+            futures.append(future)
+        if k == last:
+            break
+        world.step(driver.control(k, world), events=False)
+        drive.append(world.snapshot())
+    return drive, futures, driver.log
+
+
 def log_done(out: Path, job: LogJob, builders: tuple[str, ...]) -> dict | None:
     """The manifest of a completely written log, else None."""
     path = out / job.name / LOG_MANIFEST
@@ -186,7 +281,11 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
     if done is not None:
         return done
     world = build_world(job)
-    snaps = simulate(world, job.frames, recovery_seed=job.seed + 1 if job.recovery else None)
+    futures = None
+    if job.mistakes:
+        snaps, futures, _ = simulate_mistakes(world, job.frames, seed=job.seed + 2)
+    else:
+        snaps = simulate(world, job.frames, recovery_seed=job.seed + 1 if job.recovery else None)
     extra = {}
     if len(job.families) > 1:  # a long route: its goal is where the expert is near the end of the log
         world.goal_s = goal_for_frames(np.array([sn.ego_s for sn in snaps]), job.frames, world.route.length)
@@ -198,7 +297,7 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
             "completed_at_s": round(snaps[k_done].t, 3),
         }
     renderer = Renderer.get(profile)
-    recording = Recording(snaps) if metric else None
+    recording = Recording(snaps) if metric and futures is None else None
     tokens, stamps, tags = [], [], []
     # the synthetic camera is an exact 8-bit image: anything else is a bug, not a float32 fallback
     writer = (
@@ -209,7 +308,10 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
     for f in range(job.frames):
         k = f * STEPS_PER_FRAME
         tok = token_name(job.name, f)
-        files = token_builders(snaps, k, renderer, world, with_metric=metric, recording=recording)
+        if futures is None:
+            files = token_builders(snaps, k, renderer, world, with_metric=metric, recording=recording)
+        else:  # the expert's drive from this token's state is its future
+            files = token_builders(snaps[: k + 1] + futures[f], k, renderer, world, with_metric=metric)
         if writer is not None:
             writer.add(tok, files)
         else:
@@ -225,6 +327,7 @@ def run_log(args: tuple[str, LogJob, str, bool, str]) -> dict:
         "families": list(job.families),
         "seed": job.seed,
         "recovery": job.recovery,
+        "mistakes": job.mistakes,
         **extra,
     }
     if writer is not None:
@@ -248,13 +351,15 @@ def generate(
     progress: bool = True,
     format: str = "gzip",
     recovery: float = 0.0,
+    mistakes: float = 0.0,
 ) -> Path:
     """Write (or finish writing) a synthetic cache at ``out``; returns the path of its index.json.
 
     ``logs`` short logs of ``frames_per_log`` frames (one scenario family each, in equal shares) and
     ``routes`` long routes of ``frames_per_route`` frames (several families in sequence, tagged per
     token). The defaults make a ~2400-token ``tiny`` cache, about a minute on two cores.
-    ``recovery``: the share of short logs recorded with recovery perturbations (:func:`simulate`).
+    ``recovery``: the share of short logs recorded with recovery perturbations (:func:`simulate`);
+    ``mistakes``: the share of the other short logs driven with mistake episodes (:func:`simulate_mistakes`).
     ``format="packed"`` writes the packed store that ``python -m lady.data.pack`` would make of it.
     """
     get_profile(profile)  # fail early on a bad name
@@ -267,7 +372,7 @@ def generate(
         )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = plan_jobs(seed, logs, frames_per_log, routes, frames_per_route, recovery)
+    jobs = plan_jobs(seed, logs, frames_per_log, routes, frames_per_route, recovery, mistakes)
     args = [(str(out), job, profile, metric, format) for job in jobs]
     manifests: dict[str, dict] = {}
     bar = None
@@ -303,6 +408,7 @@ def generate(
         frames_per_log=frames_per_log,
         frames_per_route=frames_per_route,
         recovery=recovery,
+        mistakes=mistakes,
     )
     path = cache.write_index(out, index, FRAME_INTERVAL_S)
     if format == "packed":  # last: it declares the packed store complete

@@ -136,10 +136,11 @@ def source_commit() -> str | None:
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
-def recovery_suffix(share: float | str) -> str:
-    """Part of the synthetic cache's name: ``""`` without recovery samples, else ``_rec<share>``."""
+def recovery_suffix(share: float | str, tag: str = "rec") -> str:
+    """Part of the synthetic cache's name: ``""`` without recovery samples, else ``_rec<share>``
+    (``tag="mis"``: the mistake logs' part, ``_mis<share>``)."""
     value = float(share)
-    return "" if value == 0 else f"_rec{value:g}"
+    return "" if value == 0 else f"_{tag}{value:g}"
 
 
 def score_metric(version: str) -> str:

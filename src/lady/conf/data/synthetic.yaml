@@ -3,7 +3,7 @@
 # settings and the world's version (lady.synth.generate.WORLD_VERSION), so changing either writes a
 # new cache instead of reusing a stale one.
 _target_: lady.data.DrivingDataModule
-cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}${lady.recovery_suffix:${data.prepare_cache.recovery}}_${data.format}
+cache_dir: ${paths.data_dir}/synthetic_${data.expected_profile}_${data.prepare_cache.logs}x${data.prepare_cache.frames_per_log}_seed${data.prepare_cache.seed}_w${lady.synth_world_version:}${lady.recovery_suffix:${data.prepare_cache.recovery}}${lady.recovery_suffix:${data.prepare_cache.mistakes},mis}_${data.format}
 expected_profile: tiny
 # gzip: NAVSIM's token files; packed: per-log shards (lady.data.pack), same batches, far cheaper
 # history windows. The synthetic world writes either directly.
@@ -30,3 +30,7 @@ prepare_cache:
   # expert's drive back as the target; lady.synth.generate.simulate). 0: none (the cache name is
   # unchanged); e.g. 0.3 writes a cache named ..._rec0.3 whose other logs are the same as without.
   recovery: 0.0
+  # Share of the other logs driven with mistake episodes (braking for nothing, stopping and standing,
+  # speeding up; every few seconds), every token's target the expert's drive from its state on a fork
+  # of the world (lady.synth.generate.simulate_mistakes). 0: none; e.g. 0.3 writes ..._mis0.3.
+  mistakes: 0.0
