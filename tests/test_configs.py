@@ -24,8 +24,8 @@ def test_groups_have_the_documented_options():
     assert sorted(p.stem for p in (root / "cross").glob("*.yaml")) == sorted(CROSS)
     assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_diffusiondrive", "navsim_paper", "synth_reference"]
     assert SWEEPS == [
-        "backbones", "cross", "fsd", "reference_cross", "reference_history", "reference_recovery",
-        "train_frames",
+        "backbones", "cross", "fsd", "reference_cross", "reference_history", "reference_mistakes",
+        "reference_recovery", "train_frames",
     ]  # fmt: skip
     # The config tree is package data: it lives inside the installed package.
     assert root.parent.name == "lady" and (root.parent / "__init__.py").is_file()
@@ -110,6 +110,7 @@ def test_sweeps_define_their_params(sweep, key, values, tmp_path):
     ("reference_history", {"data.history_frames": "1,4", "seed": "0,1"}),
     ("reference_cross", {"cross": "lica,softmax"}),
     ("reference_recovery", {"data.prepare_cache.recovery": "0.0,0.3"}),
+    ("reference_mistakes", {"data.prepare_cache.mistakes": "0.0,0.3", "seed": "0,1"}),
 ])  # fmt: skip
 def test_reference_sweeps_use_the_reference_recipe(sweep, params, tmp_path):
     cfg = compose_train([f"sweep={sweep}"], tmp_path)
@@ -126,6 +127,9 @@ def test_reference_recipe_and_the_recovery_cache_name(tmp_path):
     assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_200x30_seed0_w{WORLD_VERSION}_rec0.3_gzip"
     cfg = compose_train(["experiment=synth_reference", "data.prepare_cache.recovery=0.0"], tmp_path)
     assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_200x30_seed0_w{WORLD_VERSION}_gzip"
+    cfg = compose_train(["sweep=reference_mistakes", "data.prepare_cache.mistakes=0.3"], tmp_path)
+    assert cfg.data.prepare_cache.recovery == 0.0
+    assert Path(cfg.data.cache_dir).name == f"synthetic_tiny_200x30_seed0_w{WORLD_VERSION}_mis0.3_gzip"
 
 
 def test_unknown_option_lists_the_choices(tmp_path):
