@@ -103,6 +103,13 @@ def check_arguments(cfg: DictConfig) -> list[str]:
     profile = cfg.sim.get("profile")
     if profile and profile not in PROFILES:
         raise ValueError(f"sim.profile={profile!r} is unknown; expected one of {sorted(PROFILES)}")
+    select = cfg.sim.get("select")
+    from lady.model.lady import SELECTIONS  # here, not at import: `--help` stays light
+
+    if select is not None and select not in SELECTIONS:
+        raise ValueError(
+            f"sim.select={select!r}: expected null (the checkpoint's) or one of {list(SELECTIONS)}"
+        )
     return names
 
 
@@ -120,6 +127,8 @@ def build_planners(cfg: DictConfig) -> tuple[list[Planner], torch.nn.Module | No
         build = instantiate_allowed(spec.closed_loop, source=source)
         if name == "lady":  # a partial: one planner per history mode, all on the checkpoint's model
             model = load_planner(cfg.ckpt_path, torch.device(cfg.device))
+            if cfg.sim.get("select") is not None:
+                model.select = str(cfg.sim.select)  # which candidate a plan takes: a ranking, no weights
             frames = cfg.sim.frames if OmegaConf.is_list(cfg.sim.frames) else [cfg.sim.frames]
             planners += [build(model, f, seed=int(cfg.seed)) for f in frames]
         else:

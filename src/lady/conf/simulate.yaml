@@ -32,6 +32,9 @@ sim:
   route_seed: 1000
   families: [merging, overtaking, emergency_brake, give_way, traffic_light]
   families_per_route: 1
+  # Which of LADY's candidates a plan takes: null (the checkpoint's `select`), score (the highest
+  # predicted PDMS / EPDMS of the score head) or confidence (the classification head's top mode).
+  select: null
   # Sensor resolution profile; null: the one matching the checkpoint's camera size (else tiny).
   profile: null
   # Loop and termination rules (lady.sim.runner.RunConfig).
