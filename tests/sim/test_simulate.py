@@ -75,6 +75,27 @@ def test_lady_checkpoint_in_two_history_modes(tmp_path):
         assert summary["routes"] == 1
 
 
+def test_select_overrides_the_checkpoints_ranking(tmp_path):
+    from lady.model import build_lady
+    from lady.simulate import build_planners
+
+    net = build_lady("tiny")
+    ckpt = tmp_path / "last.ckpt"
+    torch.save(
+        {
+            "lady_model_config": {"_target_": "lady.model.build_lady", "size": "tiny"},
+            "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+        },
+        ckpt,
+    )
+    _, model = build_planners(_cfg(f"ckpt_path={ckpt}", "sim.frames=[1]"))
+    assert model.select == "score"  # the checkpoint's
+    _, model = build_planners(_cfg(f"ckpt_path={ckpt}", "sim.frames=[1]", "sim.select=confidence"))
+    assert model.select == "confidence"
+    with pytest.raises(ValueError, match="sim.select='best'"):
+        simulate(_cfg(f"ckpt_path={ckpt}", "sim.select=best"), tmp_path)
+
+
 def test_bad_planner_name_and_missing_checkpoint_raise(tmp_path):
     with pytest.raises(ValueError, match="unknown planners"):
         simulate(_cfg("sim.planners=[autopilot]"), tmp_path)
