@@ -32,9 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--select", choices=("score", "confidence"), help="override the checkpoint's selection")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    model = load_planner(args.ckpt)
-    if args.select:
-        model.select = args.select
+    model = load_planner(args.ckpt, select=args.select)
     planner = LadyPlanner(model, frames=args.frames, seed=0)
     spec = route_specs(1, args.route_seed, [args.family], 1)[0]
     world = SynthSimWorld(spec, args.profile)

@@ -30,7 +30,7 @@ from lady.eval.history import parse_history_lengths
 from lady.eval.planners import OutputsPlanner, checkpoint_run_config, fit_ego_mlp
 from lady.eval.report import write_results
 from lady.eval.sequences import contiguous_pieces, iter_sequences
-from lady.lit.checkpoint import check_checkpoint, load_planner
+from lady.lit.checkpoint import check_checkpoint, check_select, load_planner
 from lady.utils.allowlist import check_targets
 from lady.utils.cli import one_line_errors
 from lady.utils.config import CONF_DIR, check_device, register_resolvers
@@ -93,6 +93,7 @@ def check_arguments(cfg: DictConfig) -> None:
     max_logs = cfg.eval.get("max_logs")
     if max_logs is not None and (not isinstance(max_logs, int) or max_logs < 1):
         raise ValueError(f"eval.max_logs={max_logs!r}: expected null or an integer >= 1")
+    check_select(cfg.eval.get("select"), "eval.select")
 
 
 def build_planner(
@@ -100,8 +101,9 @@ def build_planner(
 ) -> tuple[torch.nn.Module, dict[str, Any]]:
     name = str(cfg.planner.name)
     if name == "lady":
-        net = load_planner(cfg.ckpt_path, device)
-        info = {"backbone": net.backbone, "cross": net.cross, "ckpt_path": str(cfg.ckpt_path)}
+        net = load_planner(cfg.ckpt_path, device, select=cfg.eval.get("select"))
+        info = {"backbone": net.backbone, "cross": net.cross, "select": net.select}
+        info["ckpt_path"] = str(cfg.ckpt_path)
         return net, info
     baseline = hydra.utils.instantiate(cfg.planner.baseline)
     info: dict[str, Any] = {}

@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from lady.data.schema import PROFILES
 from lady.eval.history import parse_history_lengths
-from lady.lit.checkpoint import check_checkpoint, load_planner
+from lady.lit.checkpoint import check_checkpoint, check_select, load_planner
 from lady.sim.closed_loop import evaluate_planner, write_results
 from lady.sim.interface import Planner
 from lady.sim.runner import RunConfig
@@ -103,13 +103,7 @@ def check_arguments(cfg: DictConfig) -> list[str]:
     profile = cfg.sim.get("profile")
     if profile and profile not in PROFILES:
         raise ValueError(f"sim.profile={profile!r} is unknown; expected one of {sorted(PROFILES)}")
-    select = cfg.sim.get("select")
-    from lady.model.lady import SELECTIONS  # here, not at import: `--help` stays light
-
-    if select is not None and select not in SELECTIONS:
-        raise ValueError(
-            f"sim.select={select!r}: expected null (the checkpoint's) or one of {list(SELECTIONS)}"
-        )
+    check_select(cfg.sim.get("select"), "sim.select")
     return names
 
 
@@ -126,9 +120,7 @@ def build_planners(cfg: DictConfig) -> tuple[list[Planner], torch.nn.Module | No
         source = f"planner={name}" if composed else files[name]
         build = instantiate_allowed(spec.closed_loop, source=source)
         if name == "lady":  # a partial: one planner per history mode, all on the checkpoint's model
-            model = load_planner(cfg.ckpt_path, torch.device(cfg.device))
-            if cfg.sim.get("select") is not None:
-                model.select = str(cfg.sim.select)  # which candidate a plan takes: a ranking, no weights
+            model = load_planner(cfg.ckpt_path, torch.device(cfg.device), select=cfg.sim.get("select"))
             frames = cfg.sim.frames if OmegaConf.is_list(cfg.sim.frames) else [cfg.sim.frames]
             planners += [build(model, f, seed=int(cfg.seed)) for f in frames]
         else:

@@ -105,6 +105,23 @@ def test_lady_checkpoint_writes_every_file_with_a_row_per_history(trained_checkp
     assert f"minus N = {LABELS[0]} (paired" in (tmp_path / "metrics.md").read_text()
 
 
+def test_select_changes_the_plan_not_the_candidates(trained_checkpoint, eval_cache, tmp_path):
+    results = {}
+    for select in ("score", "confidence"):
+        overrides = [f"ckpt_path={trained_checkpoint}", "eval.frames=[1]", f"eval.select={select}",
+                     *_data_overrides(eval_cache)]  # fmt: skip
+        out = tmp_path / select
+        evaluate(_compose(overrides), out, overrides)
+        meta = json.loads((out / "metrics.json").read_text())
+        assert meta["select"] == select
+        results[select] = meta["results"]["1"]
+    # Best-of-N reads every candidate, whichever is the plan
+    assert results["score"]["bon_pdms"] == pytest.approx(results["confidence"]["bon_pdms"])
+    bad = [f"ckpt_path={trained_checkpoint}", "eval.select=best", *_data_overrides(eval_cache)]
+    with pytest.raises(ValueError, match="eval.select='best'"):
+        evaluate(_compose(bad), tmp_path / "bad", bad)
+
+
 @pytest.mark.parametrize("planner", ["constant_velocity", "ego_mlp"])
 def test_baselines_use_the_same_command(planner, eval_cache, tmp_path, caplog):
     overrides = [

@@ -159,9 +159,21 @@ def planner_config(ckpt: dict[str, Any], path: str | os.PathLike) -> dict[str, A
     return dict(conf)
 
 
-def load_planner(ckpt_path: str | os.PathLike, device: str | torch.device = "cpu") -> nn.Module:
+def check_select(select: str | None, key: str) -> None:
+    """``select`` is None (keep the checkpoint's) or one of LADY's candidate rankings; ``key`` names the
+    option in the error."""
+    from lady.model.lady import SELECTIONS  # here, not at import: a command's `--help` stays light
+
+    if select is not None and select not in SELECTIONS:
+        raise ValueError(f"{key}={select!r}: expected null (the checkpoint's) or one of {list(SELECTIONS)}")
+
+
+def load_planner(
+    ckpt_path: str | os.PathLike, device: str | torch.device = "cpu", select: str | None = None
+) -> nn.Module:
     """The ``net`` of a ``lady.train`` checkpoint, rebuilt from its stored config, weights loaded, in
-    eval mode on ``device``.
+    eval mode on ``device``. ``select`` (``score`` | ``confidence``) replaces the ranking its plans take
+    their candidate by (a choice at inference, no weights involved); None keeps the checkpoint's.
 
     The anchors come from the checkpoint's weights, so the anchor file the run was trained with need
     not exist any more.
@@ -187,4 +199,7 @@ def load_planner(ckpt_path: str | os.PathLike, device: str | torch.device = "cpu
             f"{list(unexpected)[:5]}",
             path=path,
         )
+    if select is not None:
+        check_select(select, "select")
+        net.select = str(select)
     return net.to(device).eval()
