@@ -18,7 +18,7 @@ from typing import Any, Literal
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, default_collate
+from torch.utils.data import DataLoader, WeightedRandomSampler, default_collate
 
 from lady.data.cache import builder_path
 from lady.data.codes import CodedFrames, decode_batch
@@ -116,6 +116,9 @@ class DrivingDataModule(L.LightningDataModule):
             (:class:`~lady.data.codes.CodedFrames`), decoded by :meth:`on_after_batch_transfer` once
             the batch is on its device; code that iterates a loader itself calls
             :func:`lady.data.decode_batch`.
+        turn_weight: the training sampler draws windows whose current frame's future bends by more than
+            ``turn_min_m`` in 4 s (laterally, either side) this many times as often as the others, with
+            replacement, the epoch keeping its length (:meth:`turn_weights`); 1 keeps the plain shuffle.
     """
 
     def __init__(
@@ -142,8 +145,18 @@ class DrivingDataModule(L.LightningDataModule):
         prepare_cache: Callable[[Path], None] | None = None,
         val_batch_size: int | None = None,
         format: Literal["gzip", "packed"] = "gzip",
+        turn_weight: float = 1.0,
+        turn_min_m: float = 2.0,
     ):
         super().__init__()
+        if not turn_weight > 0:
+            raise ValueError(f"data.turn_weight={turn_weight}: expected a weight > 0 (1: no reweighting)")
+        if turn_weight != 1.0 and mode != "windows":
+            raise ValueError(
+                f"data.turn_weight={turn_weight} reweights history windows; route chunks (mode={mode!r}) "
+                "are drawn whole"
+            )
+        self.turn_weight, self.turn_min_m = float(turn_weight), float(turn_min_m)
         if mode not in ("windows", "routes"):
             raise ValueError(f"mode must be 'windows' or 'routes', got {mode!r}")
         if format not in ("gzip", "packed"):
@@ -290,15 +303,40 @@ class DrivingDataModule(L.LightningDataModule):
                 return DataLoader(ds, batch_size=None, **common)
             return _EpochDataLoader(ds, batch_size=None, epoch_fn=self._trainer_epoch, **common)
         train = split == "train"
+        generator = torch.Generator().manual_seed(self.seed) if train else None
+        sampler = None
+        if train and self.turn_weight != 1.0:
+            weights = self.turn_weights()
+            sampler = WeightedRandomSampler(weights, len(ds), replacement=True, generator=generator)
         return DataLoader(
             ds,
             batch_size=self.batch_size if train else self.val_batch_size,
-            shuffle=train,
+            shuffle=train and sampler is None,
+            sampler=sampler,
             drop_last=train and len(ds) >= self.batch_size,
             collate_fn=getattr(ds, "collate_fn", default_collate),
-            generator=torch.Generator().manual_seed(self.seed) if train else None,
+            generator=generator if sampler is None else None,
             **common,
         )
+
+    def turn_weights(self, progress: bool = True) -> torch.Tensor:
+        """The sampling weight of every train window (``data.turn_weight``): ``turn_weight`` where the
+        current frame's future bends, i.e. its 4 s end point lies more than ``turn_min_m`` to either side
+        (turns at junctions, curves, lane changes: a few per cent of the synthetic world's frames, which a
+        planner otherwise learns to drive straight through), else 1."""
+        ds = self.datasets["train"]
+        weights = torch.ones(len(ds), dtype=torch.double)
+        samples = progress_bar(ds.samples, desc="turn weights", unit="win", enabled=progress)
+        for n, (lg, i, _) in enumerate(samples):
+            lateral = float(self.reader.targets(lg, self.index.logs[lg].tokens[i])["trajectory"][-1, 1])
+            if abs(lateral) > self.turn_min_m:
+                weights[n] = self.turn_weight
+        bends = int((weights != 1).sum())
+        log.info(
+            f"turn_weight {self.turn_weight:g}: {bends} of {len(ds)} train windows bend by > "
+            f"{self.turn_min_m:g} m in 4 s ({100 * bends / max(len(ds), 1):.1f} %)"
+        )
+        return weights
 
     def _trainer_epoch(self) -> int | None:
         trainer = getattr(self, "trainer", None)

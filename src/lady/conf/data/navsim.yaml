@@ -7,6 +7,11 @@ expected_profile: navsim
 # (`python -m lady.data.pack --cache CACHE --out PACKED`) and set data.format=packed data.cache_dir=PACKED.
 format: gzip
 mode: windows
+# Training windows whose current frame's future bends (4 s end point more than turn_min_m to either
+# side: turns, curves, lane changes) are drawn turn_weight times as often, with replacement (1: plain
+# shuffle). Read from every train token's trajectory when the train loader is built.
+turn_weight: 1.0
+turn_min_m: 2.0
 history_frames: 10
 chunk_frames: 10
 batch_size: 64

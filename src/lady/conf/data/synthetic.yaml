@@ -9,6 +9,11 @@ expected_profile: tiny
 # history windows. The synthetic world writes either directly.
 format: gzip
 mode: windows
+# Training windows whose current frame's future bends (4 s end point more than turn_min_m to either
+# side: turns, curves, lane changes) are drawn turn_weight times as often, with replacement (1: plain
+# shuffle). Read from every train token's trajectory when the train loader is built.
+turn_weight: 1.0
+turn_min_m: 2.0
 history_frames: 4
 chunk_frames: 8
 batch_size: 16
