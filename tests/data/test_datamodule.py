@@ -159,3 +159,40 @@ def test_feeds_a_lightning_trainer(fake_cache_ro, mode: str) -> None:
     )
     trainer.fit(probe, datamodule=dm)
     assert probe.seen == [(2, 3, 3, 64, 256)] * 2
+
+
+def test_turn_weight_draws_bending_windows_more_often(fake_cache_ro) -> None:
+    cache, _ = fake_cache_ro
+
+    def module(weight: float) -> DrivingDataModule:
+        dm = DrivingDataModule(cache, history_frames=2, batch_size=4, split=(0.6, 0.2, 0.2),
+                               load_metric=False, turn_weight=weight, turn_min_m=1.0)  # fmt: skip
+        dm.setup()
+        return dm
+
+    plain = module(1.0)
+    assert isinstance(plain.train_dataloader().sampler, torch.utils.data.RandomSampler)
+    dm = module(20.0)
+    ds = dm.datasets["train"]
+    lateral = torch.tensor(
+        [
+            float(dm.reader.targets(lg, dm.index.logs[lg].tokens[i])["trajectory"][-1, 1])
+            for lg, i, _ in ds.samples
+        ]
+    )
+    bends = lateral.abs() > 1.0
+    assert 0 < int(bends.sum()) < len(ds)  # the random cache has both kinds
+    weights = dm.turn_weights(progress=False)
+    assert torch.equal(weights, torch.where(bends, 20.0, 1.0).double())
+    sampler = dm.train_dataloader().sampler
+    assert isinstance(sampler, torch.utils.data.WeightedRandomSampler) and len(sampler) == len(ds)
+    drawn = torch.cat([torch.tensor(list(iter(module(20.0).train_dataloader().sampler))) for _ in range(20)])
+    assert bends[drawn].double().mean() > bends.double().mean() + 0.2
+    # seeded: the same module draws the same windows
+    assert list(iter(module(20.0).train_dataloader().sampler)) == list(
+        iter(module(20.0).train_dataloader().sampler)
+    )
+    with pytest.raises(ValueError, match="data.turn_weight=0"):
+        DrivingDataModule(cache, turn_weight=0)
+    with pytest.raises(ValueError, match="route chunks"):
+        DrivingDataModule(cache, mode="routes", turn_weight=2.0)
