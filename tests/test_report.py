@@ -58,7 +58,9 @@ def _evaluated(job, pdms_inf):
         for label, p in (("1", 0.7), ("inf", pdms_inf))
     }  # fmt: skip
     (job / "evaluate" / "metrics.json").write_text(json.dumps({"results": results}))
+    (job / "evaluate" / "report_args.json").write_text("[]")  # made without overrides
     (job / "simulate").mkdir()
+    (job / "simulate" / "report_args.json").write_text("[]")
     ds = {"driving_score": 41.5, "ci_lo/driving_score": 30.0, "ci_hi/driving_score": 52.25, "abilities": {}}
     sim = {"results": {"lady/frames=inf": ds}}
     (job / "simulate" / "closed_loop.json").write_text(json.dumps(sim))
@@ -72,6 +74,27 @@ def test_report_joins_evaluation_and_closed_loop(tmp_path):
     assert "| 0 | 1 | 0.7000 [0.600, 0.800] |" in table  # lead_braking at N = inf
     assert "| 1 | 4 | 41.5000 [30.00, 52.25] |" in table and "DS lady/frames=inf" in table
     assert "ci_lo" not in table  # the interval keys are not planners
+
+
+def test_results_made_with_other_overrides_are_recomputed(tmp_path, monkeypatch):
+    import lady.report as rep
+
+    _evaluated(_job(tmp_path, 0, 4, 0.6), 0.8)
+    calls = []
+
+    def fake_run(module, ckpt, out, extra):
+        calls.append((module, list(extra)))
+        ds = {"driving_score": 60.0, "ci_lo/driving_score": 50.0, "ci_hi/driving_score": 70.0}
+        (out / "closed_loop.json").write_text(json.dumps({"results": {"lady/frames=inf": ds}}))
+
+    monkeypatch.setattr(rep, "_run_entry_point", fake_run)
+    x = "data.history_frames"
+    table, _ = report(tmp_path, x_key=x, simulate=True)
+    assert calls == [] and "41.5000" in table  # same (no) overrides: reused
+    table, _ = report(tmp_path, x_key=x, simulate=True, sim_args=["sim.select=confidence"])
+    assert calls == [("lady.simulate", ["sim.select=confidence"])] and "60.0000" in table
+    report(tmp_path, x_key=x, simulate=True, sim_args=["sim.select=confidence"])
+    assert len(calls) == 1  # now made with these overrides: reused
 
 
 def test_report_evaluate_needs_a_checkpoint(tmp_path):

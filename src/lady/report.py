@@ -32,7 +32,7 @@ from typing import Any
 import yaml
 
 from lady.eval.writers import markdown_lines
-from lady.utils.io import atomic_write_bytes
+from lady.utils.io import atomic_write_bytes, atomic_write_json
 
 DEFAULT_METRICS = ("val/pdms", "test/pdms", "test/nc", "test/dac", "test/ttc", "test/ep", "test/c")
 
@@ -144,6 +144,21 @@ def _run_entry_point(module: str, ckpt: Path, out: Path, extra: Sequence[str]) -
         )
 
 
+ARGS_FILE = "report_args.json"  # the overrides a result directory was made with
+
+
+def _run_or_reuse(module: str, ckpt: Path, out: Path, extra: Sequence[str], result: str) -> dict[str, Any]:
+    """``out/result`` of ``module`` on ``ckpt`` with overrides ``extra``: reused when it exists and was made
+    with the same overrides (``out/report_args.json``), else (re)computed, so a report with other
+    ``--eval-arg`` / ``--sim-arg`` never reads a stale result."""
+    marker = out / ARGS_FILE
+    same = marker.is_file() and json.loads(marker.read_text()) == list(extra)
+    if not ((out / result).is_file() and same):
+        _run_entry_point(module, ckpt, out, extra)
+        atomic_write_json(marker, list(extra))
+    return json.loads((out / result).read_text())
+
+
 def attach_evaluation(
     runs: Sequence[dict[str, Any]],
     evaluate: bool,
@@ -151,25 +166,19 @@ def attach_evaluation(
     eval_args: Sequence[str] = (),
     sim_args: Sequence[str] = (),
 ) -> None:
-    """Run (or reuse) each job's open-loop evaluation and closed loop; merge their numbers into
-    ``run["metrics"]`` as ``eval/<N>/<key>`` and ``sim/<planner>/<key>``."""
+    """Run (or reuse, when made with the same overrides) each job's open-loop evaluation and closed loop;
+    merge their numbers into ``run["metrics"]`` as ``eval/<N>/<key>`` and ``sim/<planner>/<key>``."""
     for r in runs:
         job = Path(r["path"])
         ckpt = job_checkpoint(job)
         if ckpt is None:
             raise FileNotFoundError(f"job {job} has no checkpoints/best*.ckpt or last.ckpt to evaluate")
         if evaluate:
-            out = job / "evaluate"
-            if not (out / "metrics.json").is_file():
-                _run_entry_point("lady.evaluate", ckpt, out, eval_args)
-            payload = json.loads((out / "metrics.json").read_text())
+            payload = _run_or_reuse("lady.evaluate", ckpt, job / "evaluate", eval_args, "metrics.json")
             for label, values in payload["results"].items():
                 r["metrics"].update({f"eval/{label}/{k}": v for k, v in values.items()})
         if simulate:
-            out = job / "simulate"
-            if not (out / "closed_loop.json").is_file():
-                _run_entry_point("lady.simulate", ckpt, out, sim_args)
-            payload = json.loads((out / "closed_loop.json").read_text())
+            payload = _run_or_reuse("lady.simulate", ckpt, job / "simulate", sim_args, "closed_loop.json")
             for planner, values in payload["results"].items():
                 r["metrics"].update(
                     {f"sim/{planner}/{k}": v for k, v in values.items() if isinstance(v, (int, float))}
