@@ -50,7 +50,8 @@ def test_expert_beats_stand_still_and_files_are_written(tmp_path):
     assert gif.n_frames > 5
 
 
-def test_lady_checkpoint_in_two_history_modes(tmp_path):
+def _random_checkpoint(tmp_path):
+    """A checkpoint of a randomly initialised tiny LADY, as load_planner reads it."""
     from lady.model import build_lady
 
     torch.manual_seed(0)
@@ -63,6 +64,11 @@ def test_lady_checkpoint_in_two_history_modes(tmp_path):
         },
         ckpt,
     )
+    return ckpt
+
+
+def test_lady_checkpoint_in_two_history_modes(tmp_path):
+    ckpt = _random_checkpoint(tmp_path)
     # A 1 s time budget: two plans per mode, enough to run every piece of the loop.
     cfg = _cfg(f"ckpt_path={ckpt}", "sim.frames=[1,inf]", "sim.min_route_speed=1e6", "sim.extra_time_s=1.0",
                "sim.gif=false")  # fmt: skip
@@ -76,18 +82,9 @@ def test_lady_checkpoint_in_two_history_modes(tmp_path):
 
 
 def test_select_overrides_the_checkpoints_ranking(tmp_path):
-    from lady.model import build_lady
     from lady.simulate import build_planners
 
-    net = build_lady("tiny")
-    ckpt = tmp_path / "last.ckpt"
-    torch.save(
-        {
-            "lady_model_config": {"_target_": "lady.model.build_lady", "size": "tiny"},
-            "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
-        },
-        ckpt,
-    )
+    ckpt = _random_checkpoint(tmp_path)
     _, model = build_planners(_cfg(f"ckpt_path={ckpt}", "sim.frames=[1]"))
     assert model.select == "score"  # the checkpoint's
     _, model = build_planners(_cfg(f"ckpt_path={ckpt}", "sim.frames=[1]", "sim.select=confidence"))
