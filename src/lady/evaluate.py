@@ -102,8 +102,12 @@ def build_planner(
     name = str(cfg.planner.name)
     if name == "lady":
         net = load_planner(cfg.ckpt_path, device, select=cfg.eval.get("select"))
-        info = {"backbone": net.backbone, "cross": net.cross, "select": net.select}
-        info["ckpt_path"] = str(cfg.ckpt_path)
+        info = {
+            "backbone": net.backbone,
+            "cross": net.cross,
+            "select": net.select,
+            "ckpt_path": str(cfg.ckpt_path),
+        }
         return net, info
     baseline = hydra.utils.instantiate(cfg.planner.baseline)
     info: dict[str, Any] = {}

@@ -149,6 +149,8 @@ class DrivingDataModule(L.LightningDataModule):
         turn_min_m: float = 2.0,
     ):
         super().__init__()
+        if mode not in ("windows", "routes"):
+            raise ValueError(f"mode must be 'windows' or 'routes', got {mode!r}")
         if not turn_weight > 0:
             raise ValueError(f"data.turn_weight={turn_weight}: expected a weight > 0 (1: no reweighting)")
         if turn_weight != 1.0 and mode != "windows":
@@ -157,8 +159,6 @@ class DrivingDataModule(L.LightningDataModule):
                 "are drawn whole"
             )
         self.turn_weight, self.turn_min_m = float(turn_weight), float(turn_min_m)
-        if mode not in ("windows", "routes"):
-            raise ValueError(f"mode must be 'windows' or 'routes', got {mode!r}")
         if format not in ("gzip", "packed"):
             raise ValueError(f"format must be 'gzip' or 'packed', got {format!r}")
         self.format = format
@@ -195,6 +195,7 @@ class DrivingDataModule(L.LightningDataModule):
         self.reader: TokenReader | None = None
         self.split_logs: dict[str, list[str]] = {}
         self.datasets: dict[str, Any] = {}
+        self._turn_weights: torch.Tensor | None = None  # of the train windows, per setup (turn_weights)
 
     # ------------------------------------------------------------------ Lightning hooks
 
@@ -230,6 +231,7 @@ class DrivingDataModule(L.LightningDataModule):
         self.split_logs = self._split(sorted(self.index.logs))
         for s in SPLITS:
             self.datasets[s] = self._dataset(s)
+        self._turn_weights = None
 
     def _split(self, logs: list[str]) -> dict[str, list[str]]:
         if isinstance(self.split, (str, dict)):
@@ -323,20 +325,20 @@ class DrivingDataModule(L.LightningDataModule):
         """The sampling weight of every train window (``data.turn_weight``): ``turn_weight`` where the
         current frame's future bends, i.e. its 4 s end point lies more than ``turn_min_m`` to either side
         (turns at junctions, curves, lane changes: a few per cent of the synthetic world's frames, which a
-        planner otherwise learns to drive straight through), else 1."""
-        ds = self.datasets["train"]
-        weights = torch.ones(len(ds), dtype=torch.double)
-        samples = progress_bar(ds.samples, desc="turn weights", unit="win", enabled=progress)
-        for n, (lg, i, _) in enumerate(samples):
-            lateral = float(self.reader.targets(lg, self.index.logs[lg].tokens[i])["trajectory"][-1, 1])
-            if abs(lateral) > self.turn_min_m:
-                weights[n] = self.turn_weight
-        bends = int((weights != 1).sum())
-        log.info(
-            f"turn_weight {self.turn_weight:g}: {bends} of {len(ds)} train windows bend by > "
-            f"{self.turn_min_m:g} m in 4 s ({100 * bends / max(len(ds), 1):.1f} %)"
-        )
-        return weights
+        planner otherwise learns to drive straight through), else 1 (also for an unreadable token that
+        ``skip_bad_samples`` lets through). Read once per ``setup``."""
+        if self._turn_weights is None:
+            ds = self.datasets["train"]
+            pairs = [(lg, self.index.logs[lg].tokens[i]) for lg, i, _ in ds.samples]
+            futures = self._trajectories(pairs, "turn weights", progress)
+            lateral = [0.0 if t is None else float(t[-1, 1]) for t in futures]
+            bends = torch.tensor(lateral, dtype=torch.double).abs() > self.turn_min_m
+            self._turn_weights = torch.where(bends, self.turn_weight, 1.0).double()
+            log.info(
+                f"turn_weight {self.turn_weight:g}: {int(bends.sum())} of {len(ds)} train windows bend by > "
+                f"{self.turn_min_m:g} m in 4 s ({100 * float(bends.double().mean()) if len(ds) else 0:.1f} %)"
+            )
+        return self._turn_weights
 
     def _trainer_epoch(self) -> int | None:
         trainer = getattr(self, "trainer", None)
@@ -378,16 +380,25 @@ class DrivingDataModule(L.LightningDataModule):
         """The (N, 8, 3) float32 future trajectories of every train-split token (for K-means anchors)."""
         if not self.datasets:
             self.setup()
-        skipped = SkipCounter()
-        out = []
         pairs = [(lg, tok) for lg in self.split_logs["train"] for tok in self.index.logs[lg].tokens]
-        for lg, tok in progress_bar(pairs, desc="read trajectories", unit="tok", enabled=progress):
+        out = [t for t in self._trajectories(pairs, "read trajectories", progress) if t is not None]
+        if not out:
+            raise ValueError(f"the train split of {self.cache_dir} holds no readable token")
+        return torch.stack(out)  # (N, 8, 3)
+
+    def _trajectories(
+        self, pairs: Sequence[tuple[str, str]], desc: str, progress: bool
+    ) -> list[torch.Tensor | None]:
+        """The (8, 3) future trajectory of each (log, token); None for an unreadable token when
+        ``skip_bad_samples`` (counted and warned), else its :class:`CacheError` propagates."""
+        skipped = SkipCounter()
+        out: list[torch.Tensor | None] = []
+        for lg, tok in progress_bar(pairs, desc=desc, unit="tok", enabled=progress):
             try:
                 out.append(self.reader.targets(lg, tok)["trajectory"])
             except CacheError as e:
                 if not self.skip_bad_samples:
                     raise
                 skipped.add(e)
-        if not out:
-            raise ValueError(f"the train split of {self.cache_dir} holds no readable token")
-        return torch.stack(out)  # (N, 8, 3)
+                out.append(None)
+        return out

@@ -25,6 +25,7 @@ from lady.data.schema import (
     SCENARIO_FAMILIES,
     get_profile,
 )
+from lady.synth.actors import DT
 from lady.synth.render import Renderer
 from lady.synth.scenarios import make_route, route_families, short_log_plan
 from lady.synth.targets import FUTURE_STEPS, STEPS_PER_FRAME, Recording, token_builders
@@ -184,7 +185,7 @@ class MistakeDriver:
         self.log: list[tuple[int, str]] = []  # (start step, kind) of every episode
 
     def _steps(self, span: tuple[float, float]) -> int:
-        return max(1, int(round(self.rng.uniform(*span) / 0.1)))
+        return max(1, int(round(self.rng.uniform(*span) / DT)))
 
     def control(self, k: int, world: World) -> EgoControl | None:
         ex = world.expert
@@ -198,19 +199,15 @@ class MistakeDriver:
         if self.kind is None:
             return None
         standing = ex.v < 0.05
-        if self.kind == "stop":
+        if self.kind == "stop":  # brake until standing, then stand `hold` steps
             done = standing and self.hold <= 0
             if standing:
                 self.hold -= 1
-            control = EgoControl(0.0 if standing else self.accel, 0.0)
         else:
             self.left -= 1
-            done = self.left < 0
-            if self.kind == "brake":
-                control = EgoControl(0.0 if standing else self.accel, 0.0)
-            else:  # speed_up
-                done = done or ex.v > MISTAKE_MAX_SPEED
-                control = EgoControl(self.accel, 0.0)
+            done = self.left < 0 or (self.kind == "speed_up" and ex.v > MISTAKE_MAX_SPEED)
+        # braking ends at a standstill: a standing ego reads no deceleration
+        control = EgoControl(0.0 if standing and self.kind != "speed_up" else self.accel, 0.0)
         if done:
             self.kind = None
             self.next_start = k + self._steps(MISTAKE_GAP_S)
