@@ -45,7 +45,7 @@ from lady.model.prediction import (
 )
 from lady.model.state import LADYState, map_state, state_tensors, zip_state
 
-SELECTIONS = ("score", "confidence")
+SELECTIONS = ("score", "confidence", "hybrid")
 TARGET_KEYS = ("trajectory", "agent_states", "agent_labels", "bev_semantic_map")
 
 
@@ -63,6 +63,20 @@ def predicted_pdms(score_logits: torch.Tensor, version: str = "v1") -> torch.Ten
         return epdms(dict(zip(names, score_logits.sigmoid().unbind(-1), strict=True)))
     nc, dac, ttc, ep, c = score_logits.sigmoid().unbind(-1)
     return nc * dac * (5 * ttc + 5 * ep + 2 * c) / 12
+
+
+def candidate_ranking(select: str, confidence: torch.Tensor, pdms: torch.Tensor) -> torch.Tensor:
+    """What the plan's candidate maximises, (N, M): the predicted PDMS (``"score"``), the classification
+    head's logit (``"confidence"``), or (``"hybrid"``, Hydra-MDP's rule) the sum of the log imitation
+    probability and the log predicted PDMS, so that a likely mode wins unless the score head predicts it
+    to fail (a collision or leaving the road)."""
+    if select == "score":
+        return pdms
+    if select == "confidence":
+        return confidence
+    if select == "hybrid":
+        return F.logsigmoid(confidence) + pdms.clamp_min(1e-6).log()
+    raise ValueError(f"select must be one of {SELECTIONS}, got {select!r}")
 
 
 def _score_terms(version: str) -> tuple[str, ...]:
@@ -211,7 +225,7 @@ class LADY(nn.Module):
         )
         last = layers[-1]
         pdms = predicted_pdms(last["scores"], self.score_version)  # (N, M)
-        ranking = pdms if self.select == "score" else last["confidence"]
+        ranking = candidate_ranking(self.select, last["confidence"], pdms)
         best = ranking.argmax(dim=1)  # (N,)
         rows = torch.arange(best.shape[0], device=best.device)
         outputs = {
