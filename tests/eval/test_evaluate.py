@@ -107,7 +107,7 @@ def test_lady_checkpoint_writes_every_file_with_a_row_per_history(trained_checkp
 
 def test_select_changes_the_plan_not_the_candidates(trained_checkpoint, eval_cache, tmp_path):
     results = {}
-    for select in ("score", "confidence"):
+    for select in ("score", "confidence", "hybrid"):
         overrides = [f"ckpt_path={trained_checkpoint}", "eval.frames=[1]", f"eval.select={select}",
                      *_data_overrides(eval_cache)]  # fmt: skip
         out = tmp_path / select
@@ -117,6 +117,7 @@ def test_select_changes_the_plan_not_the_candidates(trained_checkpoint, eval_cac
         results[select] = meta["results"]["1"]
     # Best-of-N reads every candidate, whichever is the plan
     assert results["score"]["bon_pdms"] == pytest.approx(results["confidence"]["bon_pdms"])
+    assert results["score"]["bon_pdms"] == pytest.approx(results["hybrid"]["bon_pdms"])
     bad = [f"ckpt_path={trained_checkpoint}", "eval.select=best", *_data_overrides(eval_cache)]
     with pytest.raises(ValueError, match="eval.select='best'"):
         evaluate(_compose(bad), tmp_path / "bad", bad)

@@ -355,3 +355,16 @@ def test_ego_motion_head_is_built_only_when_trained_and_reads_the_fused_tokens()
         a, _ = model(batch, generator=torch.Generator().manual_seed(0))
         b, _ = model(moved, generator=torch.Generator().manual_seed(0))
     assert torch.equal(a["ego_motion"], b["ego_motion"])
+
+
+def test_candidate_rankings_pick_by_their_own_rule():
+    from lady.model.lady import candidate_ranking
+
+    confidence = torch.tensor([[3.0, 0.0, -1.0]])  # the classification head prefers 0
+    pdms = torch.tensor([[0.01, 0.9, 0.95]])  # the score head prefers 2 and predicts 0 to fail
+    picks = {s: int(candidate_ranking(s, confidence, pdms).argmax()) for s in ("score", "confidence", "hybrid")}
+    assert picks == {"score": 2, "confidence": 0, "hybrid": 1}
+    # hybrid is the top mode whenever the score head does not tell the candidates apart
+    assert int(candidate_ranking("hybrid", confidence, torch.full_like(pdms, 0.5)).argmax()) == 0
+    with pytest.raises(ValueError, match="select must be one of"):
+        candidate_ranking("best", confidence, pdms)

@@ -34,7 +34,8 @@ eval:
   # Evaluate only the first max_logs logs of the split (null: all).
   max_logs: null
   # Which of LADY's candidates is the plan: null (the checkpoint's `select`), score (the highest
-  # predicted PDMS / EPDMS) or confidence (the classification head's top mode). Best-of-N is the same.
+  # predicted PDMS / EPDMS), confidence (the classification head's top mode) or hybrid (the sum of the log
+  # imitation probability and the log predicted PDMS). Best-of-N is the same.
   select: null
   # Seed of the diffusion noise, drawn per (log, frame, candidate): a frame's plan does not depend on
   # which other frames or history lengths are evaluated with it.

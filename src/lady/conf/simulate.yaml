@@ -33,7 +33,8 @@ sim:
   families: [merging, overtaking, emergency_brake, give_way, traffic_light]
   families_per_route: 1
   # Which of LADY's candidates a plan takes: null (the checkpoint's `select`), score (the highest
-  # predicted PDMS / EPDMS of the score head) or confidence (the classification head's top mode).
+  # predicted PDMS / EPDMS of the score head), confidence (the classification head's top mode) or hybrid
+  # (the sum of the log imitation probability and the log predicted PDMS).
   select: null
   # Sensor resolution profile; null: the one matching the checkpoint's camera size (else tiny).
   profile: null
