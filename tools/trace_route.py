@@ -16,6 +16,7 @@ import sys
 import torch
 
 from lady.lit.checkpoint import load_planner
+from lady.model.lady import SELECTIONS
 from lady.sim.lady_planner import LadyPlanner
 from lady.sim.runner import RunConfig, drive_route
 from lady.sim.synth_world import SynthSimWorld, route_specs
@@ -29,7 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", default="inf")
     ap.add_argument("--profile", default="tiny")
     ap.add_argument("--blocked-s", type=float, default=10.0, help="standing still this long ends the route")
-    ap.add_argument("--select", choices=("score", "confidence"), help="override the checkpoint's selection")
+    ap.add_argument("--select", choices=SELECTIONS, help="override the checkpoint's selection")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     model = load_planner(args.ckpt, select=args.select)

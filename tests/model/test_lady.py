@@ -362,9 +362,47 @@ def test_candidate_rankings_pick_by_their_own_rule():
 
     confidence = torch.tensor([[3.0, 0.0, -1.0]])  # the classification head prefers 0
     pdms = torch.tensor([[0.01, 0.9, 0.95]])  # the score head prefers 2 and predicts 0 to fail
-    picks = {s: int(candidate_ranking(s, confidence, pdms).argmax()) for s in ("score", "confidence", "hybrid")}
+    rules = ("score", "confidence", "hybrid")
+    picks = {s: int(candidate_ranking(s, confidence, pdms).argmax()) for s in rules}
     assert picks == {"score": 2, "confidence": 0, "hybrid": 1}
     # hybrid is the top mode whenever the score head does not tell the candidates apart
     assert int(candidate_ranking("hybrid", confidence, torch.full_like(pdms, 0.5)).argmax()) == 0
     with pytest.raises(ValueError, match="select must be one of"):
         candidate_ranking("best", confidence, pdms)
+
+
+def test_camera_context_adds_the_camera_tokens_and_streams_like_the_parallel_call():
+    torch.manual_seed(0)
+    model = wake_zero_inits(build_micro("rwkv7", camera_context=True)).eval()
+    plain = wake_zero_inits(build_micro("rwkv7")).eval()
+    batch = make_batch(b=2, t=3, seed=1)
+    rows, cols = MICRO["camera_tokens"]
+    n_bev = MICRO["bev_tokens"][0] * MICRO["bev_tokens"][1]
+    with torch.no_grad():
+        lidar_map, _, _, camera_map = model.encoder(batch["camera"], batch["lidar"], with_camera=True)
+        context = model.context(lidar_map, batch["status"][:, -1], camera_map)
+        assert context.shape[1] == n_bev + rows * cols + 1  # BEV, camera, status
+        assert plain.context(lidar_map, batch["status"][:, -1]).shape[1] == n_bev + 1
+        parallel, _ = model(batch, generator=torch.Generator().manual_seed(3))
+        state = None
+        for i in range(3):
+            streamed, state = model(
+                frames(batch, i, i + 1), state, generator=torch.Generator().manual_seed(3)
+            )
+        # with the fusions' add-back at zero the image reaches the plan only through this path
+        for net in (model, plain):
+            for fusion in net.encoder.fusions:
+                for out in (fusion.camera_out, fusion.lidar_out):
+                    if out is not None:
+                        out.weight.zero_()
+                        out.bias.zero_()
+        other = {**batch, "camera": torch.rand_like(batch["camera"])}
+        a, _ = model(batch, generator=torch.Generator().manual_seed(3))
+        b, _ = model(other, generator=torch.Generator().manual_seed(3))
+        p, _ = plain(batch, generator=torch.Generator().manual_seed(3))
+        q, _ = plain(other, generator=torch.Generator().manual_seed(3))
+    assert_close(parallel, streamed)
+    assert (a["candidates"] - b["candidates"]).abs().max() > 1e-4
+    assert torch.equal(p["candidates"], q["candidates"])
+    with pytest.raises(ValueError, match="pass the camera map"):
+        model.context(lidar_map, batch["status"][:, -1])

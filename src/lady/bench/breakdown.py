@@ -72,14 +72,19 @@ def breakdown_parts(model: torch.nn.Module, seed: int = 0) -> dict[str, Callable
     cam, lid = frame["camera"][:, None], frame["lidar"][:, None]
     # With multi-sweep LiDAR (lidar_sweeps) the bare LiDAR branch reads that many stacked frames.
     sweeps = frame["lidar"].repeat(1, model.encoder.lidar_sweeps, 1, 1)
-    lidar_map, _, _ = model.encoder(cam, lid, state.fusion, keep="last", bev=False)
-    context = model.context(lidar_map, frame["status"])
+    with_camera = getattr(model, "camera_context", False)
+    lidar_map, _, _, *camera_map = model.encoder(
+        cam, lid, state.fusion, keep="last", bev=False, with_camera=with_camera
+    )
+    context = model.context(lidar_map, frame["status"], *camera_map)
     ego, agents = model.queries(context)
     tokens = torch.cat([context, agents, ego], dim=1)
     return {
         "cnn": lambda: cnn_forward(model, frame["camera"], sweeps),
-        "encoder": lambda: model.encoder(cam, lid, state.fusion, keep="last", bev=False),
-        "queries": lambda: model.queries(model.context(lidar_map, frame["status"])),
+        "encoder": lambda: model.encoder(
+            cam, lid, state.fusion, keep="last", bev=False, with_camera=with_camera
+        ),
+        "queries": lambda: model.queries(model.context(lidar_map, frame["status"], *camera_map)),
         "decoder": lambda: model.decoder(tokens, ego=ego, noise=noise, judge="last"),
         "plan": lambda: model.plan(frame, state, noise=noise),
     }

@@ -172,8 +172,8 @@ def load_planner(
     ckpt_path: str | os.PathLike, device: str | torch.device = "cpu", select: str | None = None
 ) -> nn.Module:
     """The ``net`` of a ``lady.train`` checkpoint, rebuilt from its stored config, weights loaded, in
-    eval mode on ``device``. ``select`` (``score`` | ``confidence`` | ``hybrid``) replaces the ranking its plans take
-    their candidate by (a choice at inference, no weights involved); None keeps the checkpoint's.
+    eval mode on ``device``. ``select`` (``score`` | ``confidence`` | ``hybrid``) replaces the ranking its
+    plans take their candidate by (a choice at inference, no weights involved); None keeps the checkpoint's.
 
     The anchors come from the checkpoint's weights, so the anchor file the run was trained with need
     not exist any more.

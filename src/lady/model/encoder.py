@@ -80,7 +80,7 @@ class MultiFrameEncoder(nn.Module):
             for i in range(4)
         )
         self.fpn = LidarFPN(lc[-1], bev_channels, bev_feature_hw)
-        self.lidar_channels = lc[-1]
+        self.lidar_channels, self.camera_channels = lc[-1], cc[-1]
 
     def forward(
         self,
@@ -89,14 +89,16 @@ class MultiFrameEncoder(nn.Module):
         state: list | None = None,
         keep: str = "last",
         bev: bool = True,
-    ) -> tuple[torch.Tensor, torch.Tensor | None, list]:
+        with_camera: bool = False,
+    ) -> tuple[torch.Tensor, ...]:
         """camera (B, T, 3, Hc, Wc), lidar (B, T, 1, Hl, Wl); ``state`` one mixer state per stage, and with
         ``lidar_sweeps`` > 1 a fifth entry: the last ``lidar_sweeps - 1`` LiDAR frames (B, S-1, 1, Hl, Wl).
 
         Returns the LiDAR branch's last map (N, C4, h, w), the BEV feature (N, bev_channels, *bev_hw)
         and the new states; N = B for ``keep="last"`` (current frame) or B*T for ``"all"``.
         ``bev=False`` skips the FPN (its BEV feature is read by the BEV semantic head only) and returns
-        None in its place.
+        None in its place. ``with_camera`` appends the camera branch's last map (N, C4, hc, wc), kept like
+        the LiDAR map (the planner's camera context).
         """
         b, t = camera.shape[:2]
         states = list(state) if state is not None else []
@@ -119,9 +121,11 @@ class MultiFrameEncoder(nn.Module):
             cam, lid, states[i] = fusion(cam, lid, t, states[i])
         if keep == "last":
             lid = lid.reshape(b, t, *lid.shape[1:])[:, -1]  # (B, C4, h, w)
+            cam = cam.reshape(b, t, *cam.shape[1:])[:, -1] if with_camera else cam
         elif keep != "all":
             raise ValueError(f"keep must be 'last' or 'all', got {keep!r}")
-        return lid, (self.fpn(lid) if bev else None), states
+        out = (lid, (self.fpn(lid) if bev else None), states)
+        return (*out, cam) if with_camera else out
 
     def _stack_sweeps(
         self, lidar: torch.Tensor, past: torch.Tensor | None

@@ -22,6 +22,10 @@ class ContextEncoder(nn.Module):
     fused BEV tokens and a high one on the ego-status token, so the planner cannot lean on the ego
     status alone. (N, C4, h, w), (N, 8) -> (N, h*w + 1, D).
 
+    ``camera_channels`` (with ``camera_tokens``) adds the camera branch's last map as tokens between the BEV
+    tokens and the status token, pooled to ``camera_tokens`` and with their own positional embedding: a direct
+    path from the image (lane markings, the road's curve) to the planner; (N, C4c, hc, wc) as a third input.
+
     ``status_kinematics=False`` zeroes the status's velocity and acceleration (entries 4-7) in training
     and inference alike, so only the driving command enters: the ego's motion is then visible only
     across frames (a diagnostic of whether the temporal fusion can learn it).
@@ -35,20 +39,37 @@ class ContextEncoder(nn.Module):
         fused_dropout: float = 0.1,
         status_dropout: float = 0.5,
         status_kinematics: bool = True,
+        camera_channels: int | None = None,
+        camera_tokens: tuple[int, int] | None = None,
     ):
         super().__init__()
         self.status_kinematics = status_kinematics
         self.bev_tokens = tuple(bev_tokens)
         self.n_tokens = bev_tokens[0] * bev_tokens[1] + 1
+        self.camera_tokens = None
+        if camera_channels:
+            if camera_tokens is None:
+                raise ValueError("ContextEncoder: camera_channels needs camera_tokens (rows, columns)")
+            self.camera_tokens = tuple(camera_tokens)
+            self.cam_proj = nn.Conv2d(camera_channels, d_model, 1)
+            self.cam_pos = nn.Parameter(torch.randn(1, camera_tokens[0] * camera_tokens[1], d_model) * 0.02)
         self.bev_proj = nn.Conv2d(in_channels, d_model, 1)
         self.status_proj = nn.Linear(NUM_STATUS, d_model)
         self.pos = nn.Parameter(torch.randn(1, self.n_tokens, d_model) * 0.02)
         self.fused_dropout = nn.Dropout(fused_dropout)
         self.status_dropout = nn.Dropout(status_dropout)
 
-    def forward(self, lidar_map: torch.Tensor, status: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, lidar_map: torch.Tensor, status: torch.Tensor, camera_map: torch.Tensor | None = None
+    ) -> torch.Tensor:
         bev = F.adaptive_avg_pool2d(self.bev_proj(lidar_map), self.bev_tokens)  # (N, D, h, w)
         bev = bev.flatten(2).transpose(1, 2) + self.pos[:, :-1]  # (N, h*w, D)
+        if self.camera_tokens is not None:
+            if camera_map is None:
+                raise ValueError("ContextEncoder was built with camera tokens: pass the camera map")
+            cam = F.adaptive_avg_pool2d(self.cam_proj(camera_map), self.camera_tokens)  # (N, D, hc, wc)
+            cam = cam.flatten(2).transpose(1, 2)
+            bev = torch.cat([bev, cam + self.cam_pos], dim=1)  # (N, h*w + hc*wc, D)
         if not self.status_kinematics:
             status = torch.cat([status[:, :4], torch.zeros_like(status[:, 4:])], dim=1)  # command only
         ego = self.status_proj(status)[:, None] + self.pos[:, -1:]  # (N, 1, D)

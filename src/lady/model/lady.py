@@ -125,6 +125,7 @@ class LADY(nn.Module):
         fusion_zero_init: bool = True,
         bev_range_m: float = 32.0,
         bev_motion_relative: bool = False,
+        camera_context: bool = False,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -145,9 +146,11 @@ class LADY(nn.Module):
             cnn_widths, camera_weights, lidar_weights, bev_channels, bev_feature_hw, mixer_kwargs,
             frame_shift, lidar_sweeps, fusion_zero_init,
         )  # fmt: skip
+        self.camera_context = camera_context  # the camera branch's last map as context tokens too
         self.context = ContextEncoder(
-            self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout, status_kinematics
-        )
+            self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout,
+            status_kinematics, self.encoder.camera_channels if camera_context else None, camera_tokens,
+        )  # fmt: skip
         self.queries = QueryDecoder(d_model, n_heads, query_layers, cross, backbone, mixer_kwargs)
         self.agent_head = AgentHead(d_model, agent_hidden)
         self.prediction_head = AgentPredictionHead(d_model, agent_hidden)
@@ -214,11 +217,12 @@ class LADY(nn.Module):
         self._check_frames(batch)
         t = batch["camera"].shape[1]
         prev = state if state is not None else LADYState()
-        lidar_map, bev_feature, fusion = self.encoder(
-            batch["camera"], batch["lidar"], prev.fusion, keep="all" if all_frames else "last", bev=aux
-        )
+        lidar_map, bev_feature, fusion, *camera_map = self.encoder(
+            batch["camera"], batch["lidar"], prev.fusion, keep="all" if all_frames else "last", bev=aux,
+            with_camera=self.camera_context,
+        )  # fmt: skip
         status = batch["status"].flatten(0, 1) if all_frames else batch["status"][:, -1]  # (N, 8)
-        context = self.context(lidar_map, status)  # (N, n_ctx, D)
+        context = self.context(lidar_map, status, *camera_map)  # (N, n_ctx, D)
         ego, agents = self.queries(context)  # (N, 1, D), (N, 30, D)
         layers = self.decoder(
             torch.cat([context, agents, ego], dim=1), generator, ego=ego, noise=noise, judge=judge
@@ -240,7 +244,8 @@ class LADY(nn.Module):
             outputs["agent_future"] = self.prediction_head(agents)
             outputs["bev_semantic_map"] = self.bev_head(bev_feature)
             if self.ego_motion_head is not None:
-                outputs["ego_motion"] = self.ego_motion_head(context[:, :-1])  # BEV tokens, not the status
+                # the BEV (and camera) tokens, not the status
+                outputs["ego_motion"] = self.ego_motion_head(context[:, :-1])
             if self.motion_head is not None:
                 outputs["bev_motion"] = self.motion_head(bev_feature)
         return outputs, LADYState(fusion=fusion, frames=prev.frames + t)

@@ -32,6 +32,10 @@ net:
   # PyTorch's default init, as every run before this switch (the same scores: docs/results.md,
   # "The fusion's add-back").
   fusion_zero_init: true
+  # The camera branch's last map, pooled to camera_tokens, joins the planner's context beside the BEV
+  # tokens (ContextEncoder): a direct path from the image's lane markings to the decoder. false: BEV
+  # tokens and the status only, as Transfuser.
+  camera_context: false
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
