@@ -187,3 +187,42 @@ def test_distillation_with_the_pdm_scorer():
     out, _ = model(batch)
     losses = model.loss(out, batch, pdm.PDMScorer())
     assert torch.isfinite(losses["score"]) and torch.isfinite(losses["map"]) and losses["score"] > 0
+
+
+def test_soft_ce_mode_classification():
+    from lady.model.losses import soft_mode_targets, trajectory_loss
+
+    anchors = torch.zeros(3, 8, 2)
+    anchors[:, :, 0] = torch.linspace(1, 8, 8) * torch.tensor([1.0, 1.1, 1.2])[:, None]  # three speeds
+    gt = torch.cat([anchors[1:2] + 0.1, torch.zeros(1, 8, 1)], dim=-1)  # near the middle mode
+    soft = soft_mode_targets(anchors, gt, temperature=1.0)
+    assert torch.allclose(soft.sum(1), torch.ones(1)) and int(soft.argmax()) == 1
+    # a sharper temperature puts more of the mass on the nearest mode
+    assert soft_mode_targets(anchors, gt, temperature=0.1)[0, 1] > soft[0, 1]
+    w = {"trajectory_cls": 1.0, "trajectory_l1": 1.0}
+
+    def cls_loss(logits, kind):
+        layer = {"confidence": logits, "candidates": gt[:, None].expand(1, 3, 8, 3)}
+        return trajectory_loss([layer], gt, anchors, w, cls_loss=kind)[0]
+
+    right, wrong = torch.tensor([[0.0, 3.0, 0.0]]), torch.tensor([[3.0, 0.0, 0.0]])
+    for kind in ("focal", "soft_ce"):
+        assert cls_loss(right, kind) < cls_loss(wrong, kind)
+    # soft_ce is the cross-entropy of the softmax against the soft targets
+    expected = -(soft * torch.log_softmax(right, dim=1)).sum()
+    assert torch.allclose(cls_loss(right, "soft_ce"), expected)
+    with pytest.raises(ValueError, match="cls_loss must be one of"):
+        cls_loss(right, "hinge")
+    with pytest.raises(ValueError, match="cls_loss must be one of"):
+        build_micro("rwkv7", cls_loss="hinge")
+
+
+def test_soft_ce_trains_the_classifier(scorer):
+    torch.manual_seed(0)
+    model = build_micro("rwkv7", cls_loss="soft_ce", cls_temperature=2.0)
+    batch = make_batch(b=2, t=3, seed=0)
+    out, _ = model(batch)
+    losses = model.loss(out, batch, scorer)
+    assert torch.isfinite(losses["trajectory_cls"]) and losses["trajectory_cls"] > 0
+    losses["loss"].backward()
+    assert model.decoder.layers[1].confidence[-1].weight.grad.abs().sum() > 0

@@ -35,7 +35,13 @@ from lady.model.heads import (
     EgoMotionHead,
     QueryDecoder,
 )
-from lady.model.losses import DEFAULT_LOSS_WEIGHTS, agent_loss, distillation_loss, trajectory_loss
+from lady.model.losses import (
+    CLS_LOSSES,
+    DEFAULT_LOSS_WEIGHTS,
+    agent_loss,
+    distillation_loss,
+    trajectory_loss,
+)
 from lady.model.prediction import (
     AgentPredictionHead,
     motion_loss,
@@ -126,6 +132,8 @@ class LADY(nn.Module):
         bev_range_m: float = 32.0,
         bev_motion_relative: bool = False,
         camera_context: bool = False,
+        cls_loss: str = "focal",
+        cls_temperature: float = 1.0,
     ):
         super().__init__()
         if select not in SELECTIONS:
@@ -135,7 +143,10 @@ class LADY(nn.Module):
             raise ValueError(
                 f"unknown loss weights {sorted(unknown)}; expected keys of {sorted(DEFAULT_LOSS_WEIGHTS)}"
             )
+        if cls_loss not in CLS_LOSSES:
+            raise ValueError(f"cls_loss must be one of {CLS_LOSSES}, got {cls_loss!r}")
         self.backbone, self.cross, self.select = backbone, cross, select
+        self.cls_loss, self.cls_temperature = cls_loss, float(cls_temperature)  # the mode classifier's loss
         # The NAVSIM version the score head distils (its outputs follow it) and ranks candidates by
         self.score_version, score_terms = score_version, _score_terms(score_version)
         self.camera_hw, self.lidar_hw, self.bev_hw = tuple(camera_hw), tuple(lidar_hw), tuple(bev_hw)
@@ -351,8 +362,9 @@ class LADY(nn.Module):
         targets = _flatten_targets(batch, n)
         w = self.loss_weights
         cls, l1, traj = trajectory_loss(
-            outputs["layers"], targets["trajectory"].float(), self.decoder.anchors, w
-        )
+            outputs["layers"], targets["trajectory"].float(), self.decoder.anchors, w,
+            self.cls_loss, self.cls_temperature,
+        )  # fmt: skip
         box, agent_cls, perm = agent_loss(
             outputs["agent_states"], outputs["agent_logits"], targets["agent_states"].float(),
             targets["agent_labels"].bool(), w,

@@ -47,16 +47,41 @@ def nearest_anchor(anchors: torch.Tensor, trajectory: torch.Tensor) -> torch.Ten
     return dist.argmin(dim=1)
 
 
+CLS_LOSSES = ("focal", "soft_ce")
+
+
+def soft_mode_targets(anchors: torch.Tensor, trajectory: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Hydra-MDP's imitation target: softmax over the modes of -d² / temperature, d the mean L2 (m) between
+    each anchor (K, 8, 2) and the GT (N, 8, >=2) -> (N, K), rows summing to one."""
+    dist = (anchors[None] - trajectory[:, None, :, :2]).norm(dim=-1).mean(-1)  # (N, K)
+    return torch.softmax(-(dist**2) / temperature, dim=1)
+
+
 def trajectory_loss(
-    layers: list[dict], trajectory: torch.Tensor, anchors: torch.Tensor, w: Mapping[str, float]
+    layers: list[dict],
+    trajectory: torch.Tensor,
+    anchors: torch.Tensor,
+    w: Mapping[str, float],
+    cls_loss: str = "focal",
+    cls_temperature: float = 1.0,
 ):
-    """Focal on the positive mode + L1 on its (8, 3) prediction, summed over layers."""
+    """Classification of the modes + L1 on the positive mode's (8, 3) prediction, summed over layers.
+
+    ``cls_loss="focal"`` (DiffusionDrive): a sigmoid focal loss against the positive mode's one-hot.
+    ``"soft_ce"`` (Hydra-MDP): cross-entropy of the softmax over the modes against ``soft_mode_targets``,
+    so the modes compete for the plan and a near miss costs less than a far one."""
+    if cls_loss not in CLS_LOSSES:
+        raise ValueError(f"cls_loss must be one of {CLS_LOSSES}, got {cls_loss!r}")
     pos = nearest_anchor(anchors, trajectory)  # (N,)
     rows = torch.arange(trajectory.shape[0], device=trajectory.device)
+    soft = soft_mode_targets(anchors, trajectory, cls_temperature) if cls_loss == "soft_ce" else None
     cls = l1 = trajectory.new_zeros(())
     for out in layers:
-        onehot = F.one_hot(pos, out["confidence"].shape[1]).to(out["confidence"].dtype)
-        cls = cls + sigmoid_focal_loss(out["confidence"], onehot)
+        if soft is None:
+            onehot = F.one_hot(pos, out["confidence"].shape[1]).to(out["confidence"].dtype)
+            cls = cls + sigmoid_focal_loss(out["confidence"], onehot)
+        else:
+            cls = cls + F.cross_entropy(out["confidence"], soft.to(out["confidence"].dtype))
         l1 = l1 + F.l1_loss(out["candidates"][rows, pos], trajectory)
     return cls, l1, w["trajectory_cls"] * cls + w["trajectory_l1"] * l1
 

@@ -36,6 +36,11 @@ net:
   # tokens (ContextEncoder): a direct path from the image's lane markings to the decoder. false: BEV
   # tokens and the status only, as Transfuser.
   camera_context: false
+  # The mode classifier's loss: focal (DiffusionDrive: sigmoid focal against the nearest anchor's one-hot)
+  # or soft_ce (Hydra-MDP: softmax cross-entropy against softmax(-d² / cls_temperature) over the anchors,
+  # d the mean L2 in metres to the GT).
+  cls_loss: focal
+  cls_temperature: 1.0
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
