@@ -73,8 +73,8 @@ def main(argv=None) -> int:
         r = mode_errors(load_planner(ckpt, select=args.select), root, args.logs, args.every)
         print(
             f"{ckpt}: {r['tokens']} tokens, mean L2 to the GT: positive anchor {r['anchor_l2']:.2f} m, "
-            f"its refined candidate {r['candidate_l2']:.2f} m, the plan {r['plan_l2']:.2f} m; lateral at 4 s: "
-            f"anchor {r['anchor_lat4s']:.2f} m, candidate {r['candidate_lat4s']:.2f} m; the plan is the "
+            f"its refined candidate {r['candidate_l2']:.2f} m, the plan {r['plan_l2']:.2f} m; lateral at 4 s:"
+            f" anchor {r['anchor_lat4s']:.2f} m, candidate {r['candidate_lat4s']:.2f} m; the plan is the "
             f"positive mode in {100 * r['plan_is_positive']:.0f} % of the tokens"
         )
     return 0
