@@ -367,6 +367,9 @@ def test_candidate_rankings_pick_by_their_own_rule():
     assert picks == {"score": 2, "confidence": 0, "hybrid": 1}
     # hybrid is the top mode whenever the score head does not tell the candidates apart
     assert int(candidate_ranking("hybrid", confidence, torch.full_like(pdms, 0.5)).argmax()) == 0
+    # a soft_ce head's logits rank by their softmax: the log-probabilities differ by a constant per row
+    soft = candidate_ranking("hybrid", confidence, pdms, softmax=True)
+    assert torch.allclose(soft - soft[:, :1], (confidence + pdms.log()) - (confidence + pdms.log())[:, :1])
     with pytest.raises(ValueError, match="select must be one of"):
         candidate_ranking("best", confidence, pdms)
 

@@ -71,17 +71,21 @@ def predicted_pdms(score_logits: torch.Tensor, version: str = "v1") -> torch.Ten
     return nc * dac * (5 * ttc + 5 * ep + 2 * c) / 12
 
 
-def candidate_ranking(select: str, confidence: torch.Tensor, pdms: torch.Tensor) -> torch.Tensor:
+def candidate_ranking(
+    select: str, confidence: torch.Tensor, pdms: torch.Tensor, softmax: bool = False
+) -> torch.Tensor:
     """What the plan's candidate maximises, (N, M): the predicted PDMS (``"score"``), the classification
     head's logit (``"confidence"``), or (``"hybrid"``, Hydra-MDP's rule) the sum of the log imitation
     probability and the log predicted PDMS, so that a likely mode wins unless the score head predicts it
-    to fail (a collision or leaving the road)."""
+    to fail (a collision or leaving the road). The imitation probability is the logit's sigmoid (a head
+    trained with ``cls_loss="focal"``) or, with ``softmax``, the softmax over the modes (``"soft_ce"``)."""
     if select == "score":
         return pdms
     if select == "confidence":
         return confidence
     if select == "hybrid":
-        return F.logsigmoid(confidence) + pdms.clamp_min(1e-6).log()
+        log_p = F.log_softmax(confidence, dim=-1) if softmax else F.logsigmoid(confidence)
+        return log_p + pdms.clamp_min(1e-6).log()
     raise ValueError(f"select must be one of {SELECTIONS}, got {select!r}")
 
 
@@ -240,7 +244,7 @@ class LADY(nn.Module):
         )
         last = layers[-1]
         pdms = predicted_pdms(last["scores"], self.score_version)  # (N, M)
-        ranking = candidate_ranking(self.select, last["confidence"], pdms)
+        ranking = candidate_ranking(self.select, last["confidence"], pdms, softmax=self.cls_loss == "soft_ce")
         best = ranking.argmax(dim=1)  # (N,)
         rows = torch.arange(best.shape[0], device=best.device)
         outputs = {
