@@ -111,6 +111,7 @@ def test_sweeps_define_their_params(sweep, key, values, tmp_path):
     ("reference_cross", {"cross": "lica,softmax"}),
     ("reference_recovery", {"data.prepare_cache.recovery": "0.0,0.3"}),
     ("reference_mistakes", {"data.prepare_cache.mistakes": "0.0,0.3", "seed": "0,1"}),
+    ("reference_mode_cls", {"model.net.cls_loss": "focal,soft_ce", "seed": "0,1"}),
 ])  # fmt: skip
 def test_reference_sweeps_use_the_reference_recipe(sweep, params, tmp_path):
     cfg = compose_train([f"sweep={sweep}"], tmp_path)
