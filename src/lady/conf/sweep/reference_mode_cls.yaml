@@ -4,7 +4,8 @@
 # cross-entropy, two seeds, scored in closed loop with the classification head's pick.
 #   python -m lady.train --multirun sweep=reference_mode_cls
 #   python -m lady.report outputs/sweep_reference_mode_cls/multiruns/<stamp> --evaluate --simulate \
-#       --sim-arg sim.select=confidence --eval-arg eval.select=confidence
+#       --sim-arg sim.select=confidence --sim-arg sim.routes=21 --sim-arg "sim.families=[car_following,merging,\
+#       overtaking,emergency_brake,give_way,traffic_light,lead_braking]" --eval-arg eval.select=confidence
 defaults:
   - override /experiment: synth_reference
 task_name: sweep_reference_mode_cls
