@@ -25,7 +25,7 @@ def test_groups_have_the_documented_options():
     assert EXPERIMENTS == ["b2d_paper", "demo", "navsim_diffusiondrive", "navsim_paper", "synth_reference"]
     assert SWEEPS == [
         "backbones", "cross", "fsd", "reference_cross", "reference_history", "reference_mistakes",
-        "reference_recovery", "train_frames",
+        "reference_mode_cls", "reference_recovery", "train_frames",
     ]  # fmt: skip
     # The config tree is package data: it lives inside the installed package.
     assert root.parent.name == "lady" and (root.parent / "__init__.py").is_file()
