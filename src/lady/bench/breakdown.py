@@ -72,7 +72,7 @@ def breakdown_parts(model: torch.nn.Module, seed: int = 0) -> dict[str, Callable
     cam, lid = frame["camera"][:, None], frame["lidar"][:, None]
     # With multi-sweep LiDAR (lidar_sweeps) the bare LiDAR branch reads that many stacked frames.
     sweeps = frame["lidar"].repeat(1, model.encoder.lidar_sweeps, 1, 1)
-    with_camera = getattr(model, "camera_context", False)
+    with_camera = model.camera_context
     lidar_map, _, _, *camera_map = model.encoder(
         cam, lid, state.fusion, keep="last", bev=False, with_camera=with_camera
     )

@@ -161,7 +161,6 @@ class LADY(nn.Module):
             cnn_widths, camera_weights, lidar_weights, bev_channels, bev_feature_hw, mixer_kwargs,
             frame_shift, lidar_sweeps, fusion_zero_init,
         )  # fmt: skip
-        self.camera_context = camera_context  # the camera branch's last map as context tokens too
         self.context = ContextEncoder(
             self.encoder.lidar_channels, d_model, bev_tokens, fused_dropout, status_dropout,
             status_kinematics, self.encoder.camera_channels if camera_context else None, camera_tokens,
@@ -264,6 +263,11 @@ class LADY(nn.Module):
             if self.motion_head is not None:
                 outputs["bev_motion"] = self.motion_head(bev_feature)
         return outputs, LADYState(fusion=fusion, frames=prev.frames + t)
+
+    @property
+    def camera_context(self) -> bool:
+        """Whether the camera branch's last map is in the planner's context (built with camera tokens)."""
+        return self.context.camera_tokens is not None
 
     @property
     def noise_shape(self) -> tuple[int, int, int]:

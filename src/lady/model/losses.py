@@ -41,10 +41,14 @@ def sigmoid_focal_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float
     return (alpha_t * loss).mean()
 
 
+def anchor_distances(anchors: torch.Tensor, trajectory: torch.Tensor) -> torch.Tensor:
+    """Mean L2 (m) over the poses between every anchor (K, 8, 2) and the GT (N, 8, >=2) -> (N, K)."""
+    return (anchors[None] - trajectory[:, None, :, :2]).norm(dim=-1).mean(-1)
+
+
 def nearest_anchor(anchors: torch.Tensor, trajectory: torch.Tensor) -> torch.Tensor:
     """The positive mode: the anchor (K, 8, 2) with the smallest mean L2 to the GT (N, 8, >=2) -> (N,)."""
-    dist = (anchors[None] - trajectory[:, None, :, :2]).norm(dim=-1).mean(-1)  # (N, K)
-    return dist.argmin(dim=1)
+    return anchor_distances(anchors, trajectory).argmin(dim=1)
 
 
 CLS_LOSSES = ("focal", "soft_ce")
@@ -53,7 +57,10 @@ CLS_LOSSES = ("focal", "soft_ce")
 def soft_mode_targets(anchors: torch.Tensor, trajectory: torch.Tensor, temperature: float) -> torch.Tensor:
     """Hydra-MDP's imitation target: softmax over the modes of -d² / temperature, d the mean L2 (m) between
     each anchor (K, 8, 2) and the GT (N, 8, >=2) -> (N, K), rows summing to one."""
-    dist = (anchors[None] - trajectory[:, None, :, :2]).norm(dim=-1).mean(-1)  # (N, K)
+    return _soft_targets(anchor_distances(anchors, trajectory), temperature)
+
+
+def _soft_targets(dist: torch.Tensor, temperature: float) -> torch.Tensor:
     return torch.softmax(-(dist**2) / temperature, dim=1)
 
 
@@ -72,9 +79,10 @@ def trajectory_loss(
     so the modes compete for the plan and a near miss costs less than a far one."""
     if cls_loss not in CLS_LOSSES:
         raise ValueError(f"cls_loss must be one of {CLS_LOSSES}, got {cls_loss!r}")
-    pos = nearest_anchor(anchors, trajectory)  # (N,)
+    dist = anchor_distances(anchors, trajectory)  # (N, K)
+    pos = dist.argmin(dim=1)  # (N,) the positive mode, as nearest_anchor
     rows = torch.arange(trajectory.shape[0], device=trajectory.device)
-    soft = soft_mode_targets(anchors, trajectory, cls_temperature) if cls_loss == "soft_ce" else None
+    soft = _soft_targets(dist, cls_temperature) if cls_loss == "soft_ce" else None
     cls = l1 = trajectory.new_zeros(())
     for out in layers:
         if soft is None:
